@@ -1,0 +1,5 @@
+import sys
+
+from uwlab.cli.main import main
+
+sys.exit(main())

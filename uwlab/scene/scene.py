@@ -1,0 +1,79 @@
+"""A scene: camera, sensor, lights, water and surfaces (what `uwlab simulate` renders)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from uwlab.errors import ConfigError, GeometryError
+from uwlab.optics.water import Water
+from uwlab.scene.camera import Camera
+from uwlab.scene.lights import Light
+from uwlab.scene.surfaces import Plane, Surface
+
+if TYPE_CHECKING:
+    from uwlab.sensor.params import SensorParams
+
+
+@dataclass
+class Rig:
+    """Camera, optional sensor and lights, as in rig.toml."""
+
+    camera: Camera
+    lights: list[Light]
+    sensor: SensorParams | None = None
+
+
+@dataclass
+class Scene:
+    """Everything the model needs to render an image."""
+
+    rig: Rig
+    water: Water
+    surfaces: list[Surface] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        nc = self.water.n_channels
+        for light in self.rig.lights:
+            if light.intensity.size != nc:
+                raise ConfigError(
+                    f"has {light.intensity.size} channels, the water has {nc}",
+                    key=f"lights.{light.name}.intensity",
+                )
+        for s in self.surfaces:
+            for attr in ("albedo", "radiance"):
+                val = getattr(s, attr, None)
+                if val is not None and np.shape(val)[-1] != nc:
+                    raise ConfigError(
+                        f"has {np.shape(val)[-1]} channels, the water has {nc}",
+                        key=f"surfaces.{s.name}.{attr}",
+                    )
+        self.check_geometry()
+
+    @property
+    def camera(self) -> Camera:
+        return self.rig.camera
+
+    @property
+    def lights(self) -> list[Light]:
+        return self.rig.lights
+
+    @property
+    def n_channels(self) -> int:
+        return self.water.n_channels
+
+    def check_geometry(self) -> None:
+        """Reject impossible set-ups: a light on or behind a plane's front face."""
+        for s in self.surfaces:
+            if not isinstance(s, Plane):
+                continue
+            for light in self.lights:
+                d = s.signed_distance(light.position[None])[0]
+                rel = light.position - s.center
+                inside_extent = (
+                    abs(rel @ s.u_axis) <= s.size[0] / 2 and abs(rel @ s.v_axis) <= s.size[1] / 2
+                )
+                if abs(d) < 1e-6 and inside_extent:
+                    raise GeometryError(f"light '{light.name}' lies on surface '{s.name}'")
