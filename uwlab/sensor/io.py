@@ -99,8 +99,6 @@ class ImageInfo:
     bayer : str or None
         "RGGB", "BGGR", "GRBG" or "GBRG" when the returned array is a Bayer mosaic.
     raw_mode : {"mosaic", "postprocess"} or None
-    camera : str or None
-        Make and model from the RAW metadata.
     alpha_dropped : bool
         A PNG/TIFF alpha channel was present and removed.
     """
@@ -117,7 +115,6 @@ class ImageInfo:
     black_map: NDArray[np.float64] | None = field(default=None, repr=False, compare=False)
     bayer: str | None = None
     raw_mode: str | None = None
-    camera: str | None = None
     alpha_dropped: bool = False
 
 
@@ -153,6 +150,8 @@ def _read_tiff(p: Path) -> tuple[NDArray[Any], ImageInfo]:
     except Exception as exc:  # tifffile raises many types for a bad file
         raise InputError(f"{p}: not a readable TIFF image ({exc})") from exc
     img = np.asarray(img)
+    if img.size == 0:
+        raise InputError(f"{p}: not a readable TIFF image (no image data)")
     alpha = False
     if img.ndim == 3 and img.shape[0] in (3, 4) and img.shape[2] not in (1, 3, 4):
         img = np.moveaxis(img, 0, -1)  # planar (C, H, W) storage
@@ -197,8 +196,6 @@ def _read_raw(p: Path, mode: str) -> tuple[NDArray[Any], ImageInfo]:
         try:
             blacks = tuple(float(b) for b in raw.black_level_per_channel)
             white = float(raw.white_level)
-            make = " ".join(s for s in (_text(raw, "camera_make"), _text(raw, "camera_model")) if s)
-            camera = make or None
             if mode == "mosaic":
                 bayer = _bayer_name(raw, p)
                 if bayer is None:
@@ -223,7 +220,6 @@ def _read_raw(p: Path, mode: str) -> tuple[NDArray[Any], ImageInfo]:
                     black_map=None if uniform else bmap,
                     bayer=bayer,
                     raw_mode="mosaic",
-                    camera=camera,
                 )
                 return img, info
             rgb = raw.postprocess(
@@ -252,18 +248,8 @@ def _read_raw(p: Path, mode: str) -> tuple[NDArray[Any], ImageInfo]:
         raw_black_level=float(np.mean(blacks)),
         raw_white_level=white,
         raw_mode="postprocess",
-        camera=camera,
     )
     return img, info
-
-
-def _text(raw: Any, name: str) -> str:
-    value = getattr(raw, name, None)
-    if value is None:
-        return ""
-    if isinstance(value, bytes):
-        value = value.decode("utf-8", "replace")
-    return str(value).strip("\x00 ")
 
 
 def read_image(
