@@ -220,7 +220,8 @@ class _Reader:
                 )
         lengths = (length,) if isinstance(length, int) else length
         if lengths is not None and len(value) not in lengths:
-            want = " or ".join(str(n) for n in lengths)
+            want = ", ".join(str(n) for n in lengths[:-1])
+            want = f"{want} or {lengths[-1]}" if want else str(lengths[-1])
             raise self.error(k, f"must have {want} elements, got {len(value)}: {_fmt(value)}")
         if len(value) < min_length:
             raise self.error(k, f"must have at least {min_length} elements, got {_fmt(value)}")
@@ -911,7 +912,9 @@ def _toml_value(value: Any) -> str:
     if isinstance(value, list | tuple):
         return "[" + ", ".join(_toml_value(v) for v in value) + "]"
     if isinstance(value, Mapping):
-        inner = ", ".join(f"{_toml_key(str(k))} = {_toml_value(v)}" for k, v in value.items())
+        inner = ", ".join(
+            f"{_toml_key(str(k))} = {_toml_value(v)}" for k, v in value.items() if v is not None
+        )
         return "{ " + inner + " }" if inner else "{}"
     raise TypeError(f"cannot write {type(value).__name__} to TOML")
 
@@ -928,12 +931,17 @@ def _has_nested(table: Mapping[str, Any]) -> bool:
     return any(isinstance(v, Mapping) or _is_table_list(v) for v in table.values())
 
 
+def _inline(k: str, v: Mapping[str, Any]) -> bool:
+    """Write a table inline: no nested tables and a short line."""
+    return not _has_nested(v) and len(f"{k} = {_toml_value(v)}") <= 100
+
+
 def _emit(table: Mapping[str, Any], path: list[str], lines: list[str]) -> None:
     subs: list[tuple[str, Any]] = []
     for k, v in table.items():
         if v is None:
             continue
-        if (isinstance(v, Mapping) and (not path or _has_nested(v))) or _is_table_list(v):
+        if (isinstance(v, Mapping) and (not path or not _inline(k, v))) or _is_table_list(v):
             subs.append((k, v))
         else:
             lines.append(f"{_toml_key(str(k))} = {_toml_value(v)}")
