@@ -118,8 +118,7 @@ def _chunk(values: NDArray[np.float64], sl: slice) -> list[float]:
     v = np.asarray(values, dtype=np.float64)[..., sl]
     out = np.zeros(v.shape[:-1] + (3,))
     out[..., : v.shape[-1]] = v
-    result: list[float] = out.tolist()
-    return result
+    return [float(x) for x in out.reshape(-1)]
 
 
 def _texture(values: NDArray[np.float64], sl: slice, mi: Any) -> dict[str, Any]:
