@@ -122,7 +122,12 @@ def _probe(img: np.ndarray, cam: Camera, p: np.ndarray) -> np.ndarray:
 
 @pytest.mark.parametrize(
     "u_axis, v_axis",
-    [((1, 0, 0), (0, 1, 0)), ((1, 0, 0), (0, -1, 0)), ((0, 1, 0), (1, 0, 0)), ((-1, 0, 1), (0, 1, 0))],
+    [
+        ((1, 0, 0), (0, 1, 0)),
+        ((1, 0, 0), (0, -1, 0)),
+        ((0, 1, 0), (1, 0, 0)),
+        ((-1, 0, 1), (0, 1, 0)),
+    ],
 )
 def test_texture_orientation_follows_formats_md(u_axis, v_axis):
     # 2 x 2 texture, four colours; texel (j, i) centre lies at
