@@ -447,8 +447,8 @@ def restore_wiener(
 
     Notes
     -----
-    Tiles are padded by symmetric reflection (``numpy.pad(mode='symmetric')``) before the FFT, so neither
-    the image border nor the tile border wraps around.
+    Tiles are padded by symmetric reflection (``numpy.pad(mode='symmetric')``) before
+    the FFT, so neither the image border nor the tile border wraps around.
     """
     op = prob.op
     h, w, c = prob.y.shape
@@ -514,7 +514,7 @@ def restore_wiener(
                     k = np.roll(k, (-psf_radius, -psf_radius), axis=(0, 1))
                     H = np.fft.rfft2(k)
                 else:
-                    H = np.ones((fsize, fsize // 2 + 1))
+                    H = np.ones((fsize, fsize // 2 + 1), dtype=np.complex128)
                 Gc = G[..., ch]
                 H2 = np.abs(H) ** 2
                 if nsr is None:
@@ -721,7 +721,8 @@ def restore_richardson_lucy(
     safe = norm > 0
     converged = False
     it = 0
-    for it in range(1, max_iter + 1):
+    for k in range(1, max_iter + 1):
+        it = k
         gx = np.asarray(op.forward(x), dtype=np.float32)
         ratio = np.zeros_like(y)
         np.divide(y, gx, out=ratio, where=prob.mask & (gx > 0))

@@ -1,0 +1,228 @@
+"""Per-image geometry for batch restoration: a depth map beside the image or a nav CSV row.
+
+Both give a per-pixel Z map (OpenCV camera-frame Z, metres; NaN = no surface) that becomes
+a :class:`uwlab.scene.surfaces.DepthMap` surface (formats.md, "Depth and navigation for
+batch restoration").
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uwlab.errors import GeometryError, InputError
+from uwlab.scene.camera import Camera
+from uwlab.scene.surfaces import DepthMap
+
+__all__ = [
+    "DEPTH_SUFFIXES",
+    "NavRecord",
+    "find_depth_file",
+    "read_depth",
+    "read_nav",
+    "seafloor_normal",
+    "plane_depth",
+    "depth_surface",
+]
+
+#: file endings of a depth map beside an image, in the order they are looked for
+DEPTH_SUFFIXES: tuple[str, ...] = (".depth.npy", ".depth.tif", ".depth.tiff", ".depth.png")
+
+#: plausible range of Z in metres (a float map outside it is most likely in mm)
+_Z_RANGE_M = (1e-3, 200.0)
+
+
+def image_stem(path: str | Path) -> str:
+    """File name without its last suffix (``dive/IMG_0001.dng`` -> ``IMG_0001``)."""
+    return Path(path).name.rsplit(".", 1)[0] if "." in Path(path).name else Path(path).name
+
+
+def find_depth_file(image: str | Path, depth_dir: str | Path) -> Path:
+    """The depth map of ``image`` in ``depth_dir``: ``<stem>.depth.npy|.tif|.png``.
+
+    Raises
+    ------
+    InputError
+        None or more than one found.
+    """
+    stem = image_stem(image)
+    found = [Path(depth_dir) / (stem + s) for s in DEPTH_SUFFIXES]
+    found = [p for p in found if p.is_file()]
+    if not found:
+        raise InputError(
+            f"no depth map for {Path(image).name} in {depth_dir} "
+            f"(looked for {stem}{{{','.join(DEPTH_SUFFIXES)}}})"
+        )
+    if len(found) > 1:
+        raise InputError(f"several depth maps for {Path(image).name}: {[p.name for p in found]}")
+    return found[0]
+
+
+def read_depth(path: str | Path, shape: tuple[int, int]) -> NDArray[np.float64]:
+    """Read a depth map [m] and check it against the image size.
+
+    Parameters
+    ----------
+    path : path
+        ``.npy`` or float TIFF with Z in metres, or 16-bit PNG with Z in millimetres
+        (0 = no surface).
+    shape : (H, W)
+        The image's size.
+
+    Returns
+    -------
+    (H, W) float64 ndarray
+        Z [m], NaN where there is no surface (0, negative or non-finite).
+
+    Raises
+    ------
+    InputError
+        Unreadable file, wrong size, wrong dtype (8-bit PNG), or float values that look
+        like millimetres (median above 200 m).
+    """
+    p = Path(path)
+    name = p.name.lower()
+    try:
+        if name.endswith(".npy"):
+            z = np.load(p, allow_pickle=False)
+            scale = 1.0
+        elif name.endswith((".tif", ".tiff")):
+            import tifffile
+
+            z = tifffile.imread(p)
+            scale = 1.0
+        elif name.endswith(".png"):
+            import cv2
+
+            z = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+            if z is None:
+                raise InputError(f"{p}: not a readable PNG")
+            if z.dtype != np.uint16:
+                raise InputError(f"{p}: a PNG depth map must be 16-bit millimetres, got {z.dtype}")
+            scale = 1e-3
+        else:
+            raise InputError(f"{p}: unknown depth map type (use .npy, .tif or 16-bit .png)")
+    except InputError:
+        raise
+    except Exception as exc:  # corrupt file: report, do not crash the batch
+        raise InputError(f"{p}: cannot read depth map ({exc})") from exc
+    z = np.asarray(z)
+    if z.ndim == 3 and z.shape[2] == 1:
+        z = z[..., 0]
+    if z.ndim != 2:
+        raise InputError(f"{p}: depth must be (H, W), got shape {z.shape}")
+    if z.shape != tuple(shape):
+        raise InputError(f"{p}: depth must be (H, W) like the image {tuple(shape)}, got {z.shape}")
+    if scale == 1.0 and not np.issubdtype(z.dtype, np.floating):
+        raise InputError(f"{p}: .npy/.tif depth must be float metres, got {z.dtype}")
+    zf = z.astype(np.float64) * scale
+    zf = np.where(np.isfinite(zf) & (zf > 0), zf, np.nan)
+    if np.all(np.isnan(zf)):
+        raise InputError(f"{p}: depth map has no surface pixel")
+    med = float(np.nanmedian(zf))
+    if not (_Z_RANGE_M[0] <= med <= _Z_RANGE_M[1]):
+        hint = " (millimetres? .npy/.tif are metres)" if med > _Z_RANGE_M[1] else ""
+        raise InputError(f"{p}: median depth {med:g} m is implausible{hint}")
+    return zf
+
+
+@dataclass(frozen=True)
+class NavRecord:
+    """One row of a navigation CSV: ``image,altitude_m,roll_deg,pitch_deg``."""
+
+    image: str
+    altitude_m: float
+    roll_deg: float
+    pitch_deg: float
+
+
+def read_nav(path: str | Path) -> dict[str, NavRecord]:
+    """Navigation CSV -> records keyed by image file name and by stem.
+
+    Raises
+    ------
+    InputError
+        Missing columns, non-numeric or non-positive altitude, duplicate images.
+    """
+    p = Path(path)
+    need = ("image", "altitude_m", "roll_deg", "pitch_deg")
+    out: dict[str, NavRecord] = {}
+    with p.open(newline="") as fh:
+        reader = csv.DictReader(fh)
+        cols = [c.strip() for c in (reader.fieldnames or [])]
+        missing = [c for c in need if c not in cols]
+        if missing:
+            raise InputError(f"{p}: missing column(s) {missing}; need {list(need)}")
+        for lineno, row in enumerate(reader, start=2):
+            row = {(k or "").strip(): (v or "").strip() for k, v in row.items()}
+            try:
+                rec = NavRecord(
+                    row["image"],
+                    float(row["altitude_m"]),
+                    float(row["roll_deg"]),
+                    float(row["pitch_deg"]),
+                )
+            except ValueError as exc:
+                raise InputError(f"{p}:{lineno}: {exc}") from exc
+            vals = (rec.altitude_m, rec.roll_deg, rec.pitch_deg)
+            if not all(np.isfinite(vals)) or rec.altitude_m <= 0:
+                raise InputError(f"{p}:{lineno}: altitude_m must be > 0 and angles finite")
+            name = Path(rec.image).name
+            for key in {name, image_stem(name)}:
+                if key in out and out[key] != rec:
+                    raise InputError(f"{p}:{lineno}: image {rec.image!r} listed twice")
+                out[key] = rec
+    return out
+
+
+def _rx(a: float) -> NDArray[np.float64]:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def _ry(a: float) -> NDArray[np.float64]:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+#: body (x fwd, y starboard, z down) -> camera (x starboard, y aft, z down)
+BODY_TO_CAMERA = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+
+
+def seafloor_normal(roll_deg: float, pitch_deg: float) -> NDArray[np.float64]:
+    """Seafloor normal (up, towards the camera) in the camera frame.
+
+    Notes
+    -----
+    formats.md: R = Ry(pitch) Rx(roll), C = [[0,1,0],[-1,0,0],[0,0,1]],
+    n_cam = C R^T (0, 0, -1). Positive roll = starboard down, positive pitch = bow up.
+    """
+    R = _ry(np.radians(pitch_deg)) @ _rx(np.radians(roll_deg))
+    return BODY_TO_CAMERA @ R.T @ np.array([0.0, 0.0, -1.0])
+
+
+def plane_depth(camera: Camera, nav: NavRecord) -> NDArray[np.float64]:
+    """Per-pixel Z [m] of the seafloor plane {X : n_cam . X = -altitude}, (H, W).
+
+    Pixels whose ray does not meet the plane in front of the camera are NaN.
+    """
+    n = seafloor_normal(nav.roll_deg, nav.pitch_deg)
+    d = camera.rays()
+    nd = d @ n
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = -nav.altitude_m / nd
+    z = np.where((nd < -1e-9) & np.isfinite(t) & (t > 0), t * d[..., 2], np.nan)
+    if np.all(np.isnan(z)):
+        raise GeometryError(f"{nav.image}: the seafloor plane is not in view (roll/pitch)")
+    return z
+
+
+def depth_surface(
+    camera: Camera, depth: NDArray[np.float64], channels: int, *, albedo: float = 0.5
+) -> DepthMap:
+    """A :class:`DepthMap` surface of uniform placeholder albedo (the operator ignores it)."""
+    return DepthMap(depth, camera.rays(), albedo=np.full(channels, float(albedo)), name="seafloor")
