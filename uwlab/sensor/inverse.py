@@ -66,22 +66,25 @@ def cv2_bayer_code(pattern: str, *, edge_aware: bool = False) -> int:
     return int(getattr(cv2, f"COLOR_Bayer{_CV2_LEGACY_NAME[pattern]}{suffix}"))
 
 
-_TENT = np.array([[1.0, 2.0, 1.0], [2.0, 4.0, 2.0], [1.0, 2.0, 1.0]])
+_TENT = np.array([[1.0, 2.0, 1.0], [2.0, 4.0, 2.0], [1.0, 2.0, 1.0]])  # R and B lattices
+_CROSS = np.array([[0.0, 1.0, 0.0], [1.0, 4.0, 1.0], [0.0, 1.0, 0.0]])  # G (quincunx)
 
 
 def _bilinear_float(raw: NDArray[np.float64], pattern: str) -> NDArray[np.float64]:
-    """Bilinear demosaic by normalised convolution with the 3x3 tent kernel.
+    """Bilinear demosaic by normalised convolution (tent kernel for R/B, cross for G).
 
     At a site of channel c the value is kept; elsewhere it is the mean of the nearest
-    same-channel neighbours (2 or 4), exactly OpenCV's bilinear rule in the interior. At
-    the border only the neighbours inside the image are averaged.
+    same-channel neighbours (2 or 4: the cross for G, the 3x3 square for R and B), which is
+    OpenCV's bilinear rule in the interior. At the border only the neighbours inside the
+    image are averaged.
     """
     idx = bayer_channel_index(raw.shape, pattern)
     out = np.empty((*raw.shape, 3))
     for c in range(3):
         m = (idx == c).astype(np.float64)
-        num = ndimage.correlate(raw * m, _TENT, mode="constant")
-        den = ndimage.correlate(m, _TENT, mode="constant")
+        kernel = _CROSS if c == 1 else _TENT
+        num = ndimage.correlate(raw * m, kernel, mode="constant")
+        den = ndimage.correlate(m, kernel, mode="constant")
         out[:, :, c] = num / den
     return out
 
@@ -137,11 +140,16 @@ def demosaic(
 
 
 def _spread_mask(sat: NDArray[np.bool_], pattern: str, size: int) -> NDArray[np.bool_]:
-    """Per-channel mask of demosaiced samples that draw on a saturated photosite."""
+    """Per-channel mask of demosaiced samples that draw on a saturated photosite.
+
+    ``size`` 3 is the bilinear footprint (3x3 square for R/B, cross for G); larger sizes
+    use a conservative square.
+    """
     idx = bayer_channel_index(sat.shape, pattern)
     out = np.empty((*sat.shape, 3), dtype=bool)
-    foot = np.ones((size, size), dtype=bool)
+    square = np.ones((size, size), dtype=bool)
     for c in range(3):
+        foot = _CROSS > 0 if (c == 1 and size == 3) else square
         out[:, :, c] = ndimage.binary_dilation(sat & (idx == c), structure=foot)
     return out
 
