@@ -60,13 +60,13 @@ class Camera:
         shape = np.broadcast(u, v).shape
         pts = np.stack(np.broadcast_arrays(u, v), axis=-1).reshape(-1, 1, 2)
         if self.distorted:
-            xy = cv2.undistortPointsIter(
+            xy = cv2.undistortPoints(
                 pts,
                 self.K,
                 np.asarray(self.dist),
-                None,
-                None,
-                (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12),
+                R=None,
+                P=None,
+                criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12),
             ).reshape(-1, 2)
         else:
             xy = np.empty((pts.shape[0], 2))
