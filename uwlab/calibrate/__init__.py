@@ -1,0 +1,64 @@
+"""Calibration: ChArUco board geometry, camera calibration, target registration.
+
+The water-parameter fit (``uwlab calibrate water``) builds on :func:`register_frame`.
+"""
+
+from uwlab.calibrate.board import (
+    BLACK_SQUARE,
+    CLASS_NAMES,
+    MARKER_BLACK,
+    MARKER_WHITE,
+    OUTSIDE,
+    WHITE_SQUARE,
+    Board,
+    board_from_dict,
+    load_board,
+)
+from uwlab.calibrate.charuco import (
+    CameraCalibration,
+    Detection,
+    ViewReport,
+    calibrate_camera,
+    camera_toml,
+    detect,
+    read_image,
+    to_gray8,
+    write_opencv_yaml,
+)
+from uwlab.calibrate.registration import (
+    BoardNotFoundError,
+    Pose,
+    Registration,
+    board_plane,
+    estimate_pose,
+    pixel_rays,
+    register_frame,
+)
+
+__all__ = [
+    "BLACK_SQUARE",
+    "CLASS_NAMES",
+    "MARKER_BLACK",
+    "MARKER_WHITE",
+    "OUTSIDE",
+    "WHITE_SQUARE",
+    "Board",
+    "BoardNotFoundError",
+    "CameraCalibration",
+    "Detection",
+    "Pose",
+    "Registration",
+    "ViewReport",
+    "board_from_dict",
+    "board_plane",
+    "calibrate_camera",
+    "camera_toml",
+    "detect",
+    "estimate_pose",
+    "load_board",
+    "pixel_rays",
+    "read_image",
+    "register_frame",
+    "to_gray8",
+    "write_opencv_yaml",
+]

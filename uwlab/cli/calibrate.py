@@ -1,0 +1,215 @@
+"""`uwlab calibrate`: camera calibration from ChArUco views (and, later, the water fit).
+
+Sub-commands
+------------
+``uwlab calibrate camera IMAGES... --board board.toml --out camera.toml``
+    Intrinsics and distortion (see docs/how-to/calibrate-camera.md).
+``uwlab calibrate water ...``
+    The emcee water fit; provided by the module named in :data:`EXTERNAL` when it exists.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from uwlab.errors import InputError
+
+#: further ``uwlab calibrate`` sub-commands living in their own modules, each with
+#: ``add_parser(subparsers)`` (which must ``set_defaults(func=run)``) and ``run(args)``;
+#: skipped while the module does not exist.
+EXTERNAL: dict[str, str] = {
+    "water": "uwlab.cli.calibrate_water",
+}
+
+IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm", ".npy"}
+
+
+def add_parser(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "calibrate",
+        help="calibrate the camera (ChArUco) or the water",
+        description=__doc__.splitlines()[0] if __doc__ else None,
+    )
+    sub = p.add_subparsers(dest="calibrate_command", required=True, metavar="WHAT")
+    _add_camera(sub)
+    for module_name in EXTERNAL.values():
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name == module_name:
+                continue
+            raise
+        module.add_parser(sub)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    func = getattr(args, "calibrate_func", None)
+    if func is None:  # pragma: no cover - argparse requires a sub-command
+        raise InputError("give a sub-command: camera")
+    return int(func(args) or 0)
+
+
+# ----------------------------------------------------------------------------- camera
+def _add_camera(sub: Any) -> None:
+    from uwlab.calibrate.charuco import MAX_RMS_FACTOR, MIN_CORNERS
+
+    p = sub.add_parser(
+        "camera",
+        help="intrinsics and distortion from ChArUco views",
+        description="Camera intrinsics and distortion (k1 k2 p1 p2 k3) from ChArUco views; "
+        "writes the [camera] table of rig.toml and optionally OpenCV FileStorage YAML.",
+    )
+    p.add_argument("images", nargs="+", metavar="IMAGES", help="image files or folders of images")
+    p.add_argument("--board", required=True, help="board.toml (uwlab.board/1)")
+    p.add_argument("--out", required=True, help="camera.toml to write ([camera] table of rig.toml)")
+    p.add_argument("--yaml", help="also write OpenCV FileStorage YAML (camera.yml)")
+    p.add_argument(
+        "--min-corners",
+        type=int,
+        default=MIN_CORNERS,
+        help=f"reject views with fewer ChArUco corners (default {MIN_CORNERS})",
+    )
+    p.add_argument(
+        "--max-rms-factor",
+        type=float,
+        default=MAX_RMS_FACTOR,
+        help="reject views whose RMS exceeds F x the median view RMS, iteratively "
+        f"(default {MAX_RMS_FACTOR:g})",
+    )
+    p.add_argument("--fix-k3", action="store_true", help="keep k3 = 0 (few or frontal views)")
+    p.add_argument("--zero-tangent", action="store_true", help="keep p1 = p2 = 0")
+    p.add_argument("--overwrite", action="store_true", help="replace existing output files")
+    p.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.set_defaults(func=run_camera, calibrate_func=run_camera)
+
+
+def _expand_images(items: list[str]) -> list[Path]:
+    out: list[Path] = []
+    for item in items:
+        p = Path(item)
+        if p.is_dir():
+            found = sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES)
+            if not found:
+                raise InputError(
+                    f"{p}: folder holds no images ({', '.join(sorted(IMAGE_SUFFIXES))})"
+                )
+            out.extend(found)
+        elif p.exists():
+            out.append(p)
+        else:
+            raise FileNotFoundError(2, "No such file", str(p))
+    return out
+
+
+def _check_out(path: Path, overwrite: bool, option: str) -> None:
+    if path.exists() and not overwrite:
+        raise InputError(f"{option} {path} exists (use --overwrite to replace it)")
+    if not path.parent.exists():
+        raise InputError(f"{option} {path}: folder {path.parent} does not exist")
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
+
+
+def run_camera(args: argparse.Namespace) -> int:
+    from uwlab.calibrate.board import load_board
+    from uwlab.calibrate.charuco import (
+        calibrate_camera,
+        camera_toml,
+        detect,
+        read_image,
+        write_opencv_yaml,
+    )
+
+    if args.min_corners < 4:
+        raise InputError(f"--min-corners must be >= 4, got {args.min_corners}")
+    if not (math.isfinite(args.max_rms_factor) and args.max_rms_factor > 1.0):
+        raise InputError(f"--max-rms-factor must be > 1, got {args.max_rms_factor}")
+    board = load_board(args.board)
+    out = Path(args.out)
+    yaml = Path(args.yaml) if args.yaml else None
+    _check_out(out, args.overwrite, "--out")
+    if yaml is not None:
+        if yaml.suffix.lower() not in (".yml", ".yaml"):
+            raise InputError(f"--yaml {yaml}: must end in .yml or .yaml")
+        _check_out(yaml, args.overwrite, "--yaml")
+    paths = _expand_images(args.images)
+    progress = not args.quiet and sys.stderr.isatty()
+    t0 = time.perf_counter()
+    detections = []
+    for k, path in enumerate(paths):
+        img = read_image(path)
+        detections.append(detect(img, board, name=path.name))
+        if progress:
+            print(f"\rdetecting {k + 1}/{len(paths)}", end="", file=sys.stderr, flush=True)
+    if progress:
+        print(file=sys.stderr)
+    cal = calibrate_camera(
+        detections,
+        board,
+        min_corners=args.min_corners,
+        max_rms_factor=args.max_rms_factor,
+        fix_k3=args.fix_k3,
+        zero_tangent=args.zero_tangent,
+    )
+    comment = (
+        f"uwlab calibrate camera: {len(paths)} images, board {args.board}\n"
+        f"views used {cal.n_used} of {len(paths)}"
+    )
+    _write_atomic(out, camera_toml(cal, comment=comment))
+    if yaml is not None:
+        write_opencv_yaml(cal, yaml)
+    elapsed = time.perf_counter() - t0
+    c = cal.camera
+    if args.json:
+        doc = {
+            "camera": {
+                "width": c.width,
+                "height": c.height,
+                "fx": c.fx,
+                "fy": c.fy,
+                "cx": c.cx,
+                "cy": c.cy,
+                "dist": list(c.dist),
+            },
+            "rms_px": cal.rms_px,
+            "std": cal.std,
+            "views": [
+                {
+                    "name": v.name,
+                    "corners": v.n_corners,
+                    "rms_px": None if math.isnan(v.rms_px) else v.rms_px,
+                    "used": v.used,
+                    "reason": v.reason,
+                }
+                for v in cal.views
+            ],
+            "out": str(out),
+            "yaml": None if yaml is None else str(yaml),
+            "seconds": elapsed,
+        }
+        print(json.dumps(doc, indent=2))
+    else:
+        print(cal.table())
+        print()
+        print(f"views used: {cal.n_used} of {len(cal.views)}; rms {cal.rms_px:.4f} px")
+        for key in ("fx", "fy", "cx", "cy"):
+            print(f"{key} = {getattr(c, key):.3f} +/- {cal.std.get(key, math.nan):.3f} px")
+        names = ("k1", "k2", "p1", "p2", "k3")
+        for key, val in zip(names, c.dist, strict=False):
+            print(f"{key} = {val:+.5f} +/- {cal.std.get(key, math.nan):.5f}")
+        print(f"wrote {out}" + (f" and {yaml}" if yaml is not None else ""))
+    return 0
