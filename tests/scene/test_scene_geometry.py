@@ -82,7 +82,11 @@ def test_png_top_left_pixel_is_texel_at_corner(tmp_path):
     (tmp_path / "s.toml").write_text(
         """schema = "uwlab.scene/1"
 rig = { camera = { width = 8, height = 6, fx = 10.0, fy = 10.0, cx = 3.5, cy = 2.5 } }
-water = { absorption = [0.1, 0.1, 0.1], scattering = [0.1, 0.1, 0.1], phase = { model = "isotropic" } }
+[water]
+absorption = [0.1, 0.1, 0.1]
+scattering = [0.1, 0.1, 0.1]
+phase = { model = "isotropic" }
+
 [[surfaces]]
 type = "plane"
 center = [0.0, 0.0, 1.0]
@@ -130,9 +134,15 @@ def test_depth_map_png_through_loader_metres(tmp_path):
     mm[5, 7] = 1234
     cv2.imwrite(str(tmp_path / "d.png"), mm)
     (tmp_path / "s.toml").write_text(
-        f"""schema = "uwlab.scene/1"
-rig = {{ camera = {{ width = 16, height = 12, fx = 20.0, fy = 20.0, cx = 7.5, cy = 5.5 }} }}
-water = {{ channels = ["G"], absorption = [0.1], scattering = [0.1], phase = {{ model = "hg", g = 0.5 }} }}
+        """schema = "uwlab.scene/1"
+rig = { camera = { width = 16, height = 12, fx = 20.0, fy = 20.0, cx = 7.5, cy = 5.5 } }
+
+[water]
+channels = ["G"]
+absorption = [0.1]
+scattering = [0.1]
+phase = { model = "hg", g = 0.5 }
+
 [[surfaces]]
 type = "depth_map"
 depth = "d.png"
