@@ -1,0 +1,104 @@
+"""`uwlab restore`: restore the albedo of survey images (batch, resumable, parallel)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from uwlab.errors import InputError
+
+HELP = "restore albedo from images (depth maps or navigation), in batch"
+
+
+def _option(text: str) -> tuple[str, Any]:
+    key, sep, val = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    try:
+        value: Any = json.loads(val)
+    except ValueError:
+        value = val
+    return key.replace("-", "_"), value
+
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
+    from uwlab.restore.solvers import METHODS
+
+    p = subparsers.add_parser("restore", help=HELP, description=__doc__.splitlines()[0])
+    p.add_argument("images", nargs="+", metavar="IMAGES", help="PNG, TIFF or camera RAW files")
+    p.add_argument("--rig", required=True, help="rig.toml (camera, sensor, lights)")
+    p.add_argument("--water", required=True, help="water.toml (fitted or preset)")
+    geo = p.add_mutually_exclusive_group(required=True)
+    geo.add_argument("--depth-dir", help="folder with <stem>.depth.npy|.tif|.png per image")
+    geo.add_argument("--nav", help="CSV image,altitude_m,roll_deg,pitch_deg (flat seafloor)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--method", default="tv", choices=sorted(METHODS), help="solver (default tv)")
+    p.add_argument(
+        "--option",
+        "-O",
+        action="append",
+        type=_option,
+        default=[],
+        metavar="KEY=VALUE",
+        help="solver option, e.g. -O lam=0.1 -O max_iter=300 -O tau=1.1",
+    )
+    p.add_argument("--workers", type=int, default=1, help="local worker processes")
+    p.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786)")
+    p.add_argument("--overwrite", action="store_true", help="redo finished images")
+    p.add_argument("--draws", type=int, default=0, help="posterior draws for a std map (>= 2)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the posterior draws")
+    p.add_argument("--format", dest="output_format", choices=("npy", "tif"), default="npy")
+    p.add_argument("--json", action="store_true", help="print the summary rows as JSON")
+    p.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    from uwlab.restore.batch import BatchConfig, config_dict, run_batch, summary_table
+    from uwlab.scene.config import load_rig, load_water_file
+
+    if args.workers < 1:
+        raise InputError(f"--workers must be >= 1, got {args.workers}")
+    if args.draws == 1 or args.draws < 0:
+        raise InputError(f"--draws must be 0 or >= 2, got {args.draws}")
+    # validate the configuration before any output is written
+    load_rig(args.rig)
+    _, posterior = load_water_file(args.water)
+    if args.draws and posterior is None:
+        raise InputError(f"{args.water}: --draws needs a [posterior] table")
+    for src in (args.depth_dir, args.nav):
+        if src is not None and not Path(src).exists():
+            raise InputError(f"not found: {src}")
+    options = dict(args.option)
+    tau = options.pop("tau", None)
+    if tau is not None:
+        options["tau"] = float(tau)
+    cfg = BatchConfig(
+        rig=args.rig,
+        water=args.water,
+        out_dir=args.out,
+        depth_dir=args.depth_dir,
+        nav=args.nav,
+        method=args.method,
+        options=options,
+        overwrite=args.overwrite,
+        draws=args.draws,
+        seed=args.seed,
+        output_format=args.output_format,
+    )
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "restore-config.json").write_text(json.dumps(config_dict(cfg), indent=2))
+    progress = sys.stderr.isatty() and not args.quiet
+    rows = run_batch(
+        list(args.images), cfg, workers=args.workers, scheduler=args.scheduler, progress=progress
+    )
+    if args.json:
+        print(json.dumps(rows, indent=2))
+    else:
+        print(summary_table(rows))
+    return 1 if any(r.get("status") == "failed" for r in rows) else 0

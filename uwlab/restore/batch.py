@@ -1,0 +1,403 @@
+"""Batch restoration of a survey: one task per image, local processes or a Dask cluster.
+
+Per image ``<stem>`` the outputs in ``out_dir`` are::
+
+    <stem>.albedo.npy | .albedo.tif   float32 (H, W, C), NaN = no surface / saturated
+    <stem>.preview.png                sRGB 8-bit preview of the albedo
+    <stem>.albedo_std.npy             per-pixel std over posterior draws (``draws`` >= 2)
+    <stem>.json                       sidecar: inputs, parameters, iterations, residual, timing
+
+The sidecar is written last, so its presence marks a finished image (resumable runs skip
+it unless ``overwrite``). Every file is written to a temporary name and renamed. A
+failure of one image (bad file, missing geometry, solver failure) is reported in its row
+and the batch goes on.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+import traceback
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uwlab.errors import InputError, SolverError, UwlabError
+
+__all__ = ["BatchConfig", "restore_one", "run_batch", "summary_table", "srgb_preview"]
+
+OperatorFactory = Callable[[Any], Any]
+
+
+@dataclass
+class BatchConfig:
+    """What every task of a batch needs (picklable: paths and plain values)."""
+
+    rig: str
+    water: str
+    out_dir: str
+    depth_dir: str | None = None
+    nav: str | None = None
+    method: str = "tv"
+    options: dict[str, Any] = field(default_factory=dict)
+    overwrite: bool = False
+    draws: int = 0
+    seed: int = 0
+    output_format: str = "npy"  # "npy" | "tif"
+    operator_factory: OperatorFactory | None = None  # default uwlab.model.build_operator
+
+
+def _default_factory(scene: Any) -> Any:
+    try:
+        from uwlab.model import build_operator  # type: ignore[attr-defined]
+    except ImportError as exc:
+        raise SolverError("uwlab.model.build_operator is not available") from exc
+    return build_operator(scene)
+
+
+def _atomic_write(path: Path, write: Callable[[str], None]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _save_npy(path: Path, arr: NDArray[Any]) -> None:
+    def w(tmp: str) -> None:
+        with open(tmp, "wb") as fh:
+            np.save(fh, arr)
+
+    _atomic_write(path, w)
+
+
+def srgb_preview(albedo: NDArray[np.floating]) -> NDArray[np.uint8]:
+    """sRGB-encoded 8-bit preview (H, W, 3) of a linear albedo in [0, 1]; NaN -> black."""
+    x = np.nan_to_num(np.asarray(albedo, np.float64), nan=0.0)
+    x = np.clip(x, 0.0, 1.0)
+    if x.ndim == 2:
+        x = x[..., None]
+    if x.shape[2] == 1:
+        x = np.repeat(x, 3, axis=2)
+    elif x.shape[2] != 3:
+        x = x[..., :3] if x.shape[2] > 3 else np.repeat(x.mean(axis=2, keepdims=True), 3, 2)
+    s = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    return np.round(s * 255.0).astype(np.uint8)
+
+
+def _save_png(path: Path, rgb: NDArray[np.uint8]) -> None:
+    import cv2
+
+    def w(tmp: str) -> None:
+        ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
+        if not ok:
+            raise SolverError(f"cannot encode {path.name}")
+        with open(tmp, "wb") as fh:
+            fh.write(buf.tobytes())
+
+    _atomic_write(path, w)
+
+
+def _save_albedo(path: Path, arr: NDArray[np.float32], fmt: str) -> None:
+    if fmt == "npy":
+        _save_npy(path, arr)
+        return
+    import tifffile
+
+    def w(tmp: str) -> None:
+        tifffile.imwrite(tmp, arr, photometric="rgb")
+
+    _atomic_write(path, w)
+
+
+def outputs_of(image: str | Path, cfg: BatchConfig) -> dict[str, Path]:
+    """Output paths of one image."""
+    from uwlab.restore.geometry import image_stem
+
+    stem = image_stem(image)
+    out = Path(cfg.out_dir)
+    ext = "npy" if cfg.output_format == "npy" else "tif"
+    return {
+        "albedo": out / f"{stem}.albedo.{ext}",
+        "preview": out / f"{stem}.preview.png",
+        "std": out / f"{stem}.albedo_std.npy",
+        "sidecar": out / f"{stem}.json",
+    }
+
+
+def _finished(paths: dict[str, Path]) -> bool:
+    side = paths["sidecar"]
+    if not (side.is_file() and paths["albedo"].is_file()):
+        return False
+    try:
+        return json.loads(side.read_text()).get("status") == "ok"
+    except (OSError, ValueError):
+        return False
+
+
+def restore_one(image: str, cfg: BatchConfig) -> dict[str, Any]:
+    """Restore one image of a batch; never raises for a per-image problem.
+
+    Returns
+    -------
+    dict
+        Summary row: image, status ("ok" | "skipped" | "failed"), seconds, iterations,
+        residual, error.
+    """
+    t0 = time.perf_counter()
+    row: dict[str, Any] = {"image": str(image), "status": "failed", "method": cfg.method}
+    paths = outputs_of(image, cfg)
+    if not cfg.overwrite and _finished(paths):
+        row.update(status="skipped", seconds=0.0)
+        return row
+    try:
+        row.update(_restore_one(image, cfg, paths, t0))
+    except UwlabError as exc:
+        row["error"] = str(exc)
+    except Exception as exc:  # keep the batch alive; say what happened
+        row["error"] = f"{type(exc).__name__}: {exc}"
+        if os.environ.get("UWLAB_DEBUG"):
+            row["traceback"] = traceback.format_exc()
+    row["seconds"] = round(time.perf_counter() - t0, 3)
+    return row
+
+
+def _load_geometry(image: str, cfg: BatchConfig, camera: Any) -> tuple[NDArray[np.float64], str]:
+    from uwlab.restore import geometry as geo
+
+    if cfg.depth_dir is not None:
+        f = geo.find_depth_file(image, cfg.depth_dir)
+        return geo.read_depth(f, camera.shape), str(f)
+    if cfg.nav is not None:
+        nav = geo.read_nav(cfg.nav)
+        name = Path(image).name
+        rec = nav.get(name) or nav.get(geo.image_stem(name))
+        if rec is None:
+            raise InputError(f"{name}: no row in {cfg.nav}")
+        return geo.plane_depth(camera, rec), f"{cfg.nav}:{rec.image}"
+    raise InputError("give a depth directory or a navigation CSV")
+
+
+def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float) -> dict[str, Any]:
+    from uwlab.restore.geometry import depth_surface
+    from uwlab.restore.noise import sensor_noise_variance
+    from uwlab.restore.solvers import restore
+    from uwlab.restore.uncertainty import albedo_std, draw_waters
+    from uwlab.scene.config import load_rig, load_water_file
+    from uwlab.scene.scene import Scene
+    from uwlab.sensor import SensorParams, load_radiance
+
+    rig = load_rig(cfg.rig)
+    water, posterior = load_water_file(cfg.water)
+    sensor = rig.sensor if rig.sensor is not None else SensorParams()
+    radiance, saturated, info = load_radiance(image, sensor)
+    cam = rig.camera
+    if radiance.shape[:2] != cam.shape:
+        raise InputError(f"{image}: image is {radiance.shape[:2]}, the rig's camera {cam.shape}")
+    if radiance.shape[2] != water.n_channels:
+        raise InputError(
+            f"{image}: image has {radiance.shape[2]} channels, the water {water.n_channels}"
+        )
+    depth, depth_src = _load_geometry(image, cfg, cam)
+    factory = cfg.operator_factory or _default_factory
+    var = None
+    if rig.sensor is not None and rig.sensor.k is not None:
+        var = sensor_noise_variance(radiance, rig.sensor)
+
+    def run(w: Any) -> Any:
+        scene = Scene(rig, w, [depth_surface(cam, depth, w.n_channels)])
+        op = factory(scene)
+        return restore(radiance, op, cfg.method, noise_variance=var, mask=~saturated, **cfg.options)
+
+    t_load = time.perf_counter() - t0
+    res = run(water)
+    side: dict[str, Any] = {
+        "schema": "uwlab.restore-result/1",
+        "status": "ok",
+        "inputs": {
+            "image": str(Path(image).resolve()),
+            "rig": str(Path(cfg.rig).resolve()),
+            "water": str(Path(cfg.water).resolve()),
+            "geometry": depth_src,
+            "image_format": info.format,
+        },
+        "parameters": {
+            "method": cfg.method,
+            "options": {k: v for k, v in cfg.options.items() if _jsonable(v)},
+            "clip": res.info.get("clip"),
+            "lam": res.lam,
+            "draws": cfg.draws,
+        },
+        "solver": {
+            "iterations": res.iterations,
+            "residual_chi2_per_n": res.residual,
+            "converged": res.converged,
+            "info": {k: v for k, v in res.info.items() if _jsonable(v)},
+        },
+        "pixels": {
+            "valid": int(np.isfinite(res.albedo).all(axis=2).sum()),
+            "saturated": int(
+                saturated.any(axis=-1).sum() if saturated.ndim == 3 else saturated.sum()
+            ),
+            "total": int(cam.width * cam.height),
+        },
+        "outputs": {"albedo": paths["albedo"].name, "preview": paths["preview"].name},
+    }
+    if cfg.draws >= 2:
+        if posterior is None:
+            raise InputError(f"{cfg.water}: --draws needs a [posterior] table in the water file")
+        waters = draw_waters(water, posterior, cfg.draws, rng=cfg.seed)
+        _, std = albedo_std(lambda w: run(w).albedo, waters)
+        _save_npy(paths["std"], std)
+        side["outputs"]["albedo_std"] = paths["std"].name
+    _save_albedo(paths["albedo"], res.albedo, cfg.output_format)
+    _save_png(paths["preview"], srgb_preview(res.albedo))
+    side["timing_s"] = {
+        "load": round(t_load, 4),
+        "solve": round(res.seconds, 4),
+        "total": round(time.perf_counter() - t0, 4),
+    }
+    text = json.dumps(side, indent=2)
+
+    def write_text(tmp: str) -> None:
+        Path(tmp).write_text(text)
+
+    _atomic_write(paths["sidecar"], write_text)
+    return {"status": "ok", "iterations": res.iterations, "residual": res.residual}
+
+
+def _jsonable(v: Any) -> bool:
+    try:
+        json.dumps(v)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
+def run_batch(
+    images: Sequence[str],
+    cfg: BatchConfig,
+    *,
+    workers: int = 1,
+    scheduler: str | Any | None = None,
+    progress: bool = False,
+) -> list[dict[str, Any]]:
+    """Restore every image; rows in the order of ``images``.
+
+    Parameters
+    ----------
+    workers : int
+        Local worker processes (1 = in this process).
+    scheduler : str or dask.distributed.Client, optional
+        Address of a running Dask scheduler (``tcp://host:8786``) or a Client; the tasks
+        run on its workers instead of local processes.
+    progress : bool
+        tqdm progress bar on stderr.
+    """
+    if workers < 1:
+        raise InputError(f"`workers` must be >= 1, got {workers}")
+    Path(cfg.out_dir).mkdir(parents=True, exist_ok=True)
+    rows: dict[int, dict[str, Any]] = {}
+    for i, row in _iter_rows(images, cfg, workers, scheduler, progress):
+        rows[i] = row
+    return [rows[i] for i in range(len(images))]
+
+
+def _bar(total: int, enabled: bool) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(total=total, disable=not enabled, unit="img", desc="restore", leave=False)
+
+
+def _iter_rows(
+    images: Sequence[str], cfg: BatchConfig, workers: int, scheduler: Any, progress: bool
+) -> Iterator[tuple[int, dict[str, Any]]]:
+    with _bar(len(images), progress) as bar:
+        if scheduler is not None:
+            from dask.distributed import Client
+            from dask.distributed import as_completed as dask_completed
+
+            own = not isinstance(scheduler, Client)
+            client = Client(scheduler) if own else scheduler
+            try:
+                futs = {
+                    client.submit(
+                        restore_one, im, cfg, pure=False, key=f"restore-{i}-{Path(im).name}"
+                    ): i
+                    for i, im in enumerate(images)
+                }
+                for fut in dask_completed(list(futs)):
+                    i = futs[fut]
+                    try:
+                        row = fut.result()
+                    except Exception as exc:  # worker lost etc.
+                        row = {"image": images[i], "status": "failed", "error": repr(exc)}
+                    bar.update(1)
+                    yield i, row
+            finally:
+                if own:
+                    client.close()
+        elif workers == 1:
+            for i, im in enumerate(images):
+                row = restore_one(im, cfg)
+                bar.update(1)
+                yield i, row
+        else:
+            with ProcessPoolExecutor(max_workers=workers) as pool:
+                pf = {pool.submit(restore_one, im, cfg): i for i, im in enumerate(images)}
+                for f in as_completed(pf):
+                    i = pf[f]
+                    try:
+                        row = f.result()
+                    except Exception as exc:  # a worker process died
+                        row = {"image": images[i], "status": "failed", "error": repr(exc)}
+                    bar.update(1)
+                    yield i, row
+
+
+def summary_table(rows: Iterable[dict[str, Any]]) -> str:
+    """Plain-text table: image, status, iterations, residual, seconds, error."""
+    head = ("image", "status", "iter", "chi2/N", "s", "error")
+    lines = []
+    for r in rows:
+        res = r.get("residual")
+        lines.append(
+            (
+                Path(str(r.get("image", ""))).name,
+                str(r.get("status", "")),
+                str(r.get("iterations", "")),
+                f"{res:.3f}" if isinstance(res, float) else "",
+                f"{r.get('seconds', 0.0):.2f}",
+                str(r.get("error", ""))[:120],
+            )
+        )
+    widths = [
+        max(len(h), *(len(x[i]) for x in lines)) if lines else len(h) for i, h in enumerate(head)
+    ]
+    fmt = "  ".join(f"{{:<{w}}}" for w in widths)
+    out = [fmt.format(*head), fmt.format(*("-" * w for w in widths))]
+    out += [fmt.format(*x) for x in lines]
+    n_ok = sum(1 for x in lines if x[1] == "ok")
+    n_skip = sum(1 for x in lines if x[1] == "skipped")
+    n_fail = sum(1 for x in lines if x[1] == "failed")
+    out.append(f"{len(lines)} images: {n_ok} restored, {n_skip} skipped, {n_fail} failed")
+    return "\n".join(out)
+
+
+def config_dict(cfg: BatchConfig) -> dict[str, Any]:
+    """The batch configuration as plain values (for the resolved-config file)."""
+    d = asdict(cfg)
+    d.pop("operator_factory", None)
+    return d
