@@ -491,3 +491,58 @@ def test_depth_map_size_must_match_camera(tmp_path):
     surf = {"type": "depth_map", "depth": "d.npy", "albedo": [0.5, 0.5, 0.5]}
     with pytest.raises(ConfigError, match=r"surfaces\[0\]\.depth: must be \(12, 16\).*\(12, 15\)"):
         load_scene(_scene_with(tmp_path, surf))
+
+
+# ------------------------------------------------------------------ phase models and presets
+
+
+@pytest.mark.parametrize(
+    "phase",
+    [
+        {"model": "fournier-forand", "n": 1.10, "mu": 3.5835},
+        {"model": "fournier-forand", "backscatter_fraction": 0.01831},
+        {"model": "two-term-hg", "g1": 0.9, "g2": -0.3, "alpha": 0.95},
+        {"model": "petzold"},
+    ],
+)
+def test_water_phase_models_load_and_round_trip(tmp_path, phase):
+    w = load_water(write(tmp_path / "w.toml", setkey(WATER, "phase", phase)))
+    assert w.phase.model == phase["model"]
+    assert w.phase.normalisation() == pytest.approx(1.0, rel=1e-3)
+    dump_water(w, tmp_path / "w2.toml")
+    w2 = load_water(tmp_path / "w2.toml")
+    assert w2.phase.mean_cosine() == pytest.approx(w.phase.mean_cosine(), rel=1e-12)
+
+
+def test_fournier_forand_by_n_mu_gives_published_backscatter_fraction(tmp_path):
+    table = setkey(WATER, "phase", {"model": "fournier-forand", "n": 1.10, "mu": 3.5835})
+    w = load_water(write(tmp_path / "w.toml", table))
+    assert w.phase.backscatter_fraction() == pytest.approx(0.01831, rel=2e-3)  # model.md
+
+
+def test_inline_water_error_key_is_dotted_from_scene(tmp_path):
+    water = setkey({k: v for k, v in WATER.items() if k != "schema"}, "phase.g", 1.2)
+    write(tmp_path / "rig.toml", RIG)
+    f = write(tmp_path / "scene.toml", setkey(SCENE, "water", water))
+    with pytest.raises(ConfigError) as info:
+        load_scene(f)
+    assert str(info.value).startswith(f"{f}: water.phase.g: ")
+    assert "1.2" in str(info.value)
+    rig = setkey({k: v for k, v in RIG.items() if k != "schema"}, "lights[1].profile.exponent", -2)
+    write(tmp_path / "water.toml", WATER)
+    f = write(tmp_path / "scene.toml", setkey(SCENE, "rig", rig))
+    with pytest.raises(
+        ConfigError, match=r"scene\.toml: rig\.lights\[1\]\.profile\.exponent: .*-2"
+    ):
+        load_scene(f)
+
+
+def test_water_preset_and_unknown_preset(tmp_path):
+    w = load_water(write(tmp_path / "w.toml", {"schema": "uwlab.water/1", "preset": "jerlov-II"}))
+    assert w.n_channels == 3 and np.all(w.extinction > 0)
+    spectral = {"schema": "uwlab.water/1", "preset": "jerlov-IB", "wavelengths_nm": [450, 550]}
+    w = load_water(write(tmp_path / "w.toml", spectral))
+    assert w.channels == ("450nm", "550nm")
+    f = write(tmp_path / "w.toml", {"schema": "uwlab.water/1", "preset": "jerlov-XX"})
+    with pytest.raises(ConfigError, match=r"w\.toml: preset: .*'jerlov-XX'"):
+        load_water(f)

@@ -24,14 +24,13 @@ Examples
 
 from __future__ import annotations
 
-import importlib
 import json
 import math
 import os
 import re
 import tempfile
 import tomllib
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +39,8 @@ from numpy.typing import NDArray
 
 from uwlab.errors import ConfigError, GeometryError, InputError
 from uwlab.io.arrays import read_depth, read_texture
-from uwlab.optics.phase import HenyeyGreenstein, Isotropic, PhaseFunction
+from uwlab.optics.config import phase_from_config, phase_to_config
+from uwlab.optics.phase import PhaseFunction
 from uwlab.optics.water import Water
 from uwlab.scene.camera import Camera
 from uwlab.scene.lights import (
@@ -515,38 +515,15 @@ def load_rig(source: Source, *, file: str | os.PathLike[str] | None = None) -> R
 # --------------------------------------------------------------------------- water
 
 
-def _phase_fallback(table: Mapping[str, Any], *, file: str | None, prefix: str) -> PhaseFunction:
-    """HG / isotropic only; used while uwlab.optics.config is unavailable."""
-    r = _Reader(table, file=file, prefix=prefix)
-    model = r.string("model", choices=("hg", "isotropic"))
-    phase: PhaseFunction
-    if model == "hg":
-        g = r.number("g")
-        if not abs(g) < 1:
-            raise r.error("g", f"|g| must be < 1, got {_fmt(r.table['g'])}")
-        phase = HenyeyGreenstein(g)
-    else:
-        phase = Isotropic()
-    r.finish()
-    return phase
-
-
 def _phase(r: _Reader, k: str) -> PhaseFunction:
+    """The ``phase`` inline table (models and checks of :mod:`uwlab.optics.config`)."""
     table = r.raw(k)
-    prefix = r.key(k)
-    if not isinstance(table, Mapping):
-        raise r.error(k, f'must be a table like {{ model = "hg", g = 0.9 }}, got {_fmt(table)}')
-    parse: Callable[..., PhaseFunction] | None
     try:
-        parse = importlib.import_module("uwlab.optics.config").phase_from_config
-    except ImportError:
-        parse = None
-    if parse is None:
-        return _phase_fallback(table, file=r.file, prefix=prefix)
-    try:
-        return parse(table, file=r.file)
+        return phase_from_config(table, file=r.file, prefix=r.key(k))
     except ConfigError as exc:
-        raise _rekey(exc, file=r.file, prefix=prefix) from exc
+        if exc.file is None and r.file is not None:
+            raise _rekey(exc, file=r.file, prefix="") from exc
+        raise
 
 
 def _channel_names(wavelengths: NDArray[np.float64]) -> tuple[str, ...]:
@@ -941,15 +918,23 @@ def _emit(table: Mapping[str, Any], path: list[str], lines: list[str]) -> None:
     for k, v in table.items():
         if v is None:
             continue
-        if (isinstance(v, Mapping) and (not path or not _inline(k, v))) or _is_table_list(v):
+        if (isinstance(v, Mapping) and not _inline(k, v)) or _is_table_list(v):
             subs.append((k, v))
         else:
             lines.append(f"{_toml_key(str(k))} = {_toml_value(v)}")
     for k, v in subs:
         name = ".".join(_toml_key(p) for p in [*path, str(k)])
         if isinstance(v, Mapping):
-            lines.append("")
-            lines.append(f"[{name}]")
+            direct = [
+                x
+                for kk, x in v.items()
+                if x is not None
+                and not _is_table_list(x)
+                and not (isinstance(x, Mapping) and not _inline(kk, x))
+            ]
+            if direct or not v:  # a table holding only sub-tables needs no header
+                lines.append("")
+                lines.append(f"[{name}]")
             _emit(v, [*path, str(k)], lines)
         else:
             for item in v:
@@ -1064,11 +1049,10 @@ def water_to_table(
         out["channels"] = list(water.channels)
     out["absorption"] = water.absorption.tolist()
     out["scattering"] = water.scattering.tolist()
-    params = {
+    out["phase"] = {
         k: (np.asarray(v).tolist() if isinstance(v, np.ndarray) else v)
-        for k, v in water.phase.params().items()
+        for k, v in phase_to_config(water.phase).items()
     }
-    out["phase"] = {"model": water.phase.model, **params}
     if posterior is not None:
         out["posterior"] = dict(posterior)
     return out
