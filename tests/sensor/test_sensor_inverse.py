@@ -101,7 +101,7 @@ def test_opencv_bayer_naming_is_shifted():
 
 
 @pytest.mark.parametrize("pattern", PATTERNS)
-@pytest.mark.parametrize("method", ["bilinear", "ea", "half"])
+@pytest.mark.parametrize("method", ["bilinear", "opencv", "ea", "half"])
 def test_demosaic_flat_image_exact(pattern, method):
     rgb = np.broadcast_to(np.array([1000.0, 2000.0, 3000.0]), (8, 10, 3))
     raw = mosaic(rgb, pattern).astype(np.uint16)
@@ -109,8 +109,8 @@ def test_demosaic_flat_image_exact(pattern, method):
     shape = (4, 5, 3) if method == "half" else (8, 10, 3)
     assert out.shape == shape
     np.testing.assert_array_equal(out, np.broadcast_to([1000.0, 2000.0, 3000.0], shape))
-    if method == "bilinear":  # float path, same result
-        np.testing.assert_array_equal(demosaic(raw.astype(np.float64), pattern), out)
+    if method in ("bilinear", "half"):  # any real dtype, same result
+        np.testing.assert_array_equal(demosaic(raw.astype(np.float32), pattern, method=method), out)
 
 
 @pytest.mark.parametrize("pattern", PATTERNS)
@@ -119,9 +119,12 @@ def test_demosaic_linear_gradient_exact_in_interior(pattern):
     rgb = np.stack([100 + 7 * i + 13 * j, 2000 + 11 * i - 5 * j, 5000 - 3 * i + 17 * j], -1)
     raw = mosaic(rgb, pattern).astype(np.uint16)
     # bilinear interpolation of a linear function reproduces it (all values integers here)
-    for arr in (raw, raw.astype(np.float64)):
-        out = demosaic(arr, pattern)
+    for method in ("bilinear", "opencv"):
+        out = demosaic(raw, pattern, method=method)
         np.testing.assert_array_equal(out[1:-1, 1:-1], rgb[1:-1, 1:-1])
+    # "bilinear" keeps every photosite's own value, also on the border (OpenCV does not)
+    own = mosaic(demosaic(raw, pattern), pattern)
+    np.testing.assert_array_equal(own, raw)
     half = demosaic(raw, pattern, method="half")
     # half resolution: each channel sampled at its own photosite(s) of the 2x2 block
     idx = {ch: [(a, b) for a in (0, 1) for b in (0, 1) if pattern[2 * a + b] == ch] for ch in "RGB"}
@@ -133,10 +136,11 @@ def test_demosaic_linear_gradient_exact_in_interior(pattern):
 def test_float_and_opencv_bilinear_agree():
     rng = np.random.default_rng(3)
     raw = rng.integers(0, 4096, (20, 24)).astype(np.uint16)
-    a = demosaic(raw, "GRBG")
-    b = demosaic(raw.astype(np.float64), "GRBG")
-    # OpenCV rounds interpolated samples to integers
+    a = demosaic(raw, "GRBG", method="opencv")
+    b = demosaic(raw, "GRBG", method="bilinear")
+    # the same rule in the interior; OpenCV rounds interpolated samples to integers
     assert np.max(np.abs(a[1:-1, 1:-1] - b[1:-1, 1:-1])) <= 0.5
+    assert np.max(np.abs(a[1:-1, 1:-1] - b[1:-1, 1:-1])) > 0
 
 
 def test_mosaic_dn_to_radiance_flat_gradient_and_mask():
@@ -148,8 +152,11 @@ def test_mosaic_dn_to_radiance_flat_gradient_and_mask():
     back, sat = dn_to_radiance(dn, p)
     step = 1.0 / (p.gain_e * K * p.exposure_s)
     err = np.abs(back - rad)[1:-1, 1:-1]
-    assert np.all(err <= step + 1e-6)  # fixture rounding 0.5 DN + OpenCV rounding 0.5 DN
+    assert np.all(err <= 0.5 * step + 1e-6)  # rounding of the DN only
     assert not sat.any()
+    back_cv, sat_cv = dn_to_radiance(dn, p, demosaic_method="opencv")
+    assert np.all(np.abs(back_cv - rad)[1:-1, 1:-1] <= step + 1e-6)  # + OpenCV's rounding
+    assert not sat_cv.any()
     # float mosaic (expected DN) goes through the float kernel: exact in the interior
     back_f, _ = dn_to_radiance(expected_dn(rad, p), p)
     np.testing.assert_allclose(back_f[1:-1, 1:-1], rad[1:-1, 1:-1], rtol=1e-5)
@@ -157,11 +164,14 @@ def test_mosaic_dn_to_radiance_flat_gradient_and_mask():
     r0, c0 = 9, 10  # a red photosite of GBRG (odd row, even column)
     dn2 = dn.copy()
     dn2[r0, c0] = p.white_level
-    _, sat = dn_to_radiance(dn2, p)
-    assert sat[:, :, 1:].sum() == 0
     want = np.zeros((16, 20), bool)
     want[r0 - 1 : r0 + 2, c0 - 1 : c0 + 2] = True
-    np.testing.assert_array_equal(sat[:, :, 0], want)
+    for method in ("bilinear", "opencv"):
+        _, sat = dn_to_radiance(dn2, p, demosaic_method=method)
+        assert sat[:, :, 1:].sum() == 0
+        np.testing.assert_array_equal(sat[:, :, 0], want)
+    _, sat = dn_to_radiance(dn2, p, demosaic_method="ea")  # wider, conservative footprint
+    assert sat[:, :, 0].sum() == 25 and sat[:, :, 1:].sum() == 0
     # a saturated green photosite: green samples of its cross (bilinear uses no diagonal G)
     dn3 = dn.copy()
     dn3[8, 10] = p.white_level  # GBRG: green at (even, even)
@@ -185,12 +195,19 @@ def test_half_resolution_applies_flat_per_photosite():
     np.testing.assert_allclose(back, np.broadcast_to([1.0, 2.0, 3.0], (4, 5, 3)), rtol=1e-5)
 
 
-def test_per_photosite_black_map():
+@pytest.mark.parametrize("method", ["bilinear", "opencv", "half"])
+def test_per_photosite_black_map(method):
     p = SensorParams(white_level=4095, gain_e=1.0, k=np.ones(3), bayer="RGGB")
     black = np.tile([[256.0, 260.0], [258.0, 262.0]], (4, 4))
     dn = black + mosaic(np.broadcast_to([100.0, 200.0, 300.0], (8, 8, 3)), "RGGB")
-    rad, _ = dn_to_radiance(dn.astype(np.uint16), p, black=black)
-    np.testing.assert_allclose(rad, np.broadcast_to([100.0, 200.0, 300.0], (8, 8, 3)))
+    dn[0, 0] = 200  # below its black level: a negative signal survives the OpenCV route
+    rad, _ = dn_to_radiance(dn.astype(np.uint16), p, black=black, demosaic_method=method)
+    const = np.broadcast_to([100.0, 200.0, 300.0], rad[2:, 2:].shape)
+    np.testing.assert_allclose(rad[2:, 2:], const)  # away from the perturbed photosite
+    if method == "opencv":  # B site (1, 1): mean of the four diagonal R
+        assert rad[1, 1, 0] == pytest.approx((-56 + 3 * 100) / 4)
+    else:
+        assert rad[0, 0, 0] == pytest.approx(-56)  # own photosite kept
 
 
 def test_inverse_bad_inputs_name_the_parameter():
@@ -211,3 +228,5 @@ def test_inverse_bad_inputs_name_the_parameter():
         dn_to_radiance(np.zeros((4, 4), np.uint16), p, demosaic_method="vng")  # type: ignore[arg-type]
     with pytest.raises(InputError, match="uint8 or uint16"):
         demosaic(np.zeros((4, 4)), "RGGB", method="ea")
+    with pytest.raises(InputError, match="uint8 or uint16"):
+        dn_to_radiance(np.zeros((4, 4)), p, demosaic_method="opencv")

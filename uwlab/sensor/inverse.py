@@ -28,12 +28,17 @@ from uwlab.sensor.params import SensorParams
 
 __all__ = ["DEMOSAIC_METHODS", "cv2_bayer_code", "demosaic", "dn_to_radiance"]
 
-DemosaicMethod = Literal["bilinear", "ea", "half"]
+DemosaicMethod = Literal["bilinear", "opencv", "ea", "half"]
 
 #: demosaicing methods -> (description, size of the neighbourhood a sample draws on)
 DEMOSAIC_METHODS: dict[str, tuple[str, int]] = {
-    "bilinear": ("OpenCV bilinear (cv2.COLOR_Bayer*2RGB); float input: same kernel", 3),
-    "ea": ("OpenCV edge-aware (cv2.COLOR_Bayer*2RGB_EA), integer input only", 5),
+    "bilinear": (
+        "float bilinear by normalised convolution: a linear operator, photosite values kept "
+        "exactly (also at the border), no rounding; OpenCV's rule in the interior",
+        3,
+    ),
+    "opencv": ("OpenCV bilinear (cv2.COLOR_Bayer*2RGB), uint8/uint16 input", 3),
+    "ea": ("OpenCV edge-aware (cv2.COLOR_Bayer*2RGB_EA), uint8/uint16 input", 5),
     "half": ("2x2 binning: R, mean of the two G, B; output (H/2, W/2, 3)", 2),
 }
 
@@ -97,11 +102,12 @@ def demosaic(
     Parameters
     ----------
     raw : (H, W) array_like
-        Mosaic. uint8/uint16 input goes through OpenCV (which rounds interpolated values to
-        integers: at most 0.5 DN); float input through the equivalent float bilinear kernel.
+        Mosaic (any real dtype; uint8/uint16 for the OpenCV methods).
     pattern : {"RGGB", "BGGR", "GRBG", "GBRG"}
-    method : {"bilinear", "ea", "half"}
-        See :data:`DEMOSAIC_METHODS`.
+    method : {"bilinear", "opencv", "ea", "half"}
+        See :data:`DEMOSAIC_METHODS`. OpenCV rounds interpolated samples to integers (at
+        most 0.5 DN) and fills the one-pixel border from its neighbours instead of the
+        border photosites' own values.
 
     Returns
     -------
@@ -126,13 +132,13 @@ def demosaic(
             out[:, :, c] += blocks[pos]
         out[:, :, 1] *= 0.5
         return out
-    integer = arr.dtype in (np.uint8, np.uint16)
-    if method == "ea":
-        if not integer:
-            raise InputError("`raw` must be uint8 or uint16 for method 'ea'")
-        return cv2.cvtColor(arr, cv2_bayer_code(pattern, edge_aware=True)).astype(np.float64)
-    if integer:
-        return cv2.cvtColor(arr, cv2_bayer_code(pattern)).astype(np.float64)
+    if method in ("opencv", "ea"):
+        if arr.dtype not in (np.uint8, np.uint16):
+            raise InputError(
+                f"`raw` must be uint8 or uint16 for method {method!r}, got {arr.dtype}"
+            )
+        code = cv2_bayer_code(pattern, edge_aware=method == "ea")
+        return cv2.cvtColor(np.ascontiguousarray(arr), code).astype(np.float64)
     a = arr.astype(np.float64)
     if not np.all(np.isfinite(a)):
         raise InputError("`raw` contains NaN or infinite values")
@@ -180,7 +186,7 @@ def dn_to_radiance(
     black : float or array_like, optional
         Overrides ``params.black_level``: a scalar, or an array broadcastable to ``dn``
         (e.g. the per-photosite black map of a RAW file whose channels differ).
-    demosaic_method : {"bilinear", "ea", "half"}
+    demosaic_method : {"bilinear", "opencv", "ea", "half"}
         For a mosaic; see :data:`DEMOSAIC_METHODS`.
     saturation_margin : float, default 0
         DN below the white level from which a photosite counts as saturated.
@@ -196,9 +202,12 @@ def dn_to_radiance(
 
     Notes
     -----
-    ``L = (DN - black) / (gain_e * k_c * t_exp * flat)``. With a mosaic, the DN are
-    demosaiced first and the flat field is then applied per output pixel (exact for a
-    smooth vignetting map); ``"half"`` applies flat and k at each photosite before binning.
+    ``L = (DN - black) / (gain_e * k_c * t_exp * flat)``. With a mosaic and the
+    ``"bilinear"`` or ``"half"`` methods this is applied at each photosite (its own black,
+    k and flat value) and the radiance mosaic is then interpolated or binned: exact for the
+    forward model of :func:`~uwlab.sensor.model.radiance_to_dn`. The OpenCV methods need
+    integer DN, so they demosaic the DN first and apply black, k and flat per output pixel
+    afterwards (exact for a uniform black level and a smooth flat field).
 
     Examples
     --------
@@ -257,21 +266,27 @@ def dn_to_radiance(
     h, w = arr.shape
     sat_site = arr >= threshold
     k = _k_vector(params, 3)
-    if demosaic_method == "half":
-        idx = bayer_channel_index((h, w), pattern)
-        f = _flat_field(flat_in, (h, w, 3), flat_name)
-        f_site = mosaic(np.broadcast_to(f, (h, w, 3)), pattern)
-        signal = (arr.astype(np.float64) - blk) / (params.gain_e * t * k[idx] * f_site)
-        rad = demosaic(signal, pattern, method="half")
-        sat_half = demosaic(sat_site.astype(np.float64), pattern, method="half") > 0
-        return rad.astype(np.float32), sat_half
-
     f = _flat_field(flat_in, (h, w, 3), flat_name)
-    uniform_black = blk.ndim == 0
-    if uniform_black:
+    size = DEMOSAIC_METHODS[demosaic_method][1]
+    if demosaic_method in ("bilinear", "half"):
+        idx = bayer_channel_index((h, w), pattern)
+        f_site = mosaic(np.broadcast_to(f, (h, w, 3)), pattern)
+        site = (arr.astype(np.float64) - blk) / (params.gain_e * t * k[idx] * f_site)
+        rad = demosaic(site, pattern, method=demosaic_method)
+        if demosaic_method == "half":
+            sat = demosaic(sat_site.astype(np.float64), pattern, method="half") > 0
+        else:
+            sat = _spread_mask(sat_site, pattern, size)
+        return rad.astype(np.float32), sat
+    if blk.ndim == 0:
         rgb = demosaic(arr, pattern, method=demosaic_method) - blk
     else:
-        rgb = demosaic(arr.astype(np.float64) - blk, pattern, method=demosaic_method)
+        shifted = arr.astype(np.float64) - blk
+        lift = max(0.0, -float(shifted.min()))  # keep the input of OpenCV non-negative
+        shifted = np.rint(shifted + lift)
+        if shifted.max() > 65535:
+            raise InputError("`dn` minus `black` does not fit uint16 for an OpenCV demosaic")
+        rgb = demosaic(shifted.astype(np.uint16), pattern, method=demosaic_method) - lift
     rad = rgb / (params.gain_e * k * t * f)
-    sat = _spread_mask(sat_site, pattern, DEMOSAIC_METHODS[demosaic_method][1])
+    sat = _spread_mask(sat_site, pattern, size)
     return rad.astype(np.float32), sat

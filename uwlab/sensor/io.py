@@ -164,8 +164,6 @@ def _read_tiff(p: Path) -> tuple[NDArray[Any], ImageInfo]:
         img = img.astype(np.float32)
     if img.dtype not in (np.uint8, np.uint16, np.float32):
         raise InputError(f"{p}: unsupported TIFF sample type {img.dtype}")
-    if img.dtype.kind == "f" and not np.all(np.isfinite(img)):
-        raise InputError(f"{p}: TIFF contains NaN or infinite values")
     img = np.ascontiguousarray(img)
     info = ImageInfo(str(p), "tiff", str(img.dtype), img.dtype.itemsize * 8, alpha_dropped=alpha)
     return img, info
