@@ -87,8 +87,8 @@ def test_dng_radiance_is_linear_and_saturation_masked():
     step = 1.0 / (0.5 * K * 0.01)  # radiance of one DN
     inner = (slice(1, -1), slice(1, -1))
     ok = ~sat[inner]
-    # the fixture's rounding to integer DN (0.5 DN) is the only error
-    assert np.all((np.abs(rad - want)[inner] <= 0.5 * step + 1e-6)[ok])
+    # the fixture's rounding to integer DN (0.5 DN) is the only error (+ float32 slack)
+    assert np.all((np.abs(rad - want)[inner] <= 0.501 * step)[ok])
     # red photosites reach 16383 where 512 + round(signal) >= 16383
     red_sat = np.zeros((H, W), bool)
     red_sat[0::2, 0::2] = (512 + np.rint(sig[0::2, 0::2, 0])) >= 16383
