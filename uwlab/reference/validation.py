@@ -291,7 +291,8 @@ def spp_for_error(
     -------
     dict
         ``spp``, ``seconds`` (Mitsuba time at that spp), ``error``, ``reference_spp``,
-        ``reference_error``.
+        ``reference_error``; if ``max_spp`` is reached first, ``spp_extrapolated`` and
+        ``seconds_extrapolated`` scale spp and time by (error / target)^2.
     """
     halves = [
         render_mitsuba(
@@ -310,7 +311,11 @@ def spp_for_error(
         raw = float(np.linalg.norm(img[component] - ref)) / norm
         err = float(np.sqrt(max(raw**2 - ref_err**2, 0.0)))
         if err <= target or spp >= max_spp:
+            # Monte Carlo error ~ 1/sqrt(spp): the spp (and time) that would reach target
+            scale = (err / target) ** 2 if err > 0 else 1.0
             return {
+                "spp_extrapolated": spp * scale,
+                "seconds_extrapolated": sec * scale,
                 "spp": float(spp),
                 "seconds": sec,
                 "error": err,
