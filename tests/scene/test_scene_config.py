@@ -546,3 +546,19 @@ def test_water_preset_and_unknown_preset(tmp_path):
     f = write(tmp_path / "w.toml", {"schema": "uwlab.water/1", "preset": "jerlov-XX"})
     with pytest.raises(ConfigError, match=r"w\.toml: preset: .*'jerlov-XX'"):
         load_water(f)
+
+
+def test_sensor_flat_field_relative_to_rig_file(tmp_path):
+    flat = np.linspace(0.8, 1.0, 12 * 16).reshape(12, 16)
+    (tmp_path / "cal").mkdir()
+    np.save(tmp_path / "cal" / "flat.npy", flat)
+    rig = setkey(RIG, "sensor.flat_field", "flat.npy")
+    r = load_rig(write(tmp_path / "cal" / "rig.toml", rig))
+    assert r.sensor is not None
+    np.testing.assert_array_equal(r.sensor.flat, flat)
+    dump_rig(r, tmp_path / "out" / "rig.toml")
+    r2 = load_rig(tmp_path / "out" / "rig.toml")
+    np.testing.assert_array_equal(r2.sensor.flat, flat)  # type: ignore[union-attr]
+    np.save(tmp_path / "cal" / "flat.npy", flat[:, :15])
+    with pytest.raises(ConfigError, match=r"sensor\.flat_field: must be \(12, 16\)"):
+        load_rig(tmp_path / "cal" / "rig.toml")

@@ -946,18 +946,23 @@ def _emit(table: Mapping[str, Any], path: list[str], lines: list[str]) -> None:
 def dumps_toml(table: Mapping[str, Any]) -> str:
     """Write a nested mapping as TOML (the subset the uwlab files use).
 
-    Top-level mappings become ``[sections]``, lists of mappings ``[[arrays of tables]]``,
-    mappings inside sections inline tables (unless they nest further). ``None`` values are
+    A mapping without nested tables whose line fits in 100 characters is written as an
+    inline table (``phase = { model = "hg", g = 0.9 }``); other mappings become
+    ``[sections]`` and lists of mappings ``[[arrays of tables]]``. ``None`` values are
     left out. Floats are written with :func:`repr`, so they read back bit-exact.
 
     Examples
     --------
     >>> print(dumps_toml({"schema": "uwlab.x/1", "camera": {"width": 4, "fx": 2.5}}))
     schema = "uwlab.x/1"
+    camera = { width = 4, fx = 2.5 }
     <BLANKLINE>
-    [camera]
-    width = 4
-    fx = 2.5
+    >>> print(dumps_toml({"lights": [{"name": "a", "k": None}, {"name": "b"}]}))
+    [[lights]]
+    name = "a"
+    <BLANKLINE>
+    [[lights]]
+    name = "b"
     <BLANKLINE>
     """
     lines: list[str] = []
