@@ -35,12 +35,15 @@ class StandInOperator:
         gain=(0.010, 0.014, 0.016),
         backscatter=(0.004, 0.008, 0.010),
         invalid_corner=True,
+        uniform_light=False,
     ):
         self.shape = (h, w, c)
         v, u = np.mgrid[0:h, 0:w].astype(np.float64)
         un = 2 * u / max(w - 1, 1) - 1
         vn = 2 * v / max(h - 1, 1) - 1
         light = np.exp(-((un - 0.2) ** 2 + vn**2) / 0.9)
+        if uniform_light:
+            light = np.ones_like(un)
         valid = np.ones((h, w), dtype=bool)
         if invalid_corner:
             valid[: h // 6, : w // 6] = False
@@ -93,7 +96,7 @@ def test_albedo(h, w, c=3, *, rng=0):
     return np.clip(img, 0.05, 0.95).astype(np.float32)
 
 
-SENSOR = dict(black=256.0, white=16383.0, gain_e=0.5, read=2.0, t=0.01, k=(1.0e7, 1.0e7, 1.0e7))
+SENSOR = dict(black=256.0, white=16383.0, gain_e=0.5, read=2.0, t=0.01, k=(5.0e7, 5.0e7, 5.0e7))
 
 
 def simulate(op, albedo, *, rng=0, sensor=SENSOR):
@@ -111,3 +114,19 @@ def simulate(op, albedo, *, rng=0, sensor=SENSOR):
         + (sensor["read"] ** 2 + 1 / 12) / (sensor["gain_e"] * k * sensor["t"]) ** 2
     )
     return Lhat.astype(np.float32), var.astype(np.float32), sat
+
+
+BASE_GAIN = np.array([0.010, 0.014, 0.016])
+
+
+def factory(scene):
+    """Operator factory with the signature of ``uwlab.model.build_operator`` (ignores
+    geometry; the gain falls with the water's extinction so posterior draws matter)."""
+    h, w = scene.rig.camera.shape
+    c = scene.water.extinction
+    gain = (
+        BASE_GAIN[: c.size]
+        * np.exp(-2.0 * c)
+        / np.exp(-2.0 * np.array([0.6, 0.35, 0.36]))[: c.size]
+    )
+    return StandInOperator(h, w, c.size, gain=tuple(gain), invalid_corner=False)

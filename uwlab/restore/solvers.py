@@ -467,8 +467,13 @@ def restore_wiener(
             sel = []
             for i in range(oy, cy.size, 2):
                 for j in range(ox, cx.size, 2):
-                    yy, xx = int(cy[i]), int(cx[j])
-                    yy, xx = min(yy, h - 1), min(xx, w - 1)
+                    # measured away from the border, where the PSF is not truncated
+                    yy = int(
+                        np.clip(cy[i], min(psf_radius, h // 2), max(h - 1 - psf_radius, h // 2))
+                    )
+                    xx = int(
+                        np.clip(cx[j], min(psf_radius, w // 2), max(w - 1 - psf_radius, w // 2))
+                    )
                     ok = prob.mask[yy, xx]
                     comb[yy, xx, ok] = 1.0 / prob.diag[yy, xx, ok]
                     have[i, j] = ok
@@ -488,9 +493,16 @@ def restore_wiener(
     size = 2 * step + 2 * psf_radius
     fsize = cv2.getOptimalDFTSize(size)
     pad_lo = psf_radius
-    ext = np.pad(
-        y, ((step + pad_lo, step + fsize), (step + pad_lo, step + fsize), (0, 0)), mode="symmetric"
-    )
+    pads = ((step + pad_lo, step + fsize), (step + pad_lo, step + fsize), (0, 0))
+    ext = np.pad(y, pads, mode="symmetric")
+    # row sums of K: where the operator's blur is truncated (image border, holes) the data
+    # is rescaled to what a full PSF would give, so the FFT's periodic model fits it
+    inv_d = np.zeros_like(prob.y)
+    np.divide(1.0, prob.diag, out=inv_d, where=prob.mask)
+    rows = np.asarray(op.forward(inv_d), dtype=np.float32)
+    calls += 1
+    rows = _fill_masked(np.where(prob.mask & (rows > 0), rows, 0), prob.mask & (rows > 0))
+    ext_r = np.pad(np.maximum(rows, 1e-30), pads, mode="symmetric")
     wy, wx = _hann_weights(h, cy, step), _hann_weights(w, cx, step)
     u = np.zeros((h, w, c), dtype=np.float64)
     wsum = np.zeros((h, w), dtype=np.float64)
@@ -500,7 +512,7 @@ def restore_wiener(
             y0, x0 = int(yc) - step, int(xc) - step  # tile origin in image coordinates
             blk = ext[y0 + step : y0 + step + fsize, x0 + step : x0 + step + fsize]
             blk = blk.astype(np.float64)  # blk[pad_lo + k] = image[y0 + k]
-            G = np.fft.rfft2(blk, axes=(0, 1))
+            blk_r = ext_r[y0 + step : y0 + step + fsize, x0 + step : x0 + step + fsize]
             ylo, yhi = max(y0, 0), min(y0 + 2 * step, h)
             xlo, xhi = max(x0, 0), min(x0 + 2 * step, w)
             if yhi <= ylo or xhi <= xlo:
@@ -513,9 +525,11 @@ def restore_wiener(
                     k[: p.shape[0], : p.shape[1]] = p
                     k = np.roll(k, (-psf_radius, -psf_radius), axis=(0, 1))
                     H = np.fft.rfft2(k)
+                    gain = float(p.sum()) / blk_r[..., ch].astype(np.float64)
+                    Gc = np.fft.rfft2(blk[..., ch] * gain)
                 else:
                     H = np.ones((fsize, fsize // 2 + 1), dtype=np.complex128)
-                Gc = G[..., ch]
+                    Gc = np.fft.rfft2(blk[..., ch])
                 H2 = np.abs(H) ** 2
                 if nsr is None:
                     # white noise of variance v has E|N_f|^2 = fsize^2 v per frequency

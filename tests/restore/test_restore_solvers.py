@@ -1,0 +1,195 @@
+"""Solvers on images simulated through the stand-in operator with known albedo."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from uwlab.errors import InputError
+from uwlab.restore.baselines import dark_channel_prior
+from uwlab.restore.metrics import fit_gain, rmse, ssim
+from uwlab.restore.solvers import METHODS, divergence, gradient, restore
+
+H, W = 96, 144
+#: an ordering margin: "beats by a wide margin" = at most this fraction of the other error
+WIDE = 0.5
+DOT_RTOL = 1e-4
+SSIM_MARGIN = 0.04
+BORDER_RATIO = 2.0
+BORDER_ATOL = 0.005
+
+
+def test_gradient_divergence_adjoint():
+    rng = np.random.default_rng(1)
+    x = rng.standard_normal((7, 9, 2)).astype(np.float32)
+    p = rng.standard_normal((2, 7, 9, 2)).astype(np.float32)
+    lhs = float(np.sum(gradient(x) * p, dtype=np.float64))
+    rhs = -float(np.sum(x * divergence(p), dtype=np.float64))
+    assert lhs == pytest.approx(rhs, rel=DOT_RTOL)
+    assert np.all(gradient(np.ones((5, 5, 1)))[..., 0] == 0)  # Neumann: constants have no TV
+
+
+def test_standin_dot_test(standin):
+    op = standin.StandInOperator(40, 50)
+    rng = np.random.default_rng(2)
+    x = rng.random(op.shape).astype(np.float32)
+    y = rng.random(op.shape).astype(np.float32)
+    lhs = float(np.sum(op.forward(x) * y, dtype=np.float64))
+    rhs = float(np.sum(x * op.adjoint(y), dtype=np.float64))
+    assert lhs == pytest.approx(rhs, rel=DOT_RTOL)
+
+
+def test_direct_exact_without_blur(standin):
+    op = standin.StandInOperator(32, 40, blur_fraction=(0, 0, 0))
+    a = standin.test_albedo(32, 40)
+    r = restore(op.apply(a), op, "direct", noise_variance=1e-12)
+    ok = op.valid
+    np.testing.assert_allclose(r.albedo[ok], a[ok], atol=1e-5)
+    assert np.all(np.isnan(r.albedo[~ok]))
+
+
+#: blur radiance / direct radiance per channel: "moderate" and "strong" (blur matters)
+MODERATE = (0.2, 0.15, 0.1)
+STRONG = (0.5, 0.4, 0.3)
+
+
+def _score(standin, blur):
+    """RMSE / SSIM of every method, the unrestored image and the DCP baseline."""
+    op = standin.StandInOperator(H, W, blur_fraction=blur)
+    truth = standin.test_albedo(H, W, rng=3)
+    g, var, sat = standin.simulate(op, truth, rng=4)
+    ok = op.valid
+    scores = {}
+    results = {}
+    for name in METHODS:
+        res = restore(g, op, name, noise_variance=var, mask=~sat)
+        results[name] = res
+        scores[name] = (rmse(res.albedo, truth, ok), ssim(res.albedo, truth, mask=ok))
+    raw = fit_gain(np.where(ok[..., None], g, np.nan), truth, ok)
+    scores["unrestored"] = (rmse(raw, truth, ok), ssim(raw, truth, mask=ok))
+    dcp = fit_gain(dark_channel_prior(np.where(ok[..., None], g, np.nan)), truth, ok)
+    scores["dcp"] = (rmse(dcp, truth, ok), ssim(dcp, truth, mask=ok))
+    return scores, results, op, truth, sat
+
+
+@pytest.fixture(scope="module")
+def scored(standin):
+    return _score(standin, MODERATE)
+
+
+@pytest.fixture(scope="module")
+def scored_strong(standin):
+    return _score(standin, STRONG)
+
+
+def test_every_method_beats_unrestored_widely(scored):
+    scores = scored[0]
+    print(scores)
+    for name in METHODS:
+        assert scores[name][0] < WIDE * scores["unrestored"][0], (name, scores)
+        assert scores[name][1] > scores["unrestored"][1] + SSIM_MARGIN, (name, scores)
+
+
+def test_every_method_beats_dark_channel_prior(scored):
+    scores = scored[0]
+    for name in METHODS:
+        assert scores[name][0] < scores["dcp"][0], (name, scores)
+
+
+def test_tv_and_tikhonov_beat_direct_where_blur_matters(scored_strong):
+    scores = scored_strong[0]
+    print(scores)
+    for name in ("tv", "tikhonov"):
+        assert scores[name][0] < WIDE * scores["direct"][0], (name, scores)
+        assert scores[name][1] > scores["direct"][1] + 0.05, (name, scores)
+    # TV suits the piecewise-constant truth better than the quadratic penalty
+    assert scores["tv"][0] < scores["tikhonov"][0]
+
+
+def test_outputs_nan_free_clipped_and_masked(scored):
+    _, results, op, _, sat = scored
+    for name, res in results.items():
+        a = res.albedo
+        assert a.dtype == np.float32 and a.shape == op.shape
+        use = op.valid[..., None] & ~sat
+        assert np.all(np.isfinite(a[use])), name
+        assert np.all((a[use] >= 0) & (a[use] <= 1)), name
+        assert np.all(np.isnan(a[~op.valid])), name
+
+
+def test_discrepancy_principle_reached(scored):
+    results = scored[1]
+    assert results["tv"].residual == pytest.approx(1.0, rel=0.05)
+    assert results["tikhonov"].residual == pytest.approx(1.0, rel=0.12)
+    assert results["tikhonov"].info["lam_choice"] == "discrepancy"
+
+
+def test_saturated_pixels_are_nan(standin):
+    op = standin.StandInOperator(32, 48, invalid_corner=False)
+    a = standin.test_albedo(32, 48)
+    g, var, _ = standin.simulate(op, a)
+    sat = np.zeros(op.shape, bool)
+    sat[10:12, 20:25, 1] = True
+    r = restore(g, op, "tikhonov", noise_variance=var, mask=~sat)
+    assert np.all(np.isnan(r.albedo[sat]))
+    assert np.all(np.isfinite(r.albedo[~sat]))
+
+
+def test_tikhonov_user_lambda_smooths_more(standin):
+    op = standin.StandInOperator(40, 56, invalid_corner=False)
+    a = standin.test_albedo(40, 56)
+    g, var, _ = standin.simulate(op, a)
+    small = restore(g, op, "tikhonov", noise_variance=var, lam=1.0)
+    large = restore(g, op, "tikhonov", noise_variance=var, lam=1e4)
+    assert small.lam == 1.0 and small.info["lam_choice"] == "user"
+    tv = [float(np.abs(gradient(r.albedo)).sum()) for r in (small, large)]
+    assert tv[1] < 0.7 * tv[0]
+    assert large.residual > small.residual
+
+
+def test_richardson_lucy_preserves_flux_and_positivity(standin):
+    op = standin.StandInOperator(40, 56)
+    a = standin.test_albedo(40, 56)
+    g, var, _ = standin.simulate(op, a)
+    r = restore(g, op, "richardson-lucy", noise_variance=var, clip=(0.0, 100.0), max_iter=5, tol=0)
+    m = np.broadcast_to(op.valid[..., None], op.shape)
+    x = np.nan_to_num(r.albedo)
+    assert np.all(x >= 0)
+    y = np.maximum(g - op.offset, 1e-12)
+    assert float(op.forward(x)[m].sum()) == pytest.approx(float(y[m].sum()), rel=1e-3)
+
+
+def test_no_border_artefacts(standin):
+    """A uniform albedo restores as well in a band along the border as inside."""
+    h, w = 80, 112
+    op = standin.StandInOperator(h, w, invalid_corner=False, uniform_light=True)
+    a = np.full(op.shape, 0.5, np.float32)
+    g, var, _ = standin.simulate(op, a, rng=5)
+    for name in ("tv", "tikhonov", "wiener", "richardson-lucy"):
+        err = np.abs(restore(g, op, name, noise_variance=var).albedo - 0.5)
+        inner = float(err[8:-8, 8:-8].mean())
+        bands = [err[:4], err[-4:], err[:, :4], err[:, -4:]]
+        worst = max(float(b.mean()) for b in bands)
+        print(name, inner, [float(b.mean()) for b in bands])
+        assert worst < BORDER_RATIO * inner + BORDER_ATOL, (name, worst, inner)
+
+
+def test_front_validates():
+    class Op:
+        shape = (4, 4, 1)
+        diagonal = np.ones(shape, np.float32)
+        offset = np.zeros(shape, np.float32)
+        valid = np.ones((4, 4), bool)
+
+        def forward(self, x):
+            return x
+
+        def adjoint(self, y):
+            return y
+
+    with pytest.raises(InputError, match="method"):
+        restore(np.ones((4, 4, 1)), Op(), "nope")
+    with pytest.raises(InputError, match="image"):
+        restore(np.ones((4, 5, 1)), Op(), "direct")
+    with pytest.raises(InputError, match="clip"):
+        restore(np.ones((4, 4, 1)), Op(), "direct", clip=(1, 0))
