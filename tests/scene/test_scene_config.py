@@ -562,3 +562,24 @@ def test_sensor_flat_field_relative_to_rig_file(tmp_path):
     np.save(tmp_path / "cal" / "flat.npy", flat[:, :15])
     with pytest.raises(ConfigError, match=r"sensor\.flat_field: must be \(12, 16\)"):
         load_rig(tmp_path / "cal" / "rig.toml")
+
+
+def test_toml_syntax_error_names_file(tmp_path):
+    f = tmp_path / "bad.toml"
+    f.write_text('schema = "uwlab.rig/1"\n[camera\nwidth = 3\n')
+    with pytest.raises(ConfigError, match=r"bad\.toml: not valid TOML"):
+        load_rig(f)
+    with pytest.raises(ConfigError, match=r"nothere\.toml: file not found"):
+        load_rig(tmp_path / "nothere.toml")
+
+
+def test_table_source_uses_file_for_messages_and_paths(tmp_path):
+    write(tmp_path / "rig.toml", RIG)
+    write(tmp_path / "water.toml", WATER)
+    table = tomllib.loads(dumps_toml(SCENE))
+    scene = load_scene(table, file=tmp_path / "virtual.toml")
+    assert scene.camera.width == 16
+    with pytest.raises(ConfigError, match=r"virtual\.toml: surfaces\[0\]\.albedo\[0\]: .*-0\.5"):
+        load_scene(
+            setkey(table, "surfaces[0].albedo", [-0.5, 0.5, 0.5]), file=tmp_path / "virtual.toml"
+        )

@@ -734,12 +734,18 @@ def check_scene_geometry(scene: Scene, *, file: str | None = None) -> None:
     - a light inside a depth-map surface: it projects onto a valid depth pixel and lies
       farther from the camera (larger Z) than the surface there.
     """
+    _check_geometry(scene.camera, scene.lights, scene.surfaces, file=file)
+
+
+def _check_geometry(
+    cam: Camera, lights: list[Light], surfaces: list[Surface], *, file: str | None
+) -> None:
     where = f"{file}: " if file else ""
-    for i, s in enumerate(scene.surfaces):
+    for i, s in enumerate(surfaces):
         key = f"surfaces[{i}]"
         if isinstance(s, Plane):
             ahead = []
-            for j, light in enumerate(scene.lights):
+            for j, light in enumerate(lights):
                 d = float(s.signed_distance(light.position[None])[0])
                 rel = light.position - s.center
                 inside = (
@@ -752,14 +758,13 @@ def check_scene_geometry(scene: Scene, *, file: str | None = None) -> None:
                         f"{light.position.tolist()} lies on surface {key} ({s.name!r})"
                     )
                 ahead.append(d > GEOMETRY_TOL_M)
-            if scene.lights and not s.emissive and not any(ahead):
+            if lights and not s.emissive and not any(ahead):
                 raise GeometryError(
                     f"{where}{key}: plane {s.name!r} faces away from every light: all lights "
                     f"are behind its front side (front normal {s.normal.round(6).tolist()})"
                 )
         elif isinstance(s, DepthMap):
-            cam = scene.camera
-            for j, light in enumerate(scene.lights):
+            for j, light in enumerate(lights):
                 p = light.position
                 if p[2] <= GEOMETRY_TOL_M:
                     continue
@@ -849,9 +854,7 @@ def load_scene(source: Source, *, file: str | os.PathLike[str] | None = None) ->
         if names.index(n) != i:
             raise r.error(f"surfaces[{i}].name", f"duplicate surface name {n!r}")
     # geometry first with file names, then the Scene's own checks
-    probe = Scene.__new__(Scene)
-    probe.rig, probe.water, probe.surfaces = rig, water, surfaces
-    check_scene_geometry(probe, file=name)
+    _check_geometry(rig.camera, rig.lights, surfaces, file=name)
     try:
         return Scene(rig, water, surfaces)
     except ConfigError as exc:  # pragma: no cover - validated above
