@@ -100,8 +100,9 @@ def phase_dict(phase: Any, *, nodes: int = _TABPHASE_NODES) -> dict[str, Any]:
     # probability of the last interval [mu_{n-2}, 1], by quadrature in psi
     psi_hi = np.arccos(mu[-2])
     psi = np.concatenate([[0.0], np.geomspace(1e-7, psi_hi, 4000)])
-    dens = 2.0 * np.pi * np.asarray(phase(np.cos(psi)), dtype=np.float64) * np.sin(psi)
-    dens[0] = 0.0
+    with np.errstate(all="ignore"):
+        dens = 2.0 * np.pi * np.asarray(phase(np.cos(psi)), dtype=np.float64) * np.sin(psi)
+    dens[0] = 0.0  # p(1) may be infinite (Fournier-Forand); sin(0) = 0
     mass = float(np.trapezoid(dens, psi))
     dmu = mu[1] - mu[0]
     # trapezoid of the last interval: dmu/2 (p_{n-2} + p_last) / (2 pi) ... in units of p
