@@ -179,6 +179,7 @@ def jerlov_effective(
     light: str | tuple[ArrayLike, ArrayLike] | None = None,
     path_length_m: float = DEFAULT_PATH_LENGTH_M,
     warn: bool = True,
+    _stacklevel: int = 2,
 ) -> EffectiveIOP:
     """Band-effective a, b of a Jerlov type for a camera and light.
 
@@ -228,7 +229,7 @@ def jerlov_effective(
             f"jerlov-{name}: effective values are partial, band weight without published "
             f"a, b (withheld defective rows) was dropped and the rest renormalised: {lost}",
             PartialBandWarning,
-            stacklevel=2,
+            stacklevel=_stacklevel,
         )
     return EffectiveIOP(
         channels=tuple(channels),
@@ -311,7 +312,12 @@ def water_from_preset(
             absorption=a, scattering=b, phase=phase, channels=tuple(f"{x:g}nm" for x in wl)
         )
     eff = jerlov_effective(
-        wtype, channels=channels, camera=camera, light=light, path_length_m=path_length_m
+        wtype,
+        channels=channels,
+        camera=camera,
+        light=light,
+        path_length_m=path_length_m,
+        _stacklevel=3,
     )
     return Water(
         absorption=eff.absorption, scattering=eff.scattering, phase=phase, channels=eff.channels

@@ -37,6 +37,10 @@ class Water:
             raise ConfigError(f"absorption {a.shape} and scattering {b.shape} must be (C,) alike")
         if len(self.channels) != a.size:
             raise ConfigError(f"{len(self.channels)} channels but {a.size} coefficients")
+        if not isinstance(self.phase, PhaseFunction):
+            raise ConfigError(
+                f"must be a PhaseFunction, got {type(self.phase).__name__}", key="phase"
+            )
         for name, arr in (("absorption", a), ("scattering", b)):
             if not np.all(np.isfinite(arr)) or np.any(arr < 0):
                 raise ConfigError(f"must be finite and >= 0, got {arr.tolist()}", key=name)
