@@ -7,6 +7,8 @@ import dataclasses
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from uwlab.errors import InputError
 from uwlab.sensor import (
@@ -230,3 +232,24 @@ def test_inverse_bad_inputs_name_the_parameter():
         demosaic(np.zeros((4, 4)), "RGGB", method="ea")
     with pytest.raises(InputError, match="uint8 or uint16"):
         dn_to_radiance(np.zeros((4, 4)), p, demosaic_method="opencv")
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    black=st.floats(0, 1000),
+    gain=st.floats(0.05, 20),
+    k=st.lists(st.floats(1.0, 1e6), min_size=3, max_size=3),
+    t=st.floats(1e-4, 10),
+    level=st.floats(0, 100),
+    pattern=st.sampled_from([None, *PATTERNS]),
+)
+def test_inverse_of_expected_dn_is_identity(black, gain, k, t, level, pattern):
+    p = SensorParams(
+        black_level=black, white_level=1e12, gain_e=gain, k=np.array(k), exposure_s=t,
+        bayer=pattern,
+    )  # fmt: skip
+    rad = np.broadcast_to(np.array([level, 0.5 * level, 2 * level]), (4, 6, 3))
+    back, sat = dn_to_radiance(expected_dn(rad, p).astype(np.float64), p)
+    scale = 1.0 + black / (gain * min(k) * t)  # float32 round-off of DN is relative to DN
+    np.testing.assert_allclose(back, rad, rtol=1e-5, atol=1e-6 * scale)
+    assert not sat.any()

@@ -150,6 +150,12 @@ def test_png_radiance_uses_rig_levels():
     np.testing.assert_allclose(rad, (img - 1000.0) / (0.5 * K * 0.01), rtol=1e-6)
     np.testing.assert_array_equal(sat, img >= 65535)
     assert sat[0, 0, 2]
+    # an 8-bit PNG saturates at 255 even if the rig's white level is higher
+    p8 = dataclasses.replace(RIG, black_level=0, white_level=16383)
+    _, sat8, _ = load_radiance(IMG / "rgb8.png", p8)
+    img8, _ = read_image(IMG / "rgb8.png")
+    assert (img8 == 255).any()
+    np.testing.assert_array_equal(sat8, img8 == 255)
 
 
 @pytest.mark.parametrize("name", ["raw/corrupt.dng", "images/corrupt.png", "images/corrupt.tif"])

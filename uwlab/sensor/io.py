@@ -305,8 +305,9 @@ def load_radiance(
 
     For RAW files the black level, white level and Bayer pattern come from the file's
     metadata (replacing those of ``params``); gain_e, k, exposure and flat field come from
-    ``params`` (the rig). For PNG/TIFF all levels come from ``params``; a 2-D image is a
-    mosaic when ``params.bayer`` is set.
+    ``params`` (the rig). For PNG/TIFF all levels come from ``params``, except that the
+    white level is capped at the integer container's maximum (255 or 65535); a 2-D image
+    is a mosaic when ``params.bayer`` is set.
 
     Parameters
     ----------
@@ -333,6 +334,11 @@ def load_radiance(
             bayer=info.bayer,
         )
         black = info.black_map
+    elif img.dtype.kind == "u":
+        # a sample at the container's maximum is clipped whatever the rig says
+        top = float(np.iinfo(img.dtype).max)
+        if params.white_level > top:
+            params = dataclasses.replace(params, white_level=top)
     try:
         rad, sat = dn_to_radiance(
             img,
