@@ -1,0 +1,171 @@
+"""Batch runner and `uwlab restore` CLI on files, with the stand-in operator factory."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from uwlab.cli.main import main
+from uwlab.restore import batch
+from uwlab.restore.batch import BatchConfig, run_batch
+
+H, W = 36, 48
+
+RIG = """schema = "uwlab.rig/1"
+[camera]
+width = 48
+height = 36
+fx = 40.0
+fy = 40.0
+cx = 23.5
+cy = 17.5
+[sensor]
+black_level = 256
+white_level = 16383
+gain_e = 0.5
+read_noise_dn = 2.0
+k = [5.0e7, 5.0e7, 5.0e7]
+exposure_s = 0.01
+[[lights]]
+name = "port"
+position = [-0.25, 0.0, 0.0]
+direction = [0.3, 0.0, 1.0]
+intensity = [20.0, 20.0, 20.0]
+profile = { model = "isotropic" }
+"""
+
+WATER = """schema = "uwlab.water/1"
+channels = ["R", "G", "B"]
+absorption = [0.35, 0.08, 0.06]
+scattering = [0.25, 0.27, 0.30]
+phase = { model = "hg", g = 0.9 }
+[posterior.absorption]
+median = [0.35, 0.08, 0.06]
+p16 = [0.30, 0.07, 0.05]
+p84 = [0.40, 0.09, 0.07]
+"""
+
+
+@pytest.fixture()
+def survey(tmp_path, standin):
+    rig = tmp_path / "rig.toml"
+    rig.write_text(RIG)
+    water = tmp_path / "water.toml"
+    water.write_text(WATER)
+    imgs = tmp_path / "img"
+    imgs.mkdir()
+    op = standin.StandInOperator(H, W, invalid_corner=False)
+    names = []
+    for i in range(3):
+        a = standin.test_albedo(H, W, rng=i)
+        L = op.apply(a).astype(np.float64)
+        dn = 256 + 0.5 * np.random.default_rng(i).poisson(5e7 * 0.01 * L)
+        path = imgs / f"IMG_{i}.png"
+        cv2.imwrite(str(path), np.clip(np.round(dn), 0, 16383).astype(np.uint16)[..., ::-1])
+        names.append(str(path))
+    (tmp_path / "nav.csv").write_text(
+        "image,altitude_m,roll_deg,pitch_deg\n"
+        + "".join(f"IMG_{i}.png,2.0,0,0\n" for i in range(3))
+    )
+    return tmp_path, names
+
+
+def _cfg(tmp, **kw):
+    base = dict(
+        rig=str(tmp / "rig.toml"),
+        water=str(tmp / "water.toml"),
+        out_dir=str(tmp / "out"),
+        nav=str(tmp / "nav.csv"),
+        method="tikhonov",
+    )
+    base.update(kw)
+    return BatchConfig(**base)
+
+
+def test_cli_outputs_resume_and_failures(survey, standin, monkeypatch, capsys):
+    tmp, names = survey
+    monkeypatch.setattr(batch, "_default_factory", standin.factory)
+    bad = tmp / "img" / "IMG_bad.png"
+    bad.write_bytes(b"\x89PNG garbage")
+    args = [
+        "restore",
+        *names,
+        str(bad),
+        "--rig",
+        str(tmp / "rig.toml"),
+        "--water",
+        str(tmp / "water.toml"),
+        "--nav",
+        str(tmp / "nav.csv"),
+        "--out",
+        str(tmp / "out"),
+        "--method",
+        "direct",
+    ]
+    assert main(args) == 1  # one image failed, the others are restored
+    out = capsys.readouterr().out
+    assert "3 restored" in out and "1 failed" in out and "IMG_bad.png" in out
+    a = np.load(tmp / "out" / "IMG_0.albedo.npy")
+    assert a.dtype == np.float32 and a.shape == (H, W, 3) and np.isfinite(a).all()
+    prev = cv2.imread(str(tmp / "out" / "IMG_0.preview.png"), cv2.IMREAD_UNCHANGED)
+    assert prev.dtype == np.uint8 and prev.shape == (H, W, 3)
+    side = json.loads((tmp / "out" / "IMG_0.json").read_text())
+    assert side["status"] == "ok" and side["parameters"]["method"] == "direct"
+    assert {"iterations", "residual_chi2_per_n"} <= side["solver"].keys()
+    assert side["timing_s"]["total"] > 0
+    assert not list((tmp / "out").glob("*.tmp"))  # atomic writes leave no temp files
+    # rerun: finished images are skipped, the bad one fails again
+    assert main([*args, "--method", "direct"]) == 1
+    assert "3 skipped" in capsys.readouterr().out
+    # --overwrite redoes them
+    args.remove(str(bad))
+    assert main([*args, "--overwrite"]) == 0
+    assert "3 restored" in capsys.readouterr().out
+
+
+def test_missing_geometry_is_a_per_image_error(survey, standin, tmp_path):
+    tmp, names = survey
+    depth = tmp / "depth"
+    depth.mkdir()
+    np.save(depth / "IMG_0.depth.npy", np.full((H, W), 2.0))
+    np.save(depth / "IMG_1.depth.npy", np.full((H, W + 1), 2.0))
+    cfg = _cfg(tmp, nav=None, depth_dir=str(depth), operator_factory=standin.factory)
+    rows = run_batch(names, cfg)
+    assert [r["status"] for r in rows] == ["ok", "failed", "failed"]
+    assert "(36, 48)" in rows[1]["error"] and "no depth map" in rows[2]["error"]
+
+
+def test_posterior_draws_write_std(survey, standin):
+    tmp, names = survey
+    cfg = _cfg(tmp, draws=3, method="direct", operator_factory=standin.factory)
+    rows = run_batch(names[:1], cfg)
+    assert rows[0]["status"] == "ok", rows
+    std = np.load(tmp / "out" / "IMG_0.albedo_std.npy")
+    assert std.shape == (H, W, 3) and float(np.nanmax(std)) > 0
+
+
+def test_two_local_workers(survey, standin):
+    tmp, names = survey
+    rows = run_batch(names, _cfg(tmp, operator_factory=standin.factory), workers=2)
+    assert [r["status"] for r in rows] == ["ok"] * 3
+
+
+def test_dask_local_cluster_on_loopback(survey, standin):
+    distributed = pytest.importorskip("dask.distributed")
+    tmp, names = survey
+    with distributed.LocalCluster(
+        n_workers=1,
+        processes=False,
+        threads_per_worker=1,
+        host="127.0.0.1",
+        protocol="tcp://",
+        dashboard_address=None,
+    ) as cluster:
+        rows = run_batch(
+            names, _cfg(tmp, operator_factory=standin.factory), scheduler=cluster.scheduler_address
+        )
+    assert [r["status"] for r in rows] == ["ok"] * 3
+    assert (tmp / "out" / "IMG_2.albedo.npy").is_file()
