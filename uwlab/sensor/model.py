@@ -304,6 +304,9 @@ def radiance_to_dn(
     -----
     DN = clip(round(black + gain_e * Poisson(k L t_exp flat) + N(0, read_noise_dn)), 0, white)
 
+    Rounding is to the nearest integer (ties to even, ``numpy.rint``); a white level above
+    65535 is capped at 65535, the uint16 range.
+
     Examples
     --------
     >>> import numpy as np
