@@ -251,3 +251,10 @@ def test_cli_corrupt_image_exits_2(tmp_path: Path, capsys) -> None:
     )
     assert rc == 2
     assert "cannot read image" in capsys.readouterr().err
+
+
+def test_read_image_decodes_camera_raw() -> None:
+    raw = Path(__file__).resolve().parents[2] / "fixtures" / "raw" / "rggb16_gradient.dng"
+    img = read_image(raw)
+    assert img.ndim == 3 and img.shape[2] == 3 and img.dtype == np.uint16
+    assert to_gray8(img).shape == img.shape[:2]

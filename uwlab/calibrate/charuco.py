@@ -68,12 +68,25 @@ def to_gray8(image: NDArray[Any], *, name: str = "image") -> NDArray[np.uint8]:
 
 
 def read_image(path: str | Path) -> NDArray[Any]:
-    """Read an image file as stored (8/16-bit, grey or BGR), or an ``.npy`` array."""
+    """Read a view for detection: image file as stored, camera RAW, or ``.npy`` array.
+
+    PNG/JPEG/TIFF/BMP are read by OpenCV unchanged (8/16-bit, grey or BGR; EXIF
+    orientation is *not* applied, so every view keeps the sensor's own orientation).
+    Camera RAW files (``.dng``, ``.cr2``, ``.nef``, ...) are demosaiced linearly through
+    :func:`uwlab.sensor.io.read_image` (``raw_mode="postprocess"``).
+    """
     p = Path(path)
     if not p.exists():
         raise FileNotFoundError(2, "No such file", str(p))
-    if p.suffix.lower() == ".npy":
+    suffix = p.suffix.lower()
+    if suffix == ".npy":
         return np.load(p)
+    from uwlab.sensor.io import RAW_SUFFIXES
+    from uwlab.sensor.io import read_image as read_sensor_image
+
+    if suffix in RAW_SUFFIXES:
+        arr, _info = read_sensor_image(p, raw_mode="postprocess")
+        return arr
     img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise InputError(f"{p}: cannot read image (unsupported format or corrupt file)")

@@ -30,6 +30,7 @@ EXTERNAL: dict[str, str] = {
 }
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm", ".npy"}
+IMAGE_SUFFIXES |= {".dng", ".cr2", ".cr3", ".nef", ".arw", ".orf", ".rw2", ".raf", ".pef"}
 
 
 def add_parser(subparsers: Any) -> None:

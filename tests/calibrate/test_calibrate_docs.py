@@ -1,0 +1,30 @@
+"""The examples in the calibration docs and docstrings run."""
+
+from __future__ import annotations
+
+import doctest
+import re
+from pathlib import Path
+
+import pytest
+
+import uwlab.calibrate.board
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_board_docstring_examples() -> None:
+    result = doctest.testmod(uwlab.calibrate.board, optionflags=doctest.ELLIPSIS)
+    assert result.attempted > 0 and result.failed == 0
+
+
+@pytest.mark.parametrize("doc", ["how-to/calibrate-camera.md", "reference/board-file.md"])
+def test_doc_python_blocks_run(doc: str, monkeypatch, capsys) -> None:
+    text = (ROOT / "docs" / doc).read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    assert blocks
+    monkeypatch.chdir(ROOT)
+    namespace: dict[str, object] = {}
+    for code in blocks:  # blocks of one page share a namespace, like a reader's session
+        exec(compile(code, doc, "exec"), namespace)
+    assert capsys.readouterr().out.strip()
