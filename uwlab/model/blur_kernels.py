@@ -1,0 +1,169 @@
+"""Compiled near-field part of the blur operator (forward and adjoint).
+
+For receiver i and source j in a (2R+1)^2 window, the weight is
+amp_i * (S(D_i, alpha_ij) - Kc(cell_j - cell_i)), with S interpolated between the two range
+levels of pixel i, alpha_ij the true angle between the pixel rays and, for j = i, the
+kernel averaged over the pixel's own cone (``selfw``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+
+@nb.njit(inline="always", cache=True)
+def _interp_log(tab, la0, dla, alpha):  # type: ignore[no-untyped-def]
+    x = (math.log(max(alpha, 1e-300)) - la0) / dla
+    n = tab.size
+    if x <= 0.0:
+        return tab[0]
+    if x >= n - 1.000001:
+        x = n - 1.000001
+    i = int(x)
+    f = x - i
+    return tab[i] * (1.0 - f) + tab[i + 1] * f
+
+
+@nb.njit(cache=True)
+def _self_average(mtab, la0, dla, omega, gx, gw):  # type: ignore[no-untyped-def]
+    """Mean of the kernel over a square cone of solid angle omega centred on its pole,
+    from the cumulative moment M(a) = int_0^a S alpha dalpha."""
+    h = 0.5 * math.sqrt(omega)
+    acc = 0.0
+    q = 0.25 * math.pi
+    for k in range(gx.size):
+        phi = 0.5 * q * (gx[k] + 1.0)
+        acc += 0.5 * q * gw[k] * _interp_log(mtab, la0, dla, h / math.cos(phi))
+    return 8.0 * acc / omega
+
+
+@nb.njit(parallel=True, cache=True)
+def self_weights(omega, lev0, levf, mtab, la0, dla, gx, gw):  # type: ignore[no-untyped-def]
+    """Kernel mean over each pixel's own cone (N, C), interpolated between range levels."""
+    n = omega.size
+    nc = mtab.shape[0]
+    out = np.zeros((n, nc))
+    for i in nb.prange(n):
+        k0 = lev0[i]
+        f = levf[i]
+        for ch in range(nc):
+            s0 = _self_average(mtab[ch, k0], la0, dla, omega[i], gx, gw)
+            s1 = _self_average(mtab[ch, k0 + 1], la0, dla, omega[i], gx, gw)
+            out[i, ch] = (1 - f) * s0 + f * s1
+    return out
+
+
+@nb.njit(inline="always", cache=True)
+def _tap_weight(rays, i, j, stab, la0, dla, k0, f, ch, x_idx, x_frac):  # type: ignore[no-untyped-def]
+    t0 = stab[ch, k0]
+    t1 = stab[ch, k0 + 1]
+    s0 = t0[x_idx] * (1.0 - x_frac) + t0[x_idx + 1] * x_frac
+    s1 = t1[x_idx] * (1.0 - x_frac) + t1[x_idx + 1] * x_frac
+    return (1 - f) * s0 + f * s1
+
+
+@nb.njit(inline="always", cache=True)
+def _alpha_index(rays, i, j, la0, dla, n):  # type: ignore[no-untyped-def]
+    ax, ay, az = rays[i, 0], rays[i, 1], rays[i, 2]
+    bx, by, bz = rays[j, 0], rays[j, 1], rays[j, 2]
+    cx = ay * bz - az * by
+    cy = az * bx - ax * bz
+    cz = ax * by - ay * bx
+    a = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), ax * bx + ay * by + az * bz)
+    x = (math.log(max(a, 1e-300)) - la0) / dla
+    if x <= 0.0:
+        return 0, 0.0
+    if x >= n - 1.000001:
+        x = n - 1.000001
+    k = int(x)
+    return k, x - k
+
+
+@nb.njit(parallel=True, cache=True)
+def near_forward(F, H, W, R, rays, selfw, lev0, levf, amp, stab, la0, dla, kcn, rc, cell_y, cell_x):  # type: ignore[no-untyped-def]
+    """Near-field blur (N, C) of source flux F (N, C)."""
+    n, nc = F.shape
+    na = stab.shape[2]
+    out = np.zeros((n, nc))
+    for i in nb.prange(n):
+        if amp[i, 0] == 0.0 and amp[i, nc - 1] == 0.0:
+            continue
+        yi = i // W
+        xi = i - yi * W
+        k0 = lev0[i]
+        f = levf[i]
+        acc = np.zeros(nc)
+        for dy in range(-R, R + 1):
+            yj = yi + dy
+            if yj < 0 or yj >= H:
+                continue
+            for dx in range(-R, R + 1):
+                xj = xi + dx
+                if xj < 0 or xj >= W:
+                    continue
+                j = yj * W + xj
+                oy = cell_y[j] - cell_y[i] + rc
+                ox = cell_x[j] - cell_x[i] + rc
+                if oy < 0 or ox < 0 or oy > 2 * rc or ox > 2 * rc:
+                    continue
+                if j == i:
+                    for ch in range(nc):
+                        kc = (1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox]
+                        acc[ch] += (selfw[i, ch] - kc) * F[j, ch]
+                    continue
+                xk, xf = _alpha_index(rays, i, j, la0, dla, na)
+                for ch in range(nc):
+                    fj = F[j, ch]
+                    if fj == 0.0:
+                        continue
+                    sv = _tap_weight(rays, i, j, stab, la0, dla, k0, f, ch, xk, xf)
+                    kc = (1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox]
+                    acc[ch] += (sv - kc) * fj
+        for ch in range(nc):
+            out[i, ch] = acc[ch] * amp[i, ch]
+    return out
+
+
+@nb.njit(parallel=True, cache=True)
+def near_adjoint(Y, H, W, R, rays, selfw, lev0, levf, amp, stab, la0, dla, kcn, rc, cell_y, cell_x):  # type: ignore[no-untyped-def]
+    """Adjoint of :func:`near_forward` (gather over the receivers i of each source j)."""
+    n, nc = Y.shape
+    na = stab.shape[2]
+    out = np.zeros((n, nc))
+    for j in nb.prange(n):
+        yj = j // W
+        xj = j - yj * W
+        acc = np.zeros(nc)
+        for dy in range(-R, R + 1):
+            yi = yj - dy
+            if yi < 0 or yi >= H:
+                continue
+            for dx in range(-R, R + 1):
+                xi = xj - dx
+                if xi < 0 or xi >= W:
+                    continue
+                i = yi * W + xi
+                if amp[i, 0] == 0.0 and amp[i, nc - 1] == 0.0:
+                    continue
+                oy = cell_y[j] - cell_y[i] + rc
+                ox = cell_x[j] - cell_x[i] + rc
+                if oy < 0 or ox < 0 or oy > 2 * rc or ox > 2 * rc:
+                    continue
+                k0 = lev0[i]
+                f = levf[i]
+                if j == i:
+                    for ch in range(nc):
+                        kc = (1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox]
+                        acc[ch] += (selfw[i, ch] - kc) * amp[i, ch] * Y[i, ch]
+                    continue
+                xk, xf = _alpha_index(rays, i, j, la0, dla, na)
+                for ch in range(nc):
+                    sv = _tap_weight(rays, i, j, stab, la0, dla, k0, f, ch, xk, xf)
+                    kc = (1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox]
+                    acc[ch] += (sv - kc) * amp[i, ch] * Y[i, ch]
+        for ch in range(nc):
+            out[j, ch] = acc[ch]
+    return out

@@ -1,0 +1,283 @@
+"""Compiled (numba) quadrature kernels of the single-scattering integrals.
+
+All kernels take plain arrays (see :mod:`uwlab.model.tables`). Angles in radians,
+lengths in metres. Each is parallel over rays or surface points.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+PSI_MIN = 1e-5
+HALF_PI = 0.5 * math.pi
+
+
+@nb.njit(inline="always", cache=True)
+def phase_at(psi, lp0, dl, logp):  # type: ignore[no-untyped-def]
+    if psi < PSI_MIN:
+        psi = PSI_MIN
+    x = (math.log(psi) - lp0) / dl
+    n = logp.size
+    if x >= n - 1.000001:
+        x = n - 1.000001
+    if x < 0.0:
+        x = 0.0
+    i = int(x)
+    f = x - i
+    return math.exp(logp[i] * (1.0 - f) + logp[i + 1] * f)
+
+
+@nb.njit(inline="always", cache=True)
+def profile_at(cos_t, prof):  # type: ignore[no-untyped-def]
+    if cos_t > 1.0:
+        cos_t = 1.0
+    elif cos_t < -1.0:
+        cos_t = -1.0
+    n = prof.size
+    x = math.acos(cos_t) / math.pi * (n - 1)
+    if x >= n - 1.000001:
+        x = n - 1.000001
+    i = int(x)
+    f = x - i
+    return prof[i] * (1.0 - f) + prof[i + 1] * f
+
+
+@nb.njit(cache=True)
+def _cone_crossings(d, xi, a, cos_c, tmax, out, n_out):  # type: ignore[no-untyped-def]
+    """Append to ``out`` the t in (0, tmax) where the ray t*d crosses the cone (xi, a, acos(cos_c))."""
+    da = d[0] * a[0] + d[1] * a[1] + d[2] * a[2]
+    xa = xi[0] * a[0] + xi[1] * a[1] + xi[2] * a[2]
+    dx = d[0] * xi[0] + d[1] * xi[1] + d[2] * xi[2]
+    xx = xi[0] * xi[0] + xi[1] * xi[1] + xi[2] * xi[2]
+    c2 = cos_c * cos_c
+    qa = da * da - c2
+    qb = -2.0 * da * xa + 2.0 * c2 * dx
+    qc = xa * xa - c2 * xx
+    if abs(qa) < 1e-14:
+        if abs(qb) > 1e-14:
+            t = -qc / qb
+            if 0.0 < t < tmax:
+                out[n_out] = t
+                n_out += 1
+        return n_out
+    disc = qb * qb - 4.0 * qa * qc
+    if disc < 0.0:
+        return n_out
+    sq = math.sqrt(disc)
+    for sgn in (-1.0, 1.0):
+        t = (-qb + sgn * sq) / (2.0 * qa)
+        if 0.0 < t < tmax:
+            out[n_out] = t
+            n_out += 1
+    return n_out
+
+
+@nb.njit(parallel=True, cache=True)
+def backscatter_rays(  # type: ignore[no-untyped-def]
+    dirs, tmax, b, c, lpos, laxis, lint, lprof, lsupport, lkink, lp0, dl, logp, gx, gw, max_width
+):
+    """Single-scattering airlight of rays from the origin.
+
+    L(d) = sum_k int_0^T b p(psi) I_k(theta) exp(-c (s + t)) / s^2 dt, integrated with the
+    substitution t = t* + h tan(phi) (t*: closest approach to the light, h: its distance),
+    which turns dt / s^2 into dphi / h, on Gauss-Legendre panels split at the light's cone
+    boundaries and graded towards small scattering angles.
+
+    dirs (N, 3), tmax (N,) (inf allowed); returns (N, C).
+    """
+    n = dirs.shape[0]
+    nc = b.size
+    nk = lpos.shape[0]
+    out = np.zeros((n, nc))
+    ng = gx.size
+    for i in nb.prange(n):
+        d = dirs[i]
+        T = tmax[i]
+        brk = np.empty(64)
+        phis = np.empty(96)
+        for k in range(nk):
+            xi = lpos[k]
+            ax = laxis[k]
+            ts = d[0] * xi[0] + d[1] * xi[1] + d[2] * xi[2]
+            px = xi[0] - ts * d[0]
+            py = xi[1] - ts * d[1]
+            pz = xi[2] - ts * d[2]
+            h = math.sqrt(px * px + py * py + pz * pz)
+            if h < 1e-9:
+                h = 1e-9
+            nb_ = 0
+            if lsupport[k] < math.pi - 1e-9:
+                nb_ = _cone_crossings(d, xi, ax, math.cos(lsupport[k]), T, brk, nb_)
+            if lkink[k] > 0.0:
+                nb_ = _cone_crossings(d, xi, ax, math.cos(lkink[k]), T, brk, nb_)
+            # panel edges in phi
+            phi0 = math.atan2(-ts, h)
+            phi1 = HALF_PI if not math.isfinite(T) else math.atan2(T - ts, h)
+            m = 0
+            phis[m] = phi0
+            m += 1
+            phis[m] = phi1
+            m += 1
+            for j in range(nb_):
+                phis[m] = math.atan2(brk[j] - ts, h)
+                m += 1
+            if phi0 < 0.0 < phi1:
+                phis[m] = 0.0
+                m += 1
+            # grade towards small scattering angles psi = phi + pi/2
+            psi0 = phi0 + HALF_PI
+            if psi0 < 0.5:
+                g = max(psi0, 1e-4) * 3.0
+                while g < 0.5 and m < 80:
+                    phis[m] = g - HALF_PI
+                    m += 1
+                    g *= 3.0
+            edges = np.sort(phis[:m])
+            acc = np.zeros(nc)
+            for e in range(m - 1):
+                a0 = edges[e]
+                a1 = edges[e + 1]
+                if a1 - a0 <= 1e-15:
+                    continue
+                nsub = int(math.ceil((a1 - a0) / max_width))
+                wsub = (a1 - a0) / nsub
+                for sidx in range(nsub):
+                    lo = a0 + sidx * wsub
+                    half = 0.5 * wsub
+                    mid = lo + half
+                    for q in range(ng):
+                        phi = mid + half * gx[q]
+                        w = half * gw[q]
+                        cphi = math.cos(phi)
+                        if cphi < 1e-12:
+                            continue
+                        t = ts + h * math.tan(phi)
+                        if t < 0.0:
+                            t = 0.0
+                        s = h / cphi
+                        # direction light -> eta
+                        vx = t * d[0] - xi[0]
+                        vy = t * d[1] - xi[1]
+                        vz = t * d[2] - xi[2]
+                        cos_t = (vx * ax[0] + vy * ax[1] + vz * ax[2]) / s
+                        rel = profile_at(cos_t, lprof[k])
+                        if rel <= 0.0:
+                            continue
+                        p = phase_at(phi + HALF_PI, lp0, dl, logp)
+                        base = w * rel * p / h
+                        for ch in range(nc):
+                            acc[ch] += base * lint[k, ch] * math.exp(-c[ch] * (s + t))
+            for ch in range(nc):
+                out[i, ch] += acc[ch] * b[ch]
+    return out
+
+
+@nb.njit(parallel=True, cache=True)
+def illumination_scatter_points(  # type: ignore[no-untyped-def]
+    pts, nrm, b, c, lpos, laxis, lint, lprof, lp0, dl, logp, gx, gw, gamma_edges, n_phi, psi_ratio
+):
+    """Irradiance E_sc (N, C) [W/m^2] of light scattered once in the water onto surface points.
+
+    E_sc(x) = int_V b p(psi) I(theta) exp(-c s)/s^2 exp(-c q) max(0, n.(y-x)/q)/q^2 dV(y)
+    in spherical coordinates around x with the polar axis towards the light: for the polar
+    angle gamma, the points of a direction parametrised by the scattering angle psi in
+    [gamma, pi] give q = L sin(psi - gamma)/sin(psi), s = L sin(gamma)/sin(psi) and
+    dV/(q^2 s^2) -> dpsi dphi dgamma / L, which removes both 1/q^2 and 1/s^2 singularities.
+    """
+    n = pts.shape[0]
+    nc = b.size
+    nk = lpos.shape[0]
+    out = np.zeros((n, nc))
+    ng = gx.size
+    ne = gamma_edges.size
+    dphi = 2.0 * math.pi / n_phi
+    for i in nb.prange(n):
+        x = pts[i]
+        nn = nrm[i]
+        acc = np.zeros(nc)
+        for k in range(nk):
+            xi = lpos[k]
+            ax = laxis[k]
+            wx = xi[0] - x[0]
+            wy = xi[1] - x[1]
+            wz = xi[2] - x[2]
+            L = math.sqrt(wx * wx + wy * wy + wz * wz)
+            if L < 1e-9:
+                continue
+            wx /= L
+            wy /= L
+            wz /= L
+            # orthonormal basis e1, e2 perpendicular to w
+            if abs(wx) < 0.9:
+                e1x, e1y, e1z = 0.0, -wz, wy
+            else:
+                e1x, e1y, e1z = wz, 0.0, -wx
+            nrm1 = math.sqrt(e1x * e1x + e1y * e1y + e1z * e1z)
+            e1x /= nrm1
+            e1y /= nrm1
+            e1z /= nrm1
+            e2x = wy * e1z - wz * e1y
+            e2y = wz * e1x - wx * e1z
+            e2z = wx * e1y - wy * e1x
+            acc_k = np.zeros(nc)
+            for ge in range(ne - 1):
+                g0 = gamma_edges[ge]
+                g1 = gamma_edges[ge + 1]
+                gh = 0.5 * (g1 - g0)
+                gm = g0 + gh
+                for qg in range(ng):
+                    gam = gm + gh * gx[qg]
+                    wg = gh * gw[qg]
+                    sg = math.sin(gam)
+                    cg = math.cos(gam)
+                    for jp in range(n_phi):
+                        ph = (jp + 0.5) * dphi
+                        cp = math.cos(ph)
+                        sp = math.sin(ph)
+                        ox = cg * wx + sg * (cp * e1x + sp * e2x)
+                        oy = cg * wy + sg * (cp * e1y + sp * e2y)
+                        oz = cg * wz + sg * (cp * e1z + sp * e2z)
+                        cn = ox * nn[0] + oy * nn[1] + oz * nn[2]
+                        if cn <= 0.0:
+                            continue
+                        wdir = wg * dphi * cn
+                        # inner integral over psi in [gam, pi), graded geometrically from gam
+                        scale = max(gam, 1e-4) * 0.5
+                        lo = gam
+                        step = scale
+                        while lo < math.pi - 1e-12:
+                            hi = min(lo + step, math.pi)
+                            hh = 0.5 * (hi - lo)
+                            hm = lo + hh
+                            for qp in range(ng):
+                                psi = hm + hh * gx[qp]
+                                wp = hh * gw[qp]
+                                spsi = math.sin(psi)
+                                if spsi < 1e-12:
+                                    continue
+                                q = L * math.sin(psi - gam) / spsi
+                                s = L * sg / spsi
+                                yx = x[0] + q * ox - xi[0]
+                                yy = x[1] + q * oy - xi[1]
+                                yz = x[2] + q * oz - xi[2]
+                                if s > 1e-12:
+                                    cos_t = (yx * ax[0] + yy * ax[1] + yz * ax[2]) / s
+                                else:
+                                    cos_t = -(wx * ax[0] + wy * ax[1] + wz * ax[2])
+                                rel = profile_at(cos_t, lprof[k])
+                                if rel <= 0.0:
+                                    continue
+                                p = phase_at(psi, lp0, dl, logp)
+                                base = wdir * wp * rel * p
+                                for ch in range(nc):
+                                    acc_k[ch] += base * math.exp(-c[ch] * (s + q))
+                            lo = hi
+                            step *= psi_ratio
+            for ch in range(nc):
+                acc[ch] += acc_k[ch] * b[ch] * lint[k, ch] / L
+        for ch in range(nc):
+            out[i, ch] = acc[ch]
+    return out

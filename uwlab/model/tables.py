@@ -1,0 +1,100 @@
+"""Plain-array tables of phase functions and light profiles for the compiled kernels.
+
+Kernels never call Python objects: a phase function becomes log p on a grid uniform in
+log psi, a light profile becomes I(theta)/I0 on a grid uniform in theta.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uwlab.optics.phase import PhaseFunction
+from uwlab.scene.lights import (
+    CosinePowerProfile,
+    IsotropicProfile,
+    Light,
+    SpotProfile,
+    TabulatedProfile,
+)
+
+PSI_MIN = 1e-5  # below this the phase function is held constant (negligible solid angle)
+N_PSI = 4096
+N_THETA = 4096
+
+
+@dataclass(frozen=True)
+class PhaseTable:
+    """log p(psi) on a grid uniform in log psi from PSI_MIN to pi."""
+
+    log_psi0: float
+    dlog: float
+    log_p: NDArray[np.float64]
+
+    @classmethod
+    def of(cls, phase: PhaseFunction, n: int = N_PSI) -> PhaseTable:
+        lpsi = np.linspace(np.log(PSI_MIN), np.log(np.pi), n)
+        p = np.asarray(phase(np.cos(np.exp(lpsi))), dtype=np.float64)
+        log_p = np.log(np.maximum(p, 1e-300))
+        return cls(float(lpsi[0]), float(lpsi[1] - lpsi[0]), log_p)
+
+    def __call__(self, psi: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Vectorised numpy lookup (the kernels use the same rule)."""
+        x = (np.log(np.maximum(psi, PSI_MIN)) - self.log_psi0) / self.dlog
+        x = np.clip(x, 0.0, self.log_p.size - 1.000001)
+        i = x.astype(np.intp)
+        f = x - i
+        return np.exp(self.log_p[i] * (1 - f) + self.log_p[i + 1] * f)
+
+
+@dataclass(frozen=True)
+class LightTable:
+    """All lights as arrays: positions (K, 3), axes (K, 3), intensity (K, C), profiles."""
+
+    position: NDArray[np.float64]
+    axis: NDArray[np.float64]
+    intensity: NDArray[np.float64]
+    profile: NDArray[np.float64]  # (K, N_THETA) I/I0 on theta uniform in [0, pi]
+    support: NDArray[np.float64]  # (K,) half-angle beyond which the profile is 0
+    kink: NDArray[np.float64]  # (K,) inner angle where the profile bends (spot beam), or -1
+
+    @classmethod
+    def of(cls, lights: list[Light]) -> LightTable:
+        theta = np.linspace(0.0, np.pi, N_THETA)
+        prof, support, kink = [], [], []
+        for light in lights:
+            pr = light.profile
+            prof.append(pr.relative(np.cos(theta)))
+            if isinstance(pr, IsotropicProfile):
+                support.append(np.pi)
+                kink.append(-1.0)
+            elif isinstance(pr, CosinePowerProfile):
+                support.append(np.pi / 2)
+                kink.append(-1.0)
+            elif isinstance(pr, SpotProfile):
+                support.append(pr.cutoff)
+                kink.append(pr.beam if pr.beam < pr.cutoff else -1.0)
+            elif isinstance(pr, TabulatedProfile):
+                vals = np.asarray(pr.values)
+                nz = np.nonzero(vals > 0)[0]
+                last = pr.angles[min(int(nz[-1]) + 1, len(pr.angles) - 1)] if nz.size else 0.0
+                support.append(float(last))
+                kink.append(-1.0)
+            else:
+                support.append(np.pi)
+                kink.append(-1.0)
+        k = len(lights)
+        return cls(
+            np.array([lt.position for lt in lights]).reshape(k, 3),
+            np.array([lt.direction for lt in lights]).reshape(k, 3),
+            np.array([lt.intensity for lt in lights]).reshape(k, -1) if k else np.zeros((0, 1)),
+            np.array(prof).reshape(k, N_THETA),
+            np.array(support, dtype=np.float64),
+            np.array(kink, dtype=np.float64),
+        )
+
+    @property
+    def n_lights(self) -> int:
+        return int(self.position.shape[0])
