@@ -260,3 +260,16 @@ def test_board_not_found_and_bad_inputs(board: Board, camera: Camera) -> None:
         register_frame(np.zeros((H, W + 2)), board, camera)
     with pytest.raises(InputError, match="margin_px"):
         register_frame(blank, board, camera, margin_px=-1.0)
+
+
+def test_register_frames_lists_and_skips(board: Board, camera: Camera, frames) -> None:
+    from uwlab.calibrate.registration import register_frames
+    from uwlab.errors import CalibrationError
+
+    blank = np.full((H, W), 0.3, np.float32)
+    seq = [("a", frames["frontal"][0]), ("empty", blank), ("b", frames["tilted"][0])]
+    regs, skipped = register_frames(seq, board, camera, margin_px=3.0)
+    assert [r.name for r in regs] == ["a", "b"]
+    assert [s.name for s in skipped] == ["empty"] and "board not found" in skipped[0].reason
+    with pytest.raises(CalibrationError, match="registered in 2 of 3 frames, need 3.*empty"):
+        register_frames(seq, board, camera, min_frames=3)

@@ -29,10 +29,12 @@ from uwlab.calibrate.registration import (
     BoardNotFoundError,
     Pose,
     Registration,
+    SkippedFrame,
     board_plane,
     estimate_pose,
     pixel_rays,
     register_frame,
+    register_frames,
 )
 
 __all__ = [
@@ -48,6 +50,7 @@ __all__ = [
     "Detection",
     "Pose",
     "Registration",
+    "SkippedFrame",
     "ViewReport",
     "board_from_dict",
     "board_plane",
@@ -59,6 +62,7 @@ __all__ = [
     "pixel_rays",
     "read_image",
     "register_frame",
+    "register_frames",
     "to_gray8",
     "write_opencv_yaml",
 ]

@@ -402,3 +402,55 @@ def register_frame(
         light_names=tuple(light.name for light in lights),
         name=name,
     )
+
+
+@dataclass
+class SkippedFrame:
+    """A frame :func:`register_frames` could not register, and why."""
+
+    name: str
+    reason: str
+
+
+def register_frames(
+    frames: Sequence[tuple[str, NDArray[Any]]],
+    board: Board,
+    camera: Camera,
+    lights: Sequence[Light] | None = None,
+    *,
+    min_frames: int = 1,
+    **options: Any,
+) -> tuple[list[Registration], list[SkippedFrame]]:
+    """Register several frames, skipping (and listing) those where the board is not found.
+
+    Parameters
+    ----------
+    frames : sequence of (name, image)
+        Frames in order; images as for :func:`register_frame`.
+    board, camera, lights
+        As for :func:`register_frame`.
+    min_frames : int, optional
+        Fewest registered frames; fewer is a :class:`~uwlab.errors.CalibrationError`
+        that lists the skipped frames.
+    **options
+        Passed to :func:`register_frame` (``margin_px``, ``water_mask``, ...).
+
+    Returns
+    -------
+    registrations : list of Registration
+    skipped : list of SkippedFrame
+    """
+    regs: list[Registration] = []
+    skipped: list[SkippedFrame] = []
+    for name, image in frames:
+        try:
+            regs.append(register_frame(image, board, camera, lights, name=name, **options))
+        except BoardNotFoundError as exc:
+            skipped.append(SkippedFrame(name, str(exc)))
+    if len(regs) < min_frames:
+        listing = "; ".join(f"{s.name}: {s.reason}" for s in skipped) or "none skipped"
+        raise CalibrationError(
+            f"board registered in {len(regs)} of {len(frames)} frames, need {min_frames} "
+            f"({listing})"
+        )
+    return regs, skipped
