@@ -12,7 +12,6 @@ import pytest
 import serial
 
 from uwlab.capture.protocol import frame
-
 from uwlab.scene.scene import Scene
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -124,7 +123,9 @@ class ScriptedPort(serial.SerialBase):
         cmd, reply = self.exchanges[self.used]
         self.used += 1
         body = unframe(bytes(data))
-        assert body == cmd.decode(), f"exchange {self.used}: expected {cmd!r}, driver sent {bytes(data)!r}"
+        assert body == cmd.decode(), (
+            f"exchange {self.used}: expected {cmd!r}, driver sent {bytes(data)!r}"
+        )
         if reply is not None:
             self._out += reply if isinstance(reply, Raw) else frame(reply.decode())
         return len(data)
@@ -148,7 +149,8 @@ def expected_protocol(exchanges, *, timeout_s=0.05, retries=0):
     ctl = SerialLightController(SerialTransport(port, timeout_s=timeout_s, retries=retries))
     yield ctl
     assert port.used == len(port.exchanges), (
-        f"{len(port.exchanges) - port.used} scripted exchanges unused: {port.exchanges[port.used:]}"
+        f"{len(port.exchanges) - port.used} scripted exchanges unused: "
+        f"{port.exchanges[port.used :]}"
     )
 
 

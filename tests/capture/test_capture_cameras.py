@@ -103,7 +103,13 @@ def test_simulated_camera_reads_lights_through_driver(small_plan_path, renderer)
     plan = load_plan(small_plan_path)
     with PtyServer() as fw, SerialLightController(fw.port) as lights:
         cam = SimulatedCamera(
-            plan.rig, plan.water, lights=lights, channels=plan.channels, board=plan.board, renderer=renderer, noise=False
+            plan.rig,
+            plan.water,
+            lights=lights,
+            channels=plan.channels,
+            board=plan.board,
+            renderer=renderer,
+            noise=False,
         )
         cam.set_target(TargetPose((0, 0, 0), (-0.14, -0.10, 0.6)))
         for ch in (0, 1):

@@ -85,7 +85,17 @@ def test_trigger_lost_reply_not_repeated(rig):
 def test_tcp_firmware_in_another_process():
     """`python -m uwlab.capture.firmware --tcp 0` prints its URL; faults via --inject."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "uwlab.capture.firmware", "--tcp", "0", "--channels", "2", "--inject", "garble@2"],
+        [
+            sys.executable,
+            "-m",
+            "uwlab.capture.firmware",
+            "--tcp",
+            "0",
+            "--channels",
+            "2",
+            "--inject",
+            "garble@2",
+        ],
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         text=True,

@@ -79,7 +79,7 @@ def test_stale_reply_detected():
 @settings(max_examples=200, deadline=None)
 @given(st.binary(max_size=160))
 def test_fuzz_reply_parser_random_bytes(data):
-    """Random bytes: either a valid reply or a uwlab ProtocolError/DeviceFaultError, nothing else."""
+    """Random bytes: a valid reply, or ProtocolError / DeviceFaultError, nothing else."""
     try:
         r = P.parse_reply(data, expect=None)
     except (ProtocolError, DeviceFaultError):
@@ -113,7 +113,10 @@ def test_fuzz_single_byte_corruption_never_accepted_silently(kw, values, pos, fl
 @settings(max_examples=200, deadline=None)
 @given(
     st.from_regex(r"[A-Z][A-Z0-9?]{0,5}", fullmatch=True),
-    st.lists(st.one_of(st.integers(-10**6, 10**6), st.from_regex(r"[!-)+-~]{1,8}", fullmatch=True)), max_size=6),
+    st.lists(
+        st.one_of(st.integers(-(10**6), 10**6), st.from_regex(r"[!-)+-~]{1,8}", fullmatch=True)),
+        max_size=6,
+    ),
 )
 def test_roundtrip_ok(kw, values):
     r = P.parse_reply(P.encode_ok(kw, *values), expect=kw)

@@ -38,7 +38,9 @@ def rebuild_scene(session: Path, side: dict) -> Scene:
         r, _ = cv2.Rodrigues(np.array(side["target"]["rvec"], dtype=np.float64))
         t = np.array(side["target"]["tvec"])
         w, h = board.size_m
-        tpm = min(2.0 * rig.camera.fx / max(t[2], 0.05), 4000.0)  # texture density of the sim camera
+        tpm = min(
+            2.0 * rig.camera.fx / max(t[2], 0.05), 4000.0
+        )  # texture density of the sim camera
         surfaces.append(
             Plane(
                 center=t + r @ [w / 2, h / 2, 0],
@@ -62,7 +64,9 @@ def zscores(session: Path, render) -> tuple[np.ndarray, int]:
         scale = s["gain_e"] * k * side["exposure_s"]  # DN per unit radiance
         l_hat = (dn - s["black_level"]) / scale
         l_true = np.asarray(render(rebuild_scene(session, side))["total"], dtype=np.float64)
-        var_dn = s["gain_e"] ** 2 * k * l_true * side["exposure_s"] + s["read_noise_dn"] ** 2 + 1 / 12
+        var_dn = (
+            s["gain_e"] ** 2 * k * l_true * side["exposure_s"] + s["read_noise_dn"] ** 2 + 1 / 12
+        )
         ok = (dn < s["white_level"]) & (dn > 0)
         zs.append(((l_hat - l_true) * scale / np.sqrt(var_dn))[ok])
         n_frames += 1
@@ -73,7 +77,14 @@ def test_session_frames_reproduce_radiance(small_plan_path, renderer, tmp_path):
     plan = load_plan(small_plan_path)
     out = tmp_path / "s"
     with PtyServer() as fw, SerialLightController(fw.port) as lights:
-        cam = SimulatedCamera(plan.rig, plan.water, lights=lights, channels=plan.channels, board=plan.board, renderer=renderer)
+        cam = SimulatedCamera(
+            plan.rig,
+            plan.water,
+            lights=lights,
+            channels=plan.channels,
+            board=plan.board,
+            renderer=renderer,
+        )
         run_session(plan, out, camera=cam, lights=lights, progress=False)
     z, n = zscores(out, renderer)
     assert n == 10 and z.size > 0.8 * 10 * 48 * 64 * 3

@@ -26,8 +26,17 @@ def _run(plan, out, renderer, *, inject=None, max_frames=None, on_render=None):
                 on_render(fw)
             return renderer(scene)
 
-        cam = SimulatedCamera(plan.rig, plan.water, lights=lights, channels=plan.channels, board=plan.board, renderer=render)
-        return run_session(plan, out, camera=cam, lights=lights, max_frames=max_frames, progress=False)
+        cam = SimulatedCamera(
+            plan.rig,
+            plan.water,
+            lights=lights,
+            channels=plan.channels,
+            board=plan.board,
+            renderer=render,
+        )
+        return run_session(
+            plan, out, camera=cam, lights=lights, max_frames=max_frames, progress=False
+        )
 
 
 def _checksums(out: Path) -> dict[str, str]:
@@ -128,7 +137,10 @@ def test_sidecar_contents(plan, renderer, tmp_path):
     assert img.name == "f00004.png" and side["id"] == "f00004"
     assert side["exposure_s"] == 0.002 and side["gain"] == 1.0
     assert side["lights"]["port"]["output"] == 0.5 and side["lights"]["starboard"]["output"] == 0.0
-    assert side["target"]["tvec"] == [-0.14, -0.1, 0.6] and side["target"]["source"] == "simulation truth"
+    assert (
+        side["target"]["tvec"] == [-0.14, -0.1, 0.6]
+        and side["target"]["source"] == "simulation truth"
+    )
     assert side["sensor"]["k"] == [1.2e6, 1.5e6, 1.0e6] and side["sensor"]["black_level"] == 256
     assert side["controller"]["firmware"] == "UWLC-SIM-1.0"
     assert side["lights"]["port"]["temperature_c"] >= 20.0
@@ -169,11 +181,22 @@ def _write_plan(tmp_path: Path, small_plan_path: Path, edit) -> Path:
     [
         (lambda t: t.replace('name = "small-test"', 'name = "x"\ncolour = 1'), "colour"),
         (lambda t: t.replace("seed = 3", 'seed = 3\nframe_format = "jpeg"'), "frame_format"),
-        (lambda t: t.replace("port = 1.0, starboard = 1.0 }, {", "port = 1.5, starboard = 1.0 }, {"), "steps[0].lights[0].port"),
-        (lambda t: t.replace("exposures_s = [0.004]", "exposures_s = [-1.0]"), "steps[1].exposures_s"),
+        (
+            lambda t: t.replace(
+                "port = 1.0, starboard = 1.0 }, {", "port = 1.5, starboard = 1.0 }, {"
+            ),
+            "steps[0].lights[0].port",
+        ),
+        (
+            lambda t: t.replace("exposures_s = [0.004]", "exposures_s = [-1.0]"),
+            "steps[1].exposures_s",
+        ),
         (lambda t: t.replace("repeats = 2\n", "repeats = 0\n", 1), "steps[0].repeats"),
         (lambda t: t.replace("starboard = 1\n", "bow = 1\n"), "lights.bow"),
-        (lambda t: t.replace("tvec = [-0.14, -0.10, 0.6]", "tvec = [0, 0, -1]"), "steps[0].target.tvec"),
+        (
+            lambda t: t.replace("tvec = [-0.14, -0.10, 0.6]", "tvec = [0, 0, -1]"),
+            "steps[0].target.tvec",
+        ),
         (lambda t: t.replace('board = "', '# board = "'), "steps[0].target"),
         (lambda t: t.replace('rig = "rig_small.toml"', 'rig = "nope.toml"'), "rig"),
     ],

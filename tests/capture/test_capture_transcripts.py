@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from uwlab.errors import DeviceFaultError, DeviceTimeoutError, ProtocolError
+from uwlab.errors import DeviceFaultError, DeviceTimeoutError
 
 ID = (b"ID?", b"OK ID? UWLC TEST-2.1 2")
 
@@ -51,7 +51,13 @@ def test_channel_status_and_temperatures(transcript):
         ]
     ) as ctl:
         s = ctl.channel_status(1)
-        assert (s.enabled, s.setpoint, s.level, s.temperature_c, s.fault) == (True, 0.8, 0.4, 41.25, None)
+        assert (s.enabled, s.setpoint, s.level, s.temperature_c, s.fault) == (
+            True,
+            0.8,
+            0.4,
+            41.25,
+            None,
+        )
         assert s.pulse_width_s == pytest.approx(500e-6) and s.pulse_delay_s == pytest.approx(20e-6)
         assert ctl.temperatures() == [25.0, 41.25]
         s0 = ctl.channel_status(0)
@@ -84,7 +90,8 @@ def test_device_fault_reply(transcript):
 
 def test_garbled_reply_is_retried(transcript):
     with transcript(
-        [ID, (b"I0 0.2000", transcript.Raw(b"OK I0 0.2#00*11\n")), (b"I0 0.2000", b"OK I0 0.2000")], retries=1
+        [ID, (b"I0 0.2000", transcript.Raw(b"OK I0 0.2#00*11\n")), (b"I0 0.2000", b"OK I0 0.2000")],
+        retries=1,
     ) as ctl:
         assert ctl.set_intensity(0, 0.2) == 0.2
         assert ctl.transport.n_retries == 1
@@ -94,7 +101,9 @@ def test_timeout_message_has_bytes_sent(transcript):
     with transcript([ID, (b"I0 0.2000", None), (b"I0 0.2000", None)], retries=1) as ctl:
         with pytest.raises(DeviceTimeoutError) as ei:
             ctl.set_intensity(0, 0.2)
-    assert str(ei.value).count("sent b'I0 0.2000*") == 2 and "gave up after 2 attempts" in str(ei.value)
+    assert str(ei.value).count("sent b'I0 0.2000*") == 2 and "gave up after 2 attempts" in str(
+        ei.value
+    )
 
 
 def test_stale_reply_skipped(transcript):
@@ -107,9 +116,10 @@ def test_stale_reply_skipped(transcript):
         assert ctl.transport.n_retries == 0
 
 
-def test_confirmation_mismatch_is_a_protocol_error(transcript):
+def test_confirmation_must_echo_what_was_sent(transcript):
+    """OK I0 0.3000 answers an earlier I0 0.3 (late reply), not I0 0.2: skipped, then timeout."""
     with transcript([ID, (b"I0 0.2000", b"OK I0 0.3000")]) as ctl:
-        with pytest.raises(ProtocolError, match="confirmed 0.3"):
+        with pytest.raises(DeviceTimeoutError, match="skipped stale reply b'OK I0 0.3000"):
             ctl.set_intensity(0, 0.2)
 
 

@@ -19,7 +19,7 @@ from uwlab.capture.devices import Camera, Frame, LightController
 from uwlab.errors import ConfigError, DeviceDisconnectedError, DeviceTimeoutError, InputError
 from uwlab.optics.water import Water
 from uwlab.scene.scene import Rig, Scene
-from uwlab.scene.surfaces import Plane
+from uwlab.scene.surfaces import Plane, Surface
 from uwlab.sensor.params import SensorParams
 
 if TYPE_CHECKING:
@@ -43,7 +43,10 @@ class TargetPose:
         for name in ("rvec", "tvec"):
             v = tuple(float(x) for x in getattr(self, name))
             if len(v) != 3 or not all(np.isfinite(v)):
-                raise ConfigError(f"must be 3 finite numbers, got {list(getattr(self, name))}", key=f"target.{name}")
+                raise ConfigError(
+                    f"must be 3 finite numbers, got {list(getattr(self, name))}",
+                    key=f"target.{name}",
+                )
             object.__setattr__(self, name, v)
 
     @property
@@ -63,12 +66,14 @@ def board_plane(board: Board, pose: TargetPose, *, texels_per_m: float) -> Plane
     t = np.asarray(pose.tvec)
     center = t + r @ np.array([w / 2, h / 2, 0.0])
     tex = board.render_texture(texels_per_m, supersample=2).astype(np.float64)
-    return Plane(center=center, u_axis=r[:, 0], v_axis=r[:, 1], size=(w, h), albedo=tex, name="board")
+    return Plane(
+        center=center, u_axis=r[:, 0], v_axis=r[:, 1], size=(w, h), albedo=tex, name="board"
+    )
 
 
 def _default_renderer(quality: str) -> Renderer:
     def render(scene: Scene) -> Mapping[str, NDArray[np.floating[Any]]]:
-        from uwlab.model import render as model_render
+        from uwlab.model import render as model_render  # type: ignore[attr-defined]
 
         return model_render(scene, components=None, quality=quality)
 
@@ -131,7 +136,8 @@ class SimulatedCamera(Camera):
         unknown = [n for n in channels if n not in names]
         if missing or unknown:
             raise ConfigError(
-                f"every rig light needs a controller channel: missing {missing}, not in the rig {unknown}",
+                f"every rig light needs a controller channel: missing {missing}, "
+                f"not in the rig {unknown}",
                 key="lights",
             )
         self.rig = rig
@@ -166,7 +172,7 @@ class SimulatedCamera(Camera):
     def scene(self, outputs: Mapping[str, float]) -> Scene:
         """The scene for given light outputs (rig light name -> level)."""
         lights = [light.scaled(outputs[light.name]) for light in self.rig.lights]
-        surfaces = []
+        surfaces: list[Surface] = []
         if self.pose is not None and self.board is not None:
             z = max(float(self.pose.tvec[2]), 0.05)
             tpm = float(min(2.0 * self.rig.camera.fx / z, 4000.0))
@@ -184,7 +190,9 @@ class SimulatedCamera(Camera):
             total = np.asarray(self.renderer(self.scene(outputs))["total"], dtype=np.float32)
             self._cache, self._cache_key = total, key
         radiance = self._cache
-        params = dataclasses.replace(self.sensor, exposure_s=self._exposure_s, gain_e=self.sensor.gain_e * self._gain)
+        params = dataclasses.replace(
+            self.sensor, exposure_s=self._exposure_s, gain_e=self.sensor.gain_e * self._gain
+        )
         dn = radiance_to_dn(radiance, params, rng=self.rng, noise=self.noise)
         self.last_radiance = radiance
         meta: dict[str, Any] = {
@@ -247,7 +255,9 @@ class OpenCVCamera(Camera):
 
     def _do_set_exposure(self, exposure_s: float) -> float:
         self._cap.set(cv2.CAP_PROP_AUTO_EXPOSURE, self._manual)
-        self._exposure_applied = bool(self._cap.set(cv2.CAP_PROP_EXPOSURE, exposure_s / self.exposure_unit_s))
+        self._exposure_applied = bool(
+            self._cap.set(cv2.CAP_PROP_EXPOSURE, exposure_s / self.exposure_unit_s)
+        )
         return exposure_s
 
     def _do_set_gain(self, gain: float) -> float:
@@ -308,7 +318,17 @@ class RawFolderCamera(Camera):
         self,
         folder: str | Path,
         *,
-        extensions: Sequence[str] = (".dng", ".nef", ".cr2", ".cr3", ".arw", ".orf", ".rw2", ".raf", ".pef"),
+        extensions: Sequence[str] = (
+            ".dng",
+            ".nef",
+            ".cr2",
+            ".cr3",
+            ".arw",
+            ".orf",
+            ".rw2",
+            ".raf",
+            ".pef",
+        ),
         timeout_s: float = 60.0,
         poll_s: float = 0.05,
         settle_s: float = 0.2,
@@ -319,12 +339,18 @@ class RawFolderCamera(Camera):
         if not self.folder.is_dir():
             raise InputError(f"`folder` {self.folder} is not a directory")
         self.extensions = tuple(e.lower() for e in extensions)
-        self.timeout_s, self.poll_s, self.settle_s = float(timeout_s), float(poll_s), float(settle_s)
+        self.timeout_s, self.poll_s, self.settle_s = (
+            float(timeout_s),
+            float(poll_s),
+            float(settle_s),
+        )
         self.trigger = trigger
         self._seen = set(self._candidates())
 
     def _candidates(self) -> list[Path]:
-        return sorted(p for p in self.folder.iterdir() if p.suffix.lower() in self.extensions and p.is_file())
+        return sorted(
+            p for p in self.folder.iterdir() if p.suffix.lower() in self.extensions and p.is_file()
+        )
 
     def _do_set_exposure(self, exposure_s: float) -> float:
         return exposure_s
@@ -365,7 +391,9 @@ class RawFolderCamera(Camera):
             "camera": "raw-folder",
             "exposure_source": "requested",
             "source_file": path.name,
-            "raw_info": _jsonable(dataclasses.asdict(info)) if dataclasses.is_dataclass(info) else str(info),
+            "raw_info": _jsonable(dataclasses.asdict(info))
+            if dataclasses.is_dataclass(info)
+            else str(info),
         }
         return Frame(image=np.asarray(image), metadata=meta, raw_path=path)
 

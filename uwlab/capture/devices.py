@@ -171,7 +171,9 @@ class LightController(Device):
         self._check_open()
         self._do_set_enabled(ch, bool(enabled))
 
-    def set_pulse(self, channel: int, *, width_s: float, delay_s: float = 0.0) -> tuple[float, float]:
+    def set_pulse(
+        self, channel: int, *, width_s: float, delay_s: float = 0.0
+    ) -> tuple[float, float]:
         """Strobe timing for ``trigger()``: pulse width and delay after the trigger (s).
 
         ``width_s`` = 0 returns the channel to continuous light; other widths are clamped
@@ -203,14 +205,18 @@ class LightController(Device):
     def status(self) -> ControllerStatus:
         """Read every channel back from the controller."""
         fw, n = self._identify()
-        return ControllerStatus(fw, tuple(self.channel_status(c) for c in range(n)), self._pulse_count())
+        return ControllerStatus(
+            fw, tuple(self.channel_status(c) for c in range(n)), self._pulse_count()
+        )
 
     def clear_faults(self) -> None:
         """Clear latched faults (refused with DeviceFaultError while still too hot)."""
         self._check_open()
         self._do_clear_faults()
 
-    def wait_settled(self, *, timeout_s: float = 5.0, poll_s: float = 0.02, tol: float = 1e-4) -> ControllerStatus:
+    def wait_settled(
+        self, *, timeout_s: float = 5.0, poll_s: float = 0.02, tol: float = 1e-4
+    ) -> ControllerStatus:
         """Poll until every channel's level has reached its target; return the status.
 
         Raises
@@ -232,7 +238,9 @@ class LightController(Device):
             if not pending:
                 return st
             if time.monotonic() > deadline:
-                raise DeviceTimeoutError(f"channels {pending} still ramping after {timeout_s} s: {st.channels}")
+                raise DeviceTimeoutError(
+                    f"channels {pending} still ramping after {timeout_s} s: {st.channels}"
+                )
             time.sleep(poll_s)
 
     # hooks

@@ -24,6 +24,7 @@ import time
 import tty
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Self
 
 from uwlab.capture.protocol import (
     MAX_LINE,
@@ -83,7 +84,9 @@ class ControllerModel:
         if not 1 <= self.n_channels <= 16:
             raise ValueError(f"`n_channels` must be 1..16, got {self.n_channels}")
         if not self.channels:
-            self.channels = [ChannelState(temperature_c=self.ambient_c) for _ in range(self.n_channels)]
+            self.channels = [
+                ChannelState(temperature_c=self.ambient_c) for _ in range(self.n_channels)
+            ]
         self._t = self.clock()
         self.lock = threading.RLock()
 
@@ -238,7 +241,9 @@ class Firmware:
         except ValueError:
             raise _Refuse(ErrorCode.BAD_ARGUMENT, f"expected integers, got {args}") from None
         if not (0 <= w <= 1_000_000 and 0 <= d <= 1_000_000):
-            raise _Refuse(ErrorCode.OUT_OF_RANGE, f"width and delay must be 0..1000000 us, got {w} {d}")
+            raise _Refuse(
+                ErrorCode.OUT_OF_RANGE, f"width and delay must be 0..1000000 us, got {w} {d}"
+            )
         ch.pulse_width_us, ch.pulse_delay_us = w, d
         return encode_ok(kw, w, d)
 
@@ -373,7 +378,7 @@ class _Server:
 
     def _release(self) -> None: ...
 
-    def __enter__(self) -> _Server:
+    def __enter__(self) -> Self:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -479,9 +484,13 @@ class TcpServer(_Server):
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m uwlab.capture.firmware --tcp PORT``: serve until stdin closes or SIGTERM."""
-    p = argparse.ArgumentParser(prog="python -m uwlab.capture.firmware", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        prog="python -m uwlab.capture.firmware", description=__doc__.splitlines()[0]
+    )
     g = p.add_mutually_exclusive_group(required=True)
-    g.add_argument("--tcp", type=int, metavar="PORT", help="serve on 127.0.0.1:PORT (0 = any free port)")
+    g.add_argument(
+        "--tcp", type=int, metavar="PORT", help="serve on 127.0.0.1:PORT (0 = any free port)"
+    )
     g.add_argument("--pty", action="store_true", help="serve on a new pseudo-terminal")
     p.add_argument("--channels", type=int, default=4)
     p.add_argument(
@@ -489,7 +498,8 @@ def main(argv: list[str] | None = None) -> int:
         action="append",
         default=[],
         metavar="KIND@N[xCOUNT]",
-        help="fault on the N-th command (0-based): drop, garble, delay, disconnect; e.g. garble@3x2",
+        help="fault on the N-th command (0-based): drop, garble, delay, disconnect; "
+        "e.g. garble@3x2",
     )
     args = p.parse_args(argv)
     fw = Firmware(ControllerModel(n_channels=args.channels))

@@ -9,13 +9,11 @@ protocol: it is the behavioural simulator the conformance suite compares against
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import serial
 
 from uwlab.capture.devices import ChannelStatus, LightController
 from uwlab.capture.firmware import FIRMWARE_VERSION, ControllerModel
-from uwlab.capture.protocol import Reply, encode_command, parse_reply
+from uwlab.capture.protocol import Reply, StaleReply, encode_command, format_value, parse_reply
 from uwlab.capture.transport import SerialTransport
 from uwlab.errors import DeviceFaultError, ProtocolError
 
@@ -53,18 +51,28 @@ class SerialLightController(LightController):
             self.transport = SerialTransport(port, timeout_s=timeout_s, retries=retries)
         self._last_pulse_count = 0
 
-    def query(self, keyword: str, *args: object, retry: bool = True, check: Callable[[Reply], None] | None = None) -> Reply:
+    def query(
+        self,
+        keyword: str,
+        *args: object,
+        retry: bool = True,
+        echo: bool = False,
+    ) -> Reply:
         """One exchange: send ``keyword args`` and return the parsed OK reply.
 
-        ``check`` may raise :class:`~uwlab.capture.protocol.StaleReply` to skip a reply
-        whose values do not match what was sent (a late answer to a retried command).
+        With ``echo`` (set commands) the reply must repeat the arguments as sent; a reply
+        with other values answers an earlier command with the same keyword (a late reply
+        after a timeout) and is skipped like any stale reply.
         """
         line = encode_command(keyword, *args)
+        sent = tuple(format_value(a) for a in args)
 
         def parse(received: bytes) -> Reply:
             reply = parse_reply(received, expect=keyword)
-            if check is not None:
-                check(reply)
+            if echo and reply.values != sent:
+                raise StaleReply(
+                    f"reply {received!r} confirms {reply.values}, sent {sent}", keyword=keyword
+                )
             return reply
 
         return self.transport.exchange(line, parse, retry=retry)
@@ -77,23 +85,14 @@ class SerialLightController(LightController):
         return r.values[1], int(r.values[2])
 
     def _do_set_intensity(self, channel: int, level: float) -> float:
-        want = round(level, 4)
-        r = self.query(f"I{channel}", want)
-        (got,) = r.floats(1)
-        if abs(got - want) > 5e-5:
-            raise ProtocolError(f"I{channel}: sent {want:.4f}, controller confirmed {got}")
+        (got,) = self.query(f"I{channel}", round(level, 4), echo=True).floats(1)
         return got
 
     def _do_set_enabled(self, channel: int, enabled: bool) -> None:
-        r = self.query(f"O{channel}", int(enabled))
-        if r.values != (str(int(enabled)),):
-            raise ProtocolError(f"O{channel}: sent {int(enabled)}, controller confirmed {r.values}")
+        self.query(f"O{channel}", int(enabled), echo=True)
 
     def _do_set_pulse(self, channel: int, width_us: int, delay_us: int) -> tuple[float, float]:
-        r = self.query(f"PW{channel}", width_us, delay_us)
-        w, d = r.floats(2)
-        if (int(w), int(d)) != (width_us, delay_us):
-            raise ProtocolError(f"PW{channel}: sent {width_us} {delay_us}, controller confirmed {r.values}")
+        w, d = self.query(f"PW{channel}", width_us, delay_us, echo=True).floats(2)
         return w * 1e-6, d * 1e-6
 
     def _do_trigger(self) -> int:
@@ -104,7 +103,9 @@ class SerialLightController(LightController):
     def _do_channel_status(self, channel: int) -> ChannelStatus:
         r = self.query(f"ST{channel}?")
         if len(r.values) != 7:
-            raise ProtocolError(f"ST{channel}? answered {len(r.values)} values, expected 7: {r.values}")
+            raise ProtocolError(
+                f"ST{channel}? answered {len(r.values)} values, expected 7: {r.values}"
+            )
         on, setpoint, level, temp, w, d = (float(v) for v in _numeric(r, r.values[:6]))
         fault = r.values[6]
         return ChannelStatus(
@@ -158,7 +159,9 @@ class SimulatedLightController(LightController):
     def _fault_check(self, channel: int) -> None:
         ch = self.model.channels[channel]
         if ch.fault:
-            raise DeviceFaultError(f"device fault {ch.fault} on channel {channel}; clear_faults() first")
+            raise DeviceFaultError(
+                f"device fault {ch.fault} on channel {channel}; clear_faults() first"
+            )
 
     def _do_set_intensity(self, channel: int, level: float) -> float:
         with self.model.lock:

@@ -67,7 +67,9 @@ def frame(body: str) -> bytes:
     """
     raw = body.encode("ascii")
     if not raw or len(raw) > MAX_LINE - 3 or b"*" in raw or any(b < 0x20 or b > 0x7E for b in raw):
-        raise ValueError(f"line body must be 1..{MAX_LINE - 3} printable ASCII bytes without '*', got {raw!r}")
+        raise ValueError(
+            f"line body must be 1..{MAX_LINE - 3} printable ASCII bytes without '*', got {raw!r}"
+        )
     return raw + b"*%02X" % checksum(raw) + TERMINATOR
 
 
@@ -168,11 +170,16 @@ class Reply:
     def floats(self, n: int | None = None) -> tuple[float, ...]:
         """The values as floats, checking there are ``n`` of them."""
         if n is not None and len(self.values) != n:
-            raise ProtocolError(f"reply to {self.keyword} has {len(self.values)} values, expected {n}: {self.values}")
+            raise ProtocolError(
+                f"reply to {self.keyword} has {len(self.values)} values, "
+                f"expected {n}: {self.values}"
+            )
         try:
             return tuple(float(v) for v in self.values)
         except ValueError:
-            raise ProtocolError(f"reply to {self.keyword} has a non-numeric value: {self.values}") from None
+            raise ProtocolError(
+                f"reply to {self.keyword} has a non-numeric value: {self.values}"
+            ) from None
 
 
 class DeviceRefusal(ProtocolError):

@@ -125,15 +125,15 @@ class SessionPlan:
             f"session {self.name!r}: {len(self.frames)} frames, "
             f"{len({f.step_index for f in self.frames})} steps, format {self.frame_format}",
             f"lights -> channels: {', '.join(f'{n}={self.channels[n]}' for n in names)}",
-            "  id      step                 exposure_s  gain  rep  lights                target/prompt",
+            "  id      step                 exposure_s  gain  rep  "
+            "lights                target/prompt",
         ]
         for f in self.frames:
             lv = " ".join(f"{v:.2f}" for _, v in f.lights)
-            where = (
-                f"t={list(f.target.tvec)}" if f.target is not None else (f.prompt or "-")
-            )
+            where = f"t={list(f.target.tvec)}" if f.target is not None else (f.prompt or "-")
             lines.append(
-                f"  {f.id}  {f.step[:20]:<20} {f.exposure_s:>10.4g}  {f.gain:>4.3g}  {f.repeat:>3}  "
+                f"  {f.id}  {f.step[:20]:<20} {f.exposure_s:>10.4g}  {f.gain:>4.3g}  "
+                f"{f.repeat:>3}  "
                 f"{lv:<20}  {where}"
             )
         return "\n".join(lines)
@@ -143,7 +143,9 @@ def _sub_source(value: Any, base: Path, key: str, file: str) -> tuple[Any, Path 
     if isinstance(value, str):
         p = (base / value).resolve()
         if not p.is_file():
-            raise ConfigError(f"file {value!r} not found (relative to the plan)", file=file, key=key)
+            raise ConfigError(
+                f"file {value!r} not found (relative to the plan)", file=file, key=key
+            )
         return p, p
     if isinstance(value, dict):
         return value, None
@@ -155,7 +157,9 @@ def _number(v: Any, *, file: str, key: str, lo: float, hi: float, open_lo: bool 
         raise ConfigError(f"must be a number, got {v!r}", file=file, key=key)
     x = float(v)
     if x < lo or x > hi or (open_lo and x == lo):
-        raise ConfigError(f"must be in {'(' if open_lo else '['}{lo:g}, {hi:g}], got {v!r}", file=file, key=key)
+        raise ConfigError(
+            f"must be in {'(' if open_lo else '['}{lo:g}, {hi:g}], got {v!r}", file=file, key=key
+        )
     return x
 
 
@@ -168,7 +172,14 @@ def load_plan(path: str | os.PathLike[str]) -> SessionPlan:
     ------
     ConfigError
     """
-    from uwlab.scene.config import dumps_toml, load_rig, load_water, read_toml, rig_to_table, water_to_table
+    from uwlab.scene.config import (
+        dumps_toml,
+        load_rig,
+        load_water,
+        read_toml,
+        rig_to_table,
+        water_to_table,
+    )
 
     p = Path(path)
     file = str(p)
@@ -176,9 +187,13 @@ def load_plan(path: str | os.PathLike[str]) -> SessionPlan:
     text = p.read_text(encoding="utf-8")
     unknown = sorted(set(data) - _PLAN_KEYS)
     if unknown:
-        raise ConfigError(f"unknown key (allowed: {', '.join(sorted(_PLAN_KEYS))})", file=file, key=unknown[0])
+        raise ConfigError(
+            f"unknown key (allowed: {', '.join(sorted(_PLAN_KEYS))})", file=file, key=unknown[0]
+        )
     if data.get("schema") != PLAN_SCHEMA:
-        raise ConfigError(f'must be "{PLAN_SCHEMA}", got {data.get("schema")!r}', file=file, key="schema")
+        raise ConfigError(
+            f'must be "{PLAN_SCHEMA}", got {data.get("schema")!r}', file=file, key="schema"
+        )
     for k in ("rig", "lights", "steps"):
         if k not in data:
             raise ConfigError("missing key", file=file, key=k)
@@ -197,23 +212,33 @@ def load_plan(path: str | os.PathLike[str]) -> SessionPlan:
         from uwlab.calibrate.board import board_from_dict, load_board
 
         b_src, b_path = _sub_source(data["board"], base, "board", file)
-        board = load_board(b_path) if b_path is not None else board_from_dict(dict(b_src), source=file)
+        board = (
+            load_board(b_path) if b_path is not None else board_from_dict(dict(b_src), source=file)
+        )
         extra["board.toml"] = board.to_toml()
 
     names = [light.name for light in rig.lights]
     chans = data["lights"]
     if not isinstance(chans, dict):
-        raise ConfigError("must be a table: rig light name = controller channel", file=file, key="lights")
+        raise ConfigError(
+            "must be a table: rig light name = controller channel", file=file, key="lights"
+        )
     channels: dict[str, int] = {}
     for n, c in chans.items():
         if n not in names:
-            raise ConfigError(f"no light {n!r} in the rig (lights: {names})", file=file, key=f"lights.{n}")
+            raise ConfigError(
+                f"no light {n!r} in the rig (lights: {names})", file=file, key=f"lights.{n}"
+            )
         if isinstance(c, bool) or not isinstance(c, int) or not 0 <= c < 16:
-            raise ConfigError(f"must be a channel number 0..15, got {c!r}", file=file, key=f"lights.{n}")
+            raise ConfigError(
+                f"must be a channel number 0..15, got {c!r}", file=file, key=f"lights.{n}"
+            )
         channels[n] = c
     missing = [n for n in names if n not in channels]
     if missing:
-        raise ConfigError(f"rig lights {missing} have no controller channel", file=file, key="lights")
+        raise ConfigError(
+            f"rig lights {missing} have no controller channel", file=file, key="lights"
+        )
     if len(set(channels.values())) != len(channels):
         raise ConfigError(f"two lights share a channel: {channels}", file=file, key="lights")
 
@@ -223,7 +248,14 @@ def load_plan(path: str | os.PathLike[str]) -> SessionPlan:
     seed = data.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ConfigError(f"must be an integer >= 0, got {seed!r}", file=file, key="seed")
-    settle = _number(data.get("settle_timeout_s", 5.0), file=file, key="settle_timeout_s", lo=0.0, hi=600.0, open_lo=True)
+    settle = _number(
+        data.get("settle_timeout_s", 5.0),
+        file=file,
+        key="settle_timeout_s",
+        lo=0.0,
+        hi=600.0,
+        open_lo=True,
+    )
 
     steps = data["steps"]
     if not isinstance(steps, list) or not steps or not all(isinstance(s, dict) for s in steps):
@@ -234,7 +266,11 @@ def load_plan(path: str | os.PathLike[str]) -> SessionPlan:
         key = f"steps[{si}]"
         unknown = sorted(set(st) - _STEP_KEYS)
         if unknown:
-            raise ConfigError(f"unknown key (allowed: {', '.join(sorted(_STEP_KEYS))})", file=file, key=f"{key}.{unknown[0]}")
+            raise ConfigError(
+                f"unknown key (allowed: {', '.join(sorted(_STEP_KEYS))})",
+                file=file,
+                key=f"{key}.{unknown[0]}",
+            )
         sname = str(st.get("name", f"step{si}"))
         if sname in seen_names:
             raise ConfigError(f"duplicate step name {sname!r}", file=file, key=f"{key}.name")
@@ -243,33 +279,56 @@ def load_plan(path: str | os.PathLike[str]) -> SessionPlan:
         if "target" in st:
             t = st["target"]
             if not isinstance(t, dict) or set(t) != {"rvec", "tvec"}:
-                raise ConfigError(f"must be {{ rvec = [...], tvec = [...] }}, got {t!r}", file=file, key=f"{key}.target")
+                raise ConfigError(
+                    f"must be {{ rvec = [...], tvec = [...] }}, got {t!r}",
+                    file=file,
+                    key=f"{key}.target",
+                )
             try:
                 target = TargetPose(tuple(t["rvec"]), tuple(t["tvec"]))
             except (TypeError, ValueError, ConfigError) as exc:
                 raise ConfigError(str(exc), file=file, key=f"{key}.target") from None
             if target.tvec[2] <= 0:
-                raise ConfigError(f"board must be in front of the camera (z > 0), got {t['tvec']}", file=file, key=f"{key}.target.tvec")
+                raise ConfigError(
+                    f"board must be in front of the camera (z > 0), got {t['tvec']}",
+                    file=file,
+                    key=f"{key}.target.tvec",
+                )
         prompt = st.get("prompt")
         if prompt is not None and not isinstance(prompt, str):
             raise ConfigError(f"must be a string, got {prompt!r}", file=file, key=f"{key}.prompt")
         if "target" in st and board is None:
-            raise ConfigError("a target pose needs `board` at the top of the plan", file=file, key=f"{key}.target")
+            raise ConfigError(
+                "a target pose needs `board` at the top of the plan", file=file, key=f"{key}.target"
+            )
         settings = st.get("lights", [{n: 1.0 for n in names}])
         if isinstance(settings, dict):
             settings = [settings]
         if not isinstance(settings, list) or not settings:
-            raise ConfigError("must be a table or a non-empty array of tables", file=file, key=f"{key}.lights")
+            raise ConfigError(
+                "must be a table or a non-empty array of tables", file=file, key=f"{key}.lights"
+            )
         resolved: list[tuple[tuple[str, float], ...]] = []
         for li, s in enumerate(settings):
             if not isinstance(s, dict):
-                raise ConfigError(f"must be a table light = level, got {s!r}", file=file, key=f"{key}.lights[{li}]")
+                raise ConfigError(
+                    f"must be a table light = level, got {s!r}",
+                    file=file,
+                    key=f"{key}.lights[{li}]",
+                )
             for n in s:
                 if n not in names:
-                    raise ConfigError(f"no light {n!r} in the rig", file=file, key=f"{key}.lights[{li}].{n}")
+                    raise ConfigError(
+                        f"no light {n!r} in the rig", file=file, key=f"{key}.lights[{li}].{n}"
+                    )
             resolved.append(
                 tuple(
-                    (n, _number(s.get(n, 0.0), file=file, key=f"{key}.lights[{li}].{n}", lo=0.0, hi=1.0))
+                    (
+                        n,
+                        _number(
+                            s.get(n, 0.0), file=file, key=f"{key}.lights[{li}].{n}", lo=0.0, hi=1.0
+                        ),
+                    )
                     for n in names
                 )
             )
@@ -278,18 +337,29 @@ def load_plan(path: str | os.PathLike[str]) -> SessionPlan:
             raise ConfigError("missing key", file=file, key=f"{key}.exposures_s")
         if not isinstance(exps, list) or not exps:
             exps = [exps]
-        exposures = [_number(e, file=file, key=f"{key}.exposures_s", lo=0.0, hi=3600.0, open_lo=True) for e in exps]
+        exposures = [
+            _number(e, file=file, key=f"{key}.exposures_s", lo=0.0, hi=3600.0, open_lo=True)
+            for e in exps
+        ]
         repeats = st.get("repeats", 1)
         if isinstance(repeats, bool) or not isinstance(repeats, int) or not 1 <= repeats <= 10000:
-            raise ConfigError(f"must be an integer 1..10000, got {repeats!r}", file=file, key=f"{key}.repeats")
-        gain = _number(st.get("gain", 1.0), file=file, key=f"{key}.gain", lo=0.0, hi=1e6, open_lo=True)
+            raise ConfigError(
+                f"must be an integer 1..10000, got {repeats!r}", file=file, key=f"{key}.repeats"
+            )
+        gain = _number(
+            st.get("gain", 1.0), file=file, key=f"{key}.gain", lo=0.0, hi=1e6, open_lo=True
+        )
         for lights in resolved:
             for e in exposures:
                 for r in range(repeats):
                     i = len(frames)
-                    frames.append(PlannedFrame(i, f"f{i:05d}", sname, si, lights, e, gain, r, target, prompt))
+                    frames.append(
+                        PlannedFrame(i, f"f{i:05d}", sname, si, lights, e, gain, r, target, prompt)
+                    )
     if len(frames) > 100000:
-        raise ConfigError(f"plan expands to {len(frames)} frames (limit 100000)", file=file, key="steps")
+        raise ConfigError(
+            f"plan expands to {len(frames)} frames (limit 100000)", file=file, key="steps"
+        )
     return SessionPlan(
         name=name,
         rig=rig,
@@ -418,14 +488,17 @@ def _prepare_dir(out: Path, plan: SessionPlan, *, overwrite: bool) -> dict[str, 
             if old.get("plan_sha256") != plan.digest:
                 if not overwrite:
                     raise ConfigError(
-                        f"{out} holds a session of a different plan (sha256 {str(old.get('plan_sha256'))[:12]}..., "
+                        f"{out} holds a session of a different plan "
+                        f"(sha256 {str(old.get('plan_sha256'))[:12]}..., "
                         f"this plan {plan.digest[:12]}...); use another --out or --overwrite"
                     )
                 shutil.rmtree(out)
         elif _only_setup_files(out):
             pass  # interrupted while setting up: start afresh
         elif not overwrite:
-            raise ConfigError(f"{out} exists and is not a capture session; use another --out or --overwrite")
+            raise ConfigError(
+                f"{out} exists and is not a capture session; use another --out or --overwrite"
+            )
         else:
             shutil.rmtree(out)
     (out / "frames").mkdir(parents=True, exist_ok=True)
@@ -452,7 +525,12 @@ def _prepare_dir(out: Path, plan: SessionPlan, *, overwrite: bool) -> dict[str, 
         write_atomic(session_file, (json.dumps(session, indent=1) + "\n").encode())
     manifest = read_manifest(out)
     if manifest is None:
-        manifest = {"schema": MANIFEST_SCHEMA, "plan_sha256": plan.digest, "complete": False, "frames": []}
+        manifest = {
+            "schema": MANIFEST_SCHEMA,
+            "plan_sha256": plan.digest,
+            "complete": False,
+            "frames": [],
+        }
     return manifest
 
 
@@ -472,7 +550,8 @@ def _only_setup_files(out: Path) -> bool:
 
 def _verify(out: Path, manifest: dict[str, Any]) -> tuple[list[dict[str, Any]], list[str]]:
     """Keep manifest entries whose files exist with the recorded checksums."""
-    good, dropped = [], []
+    good: list[dict[str, Any]] = []
+    dropped: list[dict[str, Any]] = []
     for e in manifest["frames"]:
         ok = True
         for k in ("file", "sidecar"):
@@ -550,7 +629,10 @@ def _check_lights(status: ControllerStatus, plan: SessionPlan, levels: Mapping[s
     for name, ch in plan.channels.items():
         c = by[ch]
         if c.fault or abs(c.output - levels[name]) > 1e-3:
-            bad.append(f"{name} (ch{ch}): wanted {levels[name]:.4f}, reads {c.output:.4f}" + (f", fault {c.fault}" if c.fault else ""))
+            bad.append(
+                f"{name} (ch{ch}): wanted {levels[name]:.4f}, reads {c.output:.4f}"
+                + (f", fault {c.fault}" if c.fault else "")
+            )
     if bad:
         raise DeviceFaultError("light controller is not at the planned levels: " + "; ".join(bad))
 
@@ -599,7 +681,11 @@ def run_session(
     done = {e["index"] for e in entries}
     manifest["frames"] = entries
     if dropped:
-        print(f"uwlab capture: {len(dropped)} frames failed their checksum and are recaptured: {dropped}", file=sys.stderr)
+        print(
+            f"uwlab capture: {len(dropped)} frames failed their checksum "
+            f"and are recaptured: {dropped}",
+            file=sys.stderr,
+        )
     sim = isinstance(camera, SimulatedCamera) if simulated is None else simulated
     todo = [f for f in plan.frames if f.index not in done]
     n_resumed = len(plan.frames) - len(todo)
@@ -684,7 +770,11 @@ def _write_frame(
     rel = f"frames/{f.id}{suffix}"
     rel_side = f"frames/{f.id}.json"
     image_sha = sha256(data)
-    meta = {k: v for k, v in frame.metadata.items() if k not in ("controller", "light_outputs", "target")}
+    meta = {
+        k: v
+        for k, v in frame.metadata.items()
+        if k not in ("controller", "light_outputs", "target")
+    }
     shape = None if frame.image is None else list(np.shape(frame.image))
     sidecar = {
         "schema": FRAME_SCHEMA,
@@ -701,13 +791,27 @@ def _write_frame(
         "shape": shape,
         "dtype": None if frame.image is None else str(np.asarray(frame.image).dtype),
         "lights": _light_record(before, plan.channels),
-        "temperatures_after_c": {n: after.channels[ch].temperature_c for n, ch in plan.channels.items()},
-        "controller": {"firmware": before.firmware, "faults": before.faults, "pulse_count": before.pulse_count},
+        "temperatures_after_c": {
+            n: after.channels[ch].temperature_c for n, ch in plan.channels.items()
+        },
+        "controller": {
+            "firmware": before.firmware,
+            "faults": before.faults,
+            "pulse_count": before.pulse_count,
+        },
         "target": None
         if f.target is None
-        else {**f.target.to_dict(), "frame": "camera (OpenCV), board origin", "source": "simulation truth" if sim else "plan (nominal)"},
+        else {
+            **f.target.to_dict(),
+            "frame": "camera (OpenCV), board origin",
+            "source": "simulation truth" if sim else "plan (nominal)",
+        },
         "prompt": f.prompt,
-        "sensor": _sensor_record(plan.rig, float(frame.metadata.get("exposure_s", f.exposure_s)), float(frame.metadata.get("gain", f.gain))),
+        "sensor": _sensor_record(
+            plan.rig,
+            float(frame.metadata.get("exposure_s", f.exposure_s)),
+            float(frame.metadata.get("gain", f.gain)),
+        ),
         "camera": _json_safe(meta),
         "simulated": sim,
     }

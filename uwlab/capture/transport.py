@@ -10,6 +10,11 @@ from __future__ import annotations
 
 import threading
 import time
+
+try:
+    from termios import error as _TermiosError
+except ImportError:  # pragma: no cover - not POSIX
+    _TermiosError = OSError  # type: ignore[misc,assignment]
 from collections.abc import Callable
 from typing import TypeVar
 
@@ -68,7 +73,9 @@ class SerialTransport:
             self.name = str(port.port or port)
         else:
             try:
-                self._serial = serial.serial_for_url(port, baudrate=baudrate, timeout=self.timeout_s)
+                self._serial = serial.serial_for_url(
+                    port, baudrate=baudrate, timeout=self.timeout_s
+                )
             except (serial.SerialException, OSError, ValueError) as exc:
                 raise DeviceDisconnectedError(f"cannot open {port!r}: {exc}") from exc
             self._own = True if own is None else own
@@ -144,7 +151,9 @@ class SerialTransport:
                         received = self._readline(deadline)
                         if not received.endswith(TERMINATOR):
                             what = "no reply" if not received else "incomplete reply"
-                            log.append(f"sent {line!r}, {what} {received!r} in {self.timeout_s:g} s")
+                            log.append(
+                                f"sent {line!r}, {what} {received!r} in {self.timeout_s:g} s"
+                            )
                             last = DeviceTimeoutError(f"{self.name}: " + "; ".join(log))
                             break
                         try:
@@ -155,23 +164,27 @@ class SerialTransport:
                         except DeviceRefusal as exc:
                             if exc.code != ErrorCode.BAD_CHECKSUM:
                                 raise DeviceRefusal(
-                                    f"{self.name}: {exc}; sent {line!r}, received {received!r}", exc.code
+                                    f"{self.name}: {exc}; sent {line!r}, received {received!r}",
+                                    exc.code,
                                 ) from None
                             log.append(f"sent {line!r}, device saw a bad checksum {received!r}")
                             last = ProtocolError(f"{self.name}: " + "; ".join(log))
                             break
                         except DeviceFaultError as exc:
-                            err = DeviceFaultError(f"{self.name}: {exc}; sent {line!r}, received {received!r}")
+                            err = DeviceFaultError(
+                                f"{self.name}: {exc}; sent {line!r}, received {received!r}"
+                            )
                             err.code = getattr(exc, "code", None)  # type: ignore[attr-defined]
                             raise err from None
                         except ProtocolError as exc:
                             log.append(f"sent {line!r}, garbled reply {received!r} ({exc})")
                             last = ProtocolError(f"{self.name}: " + "; ".join(log))
                             break
-                except (serial.SerialException, OSError) as exc:
+                except (serial.SerialException, OSError, _TermiosError) as exc:
                     got = "; ".join(log)
                     raise DeviceDisconnectedError(
-                        f"{self.name}: connection lost ({exc}); sent {line!r}" + (f"; {got}" if got else "")
+                        f"{self.name}: connection lost ({exc}); sent {line!r}"
+                        + (f"; {got}" if got else "")
                     ) from exc
         assert last is not None
         if attempts > 1:

@@ -29,22 +29,42 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("plan", help="session plan, uwlab.session/1 TOML")
     p.add_argument("--out", required=False, help="session directory (created, or resumed)")
     mode = p.add_mutually_exclusive_group()
-    mode.add_argument("--sim", action="store_true", help="simulated controller (pty firmware) and camera")
-    mode.add_argument("--port", help="light controller: serial port, pty path or socket://host:port URL")
+    mode.add_argument(
+        "--sim", action="store_true", help="simulated controller (pty firmware) and camera"
+    )
+    mode.add_argument(
+        "--port", help="light controller: serial port, pty path or socket://host:port URL"
+    )
     p.add_argument(
         "--camera",
         default=None,
         help="camera: 'sim' (render the plan's scene), 'opencv:INDEX_OR_PATH', 'raw:FOLDER' "
         "(RAW files from a tethering tool); default 'sim' with --sim",
     )
-    p.add_argument("--dry-run", action="store_true", help="print the expanded plan and exit; touches nothing")
-    p.add_argument("--overwrite", action="store_true", help="replace a directory holding something else")
+    p.add_argument(
+        "--dry-run", action="store_true", help="print the expanded plan and exit; touches nothing"
+    )
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace a directory holding something else"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
-    p.add_argument("--quality", default="fast", help="model quality of the simulated camera (default fast)")
-    p.add_argument("--timeout", type=float, default=0.5, help="light controller reply timeout per attempt (s)")
-    p.add_argument("--retries", type=int, default=2, help="retries after a timeout or garbled reply")
-    p.add_argument("--sim-inject", action="append", default=[], metavar="KIND@N[xCOUNT]", help=argparse.SUPPRESS)
+    p.add_argument(
+        "--quality", default="fast", help="model quality of the simulated camera (default fast)"
+    )
+    p.add_argument(
+        "--timeout", type=float, default=0.5, help="light controller reply timeout per attempt (s)"
+    )
+    p.add_argument(
+        "--retries", type=int, default=2, help="retries after a timeout or garbled reply"
+    )
+    p.add_argument(
+        "--sim-inject",
+        action="append",
+        default=[],
+        metavar="KIND@N[xCOUNT]",
+        help=argparse.SUPPRESS,
+    )
     p.set_defaults(func=run)
 
 
@@ -54,9 +74,17 @@ def _camera(spec: str, plan: Any, lights: Any, quality: str) -> Any:
     kind, _, arg = spec.partition(":")
     if kind == "sim":
         if plan.water is None:
-            raise ConfigError("the simulated camera needs `water` in the plan", file=str(plan.source), key="water")
+            raise ConfigError(
+                "the simulated camera needs `water` in the plan", file=str(plan.source), key="water"
+            )
         return SimulatedCamera(
-            plan.rig, plan.water, lights=lights, channels=plan.channels, board=plan.board, quality=quality, rng=plan.seed
+            plan.rig,
+            plan.water,
+            lights=lights,
+            channels=plan.channels,
+            board=plan.board,
+            quality=quality,
+            rng=plan.seed,
         )
     if kind == "opencv":
         return OpenCVCamera(int(arg) if arg.isdigit() else arg)
@@ -86,7 +114,9 @@ def run(args: argparse.Namespace) -> int:
             from uwlab.capture.firmware import ControllerModel, Firmware, PtyServer
 
             n = max(4, max(plan.channels.values()) + 1)
-            server = stack.enter_context(PtyServer(Firmware(ControllerModel(n_channels=n))))
+            server: PtyServer = stack.enter_context(
+                PtyServer(Firmware(ControllerModel(n_channels=n)))
+            )
             for spec in args.sim_inject:
                 m = re.fullmatch(r"(\w+)@(\d+)(?:x(\d+))?", spec)
                 if not m:
@@ -95,7 +125,9 @@ def run(args: argparse.Namespace) -> int:
             port = server.port
         else:
             port = args.port
-        lights = stack.enter_context(SerialLightController(port, timeout_s=args.timeout, retries=args.retries))
+        lights = stack.enter_context(
+            SerialLightController(port, timeout_s=args.timeout, retries=args.retries)
+        )
         camera = stack.enter_context(_camera(camera_spec, plan, lights, args.quality))
 
         def ask(text: str) -> None:
