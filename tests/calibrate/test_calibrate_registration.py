@@ -273,3 +273,32 @@ def test_register_frames_lists_and_skips(board: Board, camera: Camera, frames) -
     assert [s.name for s in skipped] == ["empty"] and "board not found" in skipped[0].reason
     with pytest.raises(CalibrationError, match="registered in 2 of 3 frames, need 3.*empty"):
         register_frames(seq, board, camera, min_frames=3)
+
+
+def test_low_contrast_noisy_frame_is_registered(board: Board, camera: Camera, synth) -> None:
+    """Turbid-water-like frame: contrast 0.1 on a backscatter gradient, noise 0.03."""
+    from uwlab.calibrate.charuco import detect
+
+    cam = synth.TrueCamera(W, H, K, DIST)
+    R, t = synth.pose_for(board.cv2_board, (0.0, 0.0, 0.5), (30.0, -30.0, 10.0))
+    img = synth.render_view(
+        board.cv2_board,
+        cam,
+        R,
+        t,
+        white=0.45,
+        black=0.35,
+        background=0.38,
+        blur_sigma=0.8,
+        noise_sigma=0.03,
+        rng=1,
+        as_uint8=False,
+    )
+    img = img + (0.2 * (1.0 - np.arange(H) / H))[:, None].astype(np.float32)
+    plain = detect(img, board, retry_smooth_px=())
+    retried = detect(img, board)
+    assert retried.n_corners == 24 and plain.n_corners < retried.n_corners
+    reg = register_frame(img, board, camera, detection=retried)
+    rot_err = np.degrees(np.linalg.norm(cv2.Rodrigues(reg.R @ R.T)[0]))
+    assert rot_err < TOL_ROT_DEG
+    assert np.linalg.norm(reg.t - t) / np.linalg.norm(t) < TOL_T_REL

@@ -108,7 +108,31 @@ class Detection:
         return int(self.ids.size)
 
 
-def detect(image: NDArray[Any], board: Board, *, name: str = "") -> Detection:
+#: Gaussian pre-smoothing widths [px] tried, in order, when a view gives fewer corners
+#: than the board has (noisy, low-contrast underwater frames); the best detection wins
+RETRY_SMOOTH_PX = (0.7, 1.2)
+
+
+def _detect_gray(
+    gray: NDArray[np.uint8], board: Board
+) -> tuple[NDArray[np.float32], NDArray[np.int32], int]:
+    det = board.detector()
+    ch_corners, ch_ids, _mk_corners, mk_ids = det.detectBoard(gray)
+    n_mk = 0 if mk_ids is None else int(np.asarray(mk_ids).size)
+    if ch_ids is None or len(ch_ids) == 0:
+        return np.zeros((0, 2), np.float32), np.zeros(0, np.int32), n_mk
+    corners = np.asarray(ch_corners, np.float32).reshape(-1, 2)
+    ids = np.asarray(ch_ids, np.int32).reshape(-1)
+    return corners, ids, n_mk
+
+
+def detect(
+    image: NDArray[Any],
+    board: Board,
+    *,
+    name: str = "",
+    retry_smooth_px: tuple[float, ...] = RETRY_SMOOTH_PX,
+) -> Detection:
     """Detect the ChArUco corners of ``board`` in ``image``.
 
     Parameters
@@ -116,22 +140,35 @@ def detect(image: NDArray[Any], board: Board, *, name: str = "") -> Detection:
     image : (H, W) or (H, W, C) ndarray
         Any dtype (see :func:`to_gray8`).
     board : Board
+    name : str, optional
+        View name carried into the result.
+    retry_smooth_px : tuple of float, optional
+        If the plain detection finds fewer corners than the board has, retry after a
+        Gaussian blur of each of these widths (px, applied before the 8-bit conversion)
+        and keep the detection with most corners (the least smoothed on ties). A
+        symmetric blur does not move a chessboard saddle point, and it rescues noisy,
+        low-contrast frames. ``()`` disables the retries.
 
     Returns
     -------
     Detection
         corners (N, 2) float32 px (sub-pixel), ids (N,) int32; N = 0 when not found.
     """
-    gray = to_gray8(image, name=name or "image")
-    det = board.detector()
-    ch_corners, ch_ids, _mk_corners, mk_ids = det.detectBoard(gray)
-    n_mk = 0 if mk_ids is None else int(np.asarray(mk_ids).size)
-    if ch_ids is None or len(ch_ids) == 0:
-        corners = np.zeros((0, 2), np.float32)
-        ids = np.zeros(0, np.int32)
-    else:
-        corners = np.asarray(ch_corners, np.float32).reshape(-1, 2)
-        ids = np.asarray(ch_ids, np.int32).reshape(-1)
+    img = np.asarray(image)
+    gray = to_gray8(img, name=name or "image")
+    corners, ids, n_mk = _detect_gray(gray, board)
+    n_total = len(board.cv2_board.getChessboardCorners())
+    if ids.size < n_total and retry_smooth_px:
+        f = img.astype(np.float32)
+        if f.ndim == 3 and f.shape[2] == 1:
+            f = f[..., 0]
+        for sigma in retry_smooth_px:
+            g = to_gray8(cv2.GaussianBlur(f, (0, 0), float(sigma)), name=name or "image")
+            c2, i2, m2 = _detect_gray(g, board)
+            if i2.size > ids.size:
+                corners, ids, n_mk = c2, i2, max(m2, n_mk)
+            if ids.size == n_total:
+                break
     return Detection((gray.shape[1], gray.shape[0]), corners, ids, n_mk, name)
 
 
