@@ -35,6 +35,7 @@ from numpy.typing import NDArray
 from scipy.sparse.linalg import LinearOperator, cg
 
 from uwlab.errors import InputError, SolverError
+from uwlab.restore import _kernels
 from uwlab.restore.noise import estimate_noise_variance
 
 __all__ = [
@@ -597,7 +598,7 @@ def restore_tv(
     *,
     lam: float | None = None,
     max_iter: int = 200,
-    tol: float = 2e-4,
+    tol: float = 5e-4,
     balance: float = 0.02,
     x0: NDArray[np.floating] | None = None,
 ) -> RestoreResult:
@@ -638,7 +639,8 @@ def restore_tv(
     s = np.sqrt(prob.w).astype(np.float32)
     sy = s * prob.y
     ones = np.ones(prob.y.shape, dtype=np.float32)
-    row = s * np.asarray(op.forward(ones), dtype=np.float32)
+    gamma1 = np.asarray(op.forward(ones), dtype=np.float32)
+    row = s * gamma1
     col = np.asarray(op.adjoint(s), dtype=np.float32)
     med = float(np.median(col[prob.mask])) if prob.n else 1.0
     if lam is None:
@@ -652,9 +654,13 @@ def restore_tv(
     sig_t = 1.0 / (2.0 * mu)
     eps = float(np.sqrt(prob.target))
     if x0 is None:
-        x = np.clip(_fill_masked(prob.direct(), prob.mask), lo, hi).astype(np.float32)
+        # (g - b) / (Gamma 1): the direct estimate with the blur's flux accounted for
+        x = np.zeros_like(prob.y)
+        np.divide(prob.y, gamma1, out=x, where=prob.mask & (gamma1 > 0))
+        x = np.clip(_fill_masked(x, prob.mask), lo, hi).astype(np.float32)
     else:
         x = np.clip(np.asarray(x0, dtype=np.float32), lo, hi)
+    x = np.ascontiguousarray(x, dtype=np.float32)
     xbar = x.copy()
     p1 = np.zeros_like(x)
     p2 = np.zeros((2,) + x.shape, dtype=np.float32)
@@ -662,26 +668,22 @@ def restore_tv(
     converged = False
     it = 0
     c2 = float("nan")
-    for it in range(1, max_iter + 1):
-        gx = np.asarray(op.forward(xbar), dtype=np.float32)
-        v = p1 + sig_d * s * gx
-        if lam is None:
-            z = v / sig_d - sy
-            nz = float(np.sqrt(np.sum(z * z, dtype=np.float64)))
+    for k in range(1, max_iter + 1):
+        it = k
+        gx = np.ascontiguousarray(op.forward(xbar), dtype=np.float32)
+        q2 = _kernels.data_dual_q(p1, s, gx, sy, sig_d)  # p1 <- q = p1 + sig (S Gamma xbar - Sy)
+        if lam is None:  # p1 = q - sig proj_ball(q / sig): shrink q by the ball radius
+            nz = float(np.sqrt(q2)) / sig_d
             if nz > eps:
-                z *= eps / nz
-            p1 = v - sig_d * (sy + z)
+                p1 *= np.float32(1.0 - eps / nz)
+            else:
+                p1[...] = 0.0
         else:
-            p1 = (v - sig_d * sy) / (1.0 + sig_d)
-        p2 += (sig_t * mu) * gradient(xbar)
-        norm = np.sqrt(p2[0] * p2[0] + p2[1] * p2[1])
-        np.maximum(norm, 1.0, out=norm)
-        p2 /= norm
-        grad_f = np.asarray(op.adjoint(s * p1), dtype=np.float32) - mu * divergence(p2)
-        x_new = np.clip(x - tau_p * grad_f, lo, hi)
-        np.subtract(2.0 * x_new, x, out=xbar)
-        x = x_new
-        if it % 10 == 0:
+            p1 *= np.float32(1.0 / (1.0 + sig_d))
+        _kernels.tv_dual_step(xbar, p2, sig_t * mu)
+        at = np.ascontiguousarray(op.adjoint(s * p1), dtype=np.float32)
+        _kernels.tv_primal_step(x, xbar, at, p2, mu, tau_p, lo, hi)
+        if k % 10 == 0:
             dx = float(np.linalg.norm((x - x_check)[prob.mask]))
             nx = float(np.linalg.norm(x[prob.mask])) + 1e-30
             x_check = x.copy()
