@@ -117,7 +117,7 @@ def _save_albedo(path: Path, arr: NDArray[np.float32], fmt: str) -> None:
     import tifffile
 
     def w(tmp: str) -> None:
-        tifffile.imwrite(tmp, arr, photometric="rgb")
+        tifffile.imwrite(tmp, arr, photometric="rgb" if arr.shape[-1] == 3 else "minisblack")
 
     _atomic_write(path, w)
 
