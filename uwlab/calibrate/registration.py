@@ -42,22 +42,10 @@ class BoardNotFoundError(CalibrationError):
 def pixel_rays(camera: Camera) -> NDArray[np.float64]:
     """Unit ray (H, W, 3) through every pixel centre, distortion included.
 
-    Uses ``cv2.undistortPoints`` with an iteration criterion (accurate to ~1e-9 in
-    normalised coordinates for ordinary lenses).
+    The camera's own :meth:`uwlab.scene.Camera.rays` (``cv2.undistortPoints`` iterated to
+    1e-12), so registration and the model's renderer use the very same rays.
     """
-    v, u = np.mgrid[0 : camera.height, 0 : camera.width].astype(np.float64)
-    if camera.distorted:
-        pts = np.stack([u.ravel(), v.ravel()], -1).reshape(-1, 1, 2)
-        xy = cv2.undistortPoints(
-            pts,
-            camera.K,
-            np.asarray(camera.dist, np.float64),
-            criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12),
-        ).reshape(camera.height, camera.width, 2)
-    else:
-        xy = np.stack([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy], -1)
-    d = np.concatenate([xy, np.ones(xy.shape[:-1] + (1,))], axis=-1)
-    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+    return np.asarray(camera.rays(), np.float64)
 
 
 @dataclass
