@@ -16,9 +16,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import uwlab.model  # noqa: E402
 from conftest import standin_render  # noqa: E402
 
+import uwlab.model  # noqa: E402
 from uwlab.capture.cameras import SimulatedCamera  # noqa: E402
 from uwlab.cli.main import main  # noqa: E402
 
