@@ -193,3 +193,23 @@ def test_front_validates():
         restore(np.ones((4, 5, 1)), Op(), "direct")
     with pytest.raises(InputError, match="clip"):
         restore(np.ones((4, 4, 1)), Op(), "direct", clip=(1, 0))
+
+
+def test_numba_kernels_match_numpy():
+    from uwlab.restore import _kernels as K
+
+    rng = np.random.default_rng(7)
+    x = rng.random((9, 11, 3)).astype(np.float32)
+    p = (0.2 * rng.standard_normal((2, 9, 11, 3))).astype(np.float32)
+    at = rng.standard_normal((9, 11, 3)).astype(np.float32)
+    tau = rng.uniform(0.05, 0.2, (9, 11, 3)).astype(np.float32)
+    ref_p = p + 0.3 * gradient(x)
+    ref_p /= np.maximum(1.0, np.sqrt(ref_p[0] ** 2 + ref_p[1] ** 2))
+    got_p = p.copy()
+    K.tv_dual_step(x, got_p, 0.3)
+    np.testing.assert_allclose(got_p, ref_p, atol=1e-6)
+    ref_x = np.clip(x - tau * (at - 0.5 * divergence(got_p)), 0.1, 0.9)
+    got_x, got_xbar = x.copy(), np.empty_like(x)
+    K.tv_primal_step(got_x, got_xbar, at, got_p, 0.5, tau, 0.1, 0.9)
+    np.testing.assert_allclose(got_x, ref_x, atol=1e-6)
+    np.testing.assert_allclose(got_xbar, 2 * ref_x - x, atol=1e-6)
