@@ -222,3 +222,35 @@ def test_tabphase_table_is_normalised_and_forward():
     assert abs(2 * np.pi * np.trapezoid(vals, mu) - 1) < 1e-3
     assert vals[-2] > vals[0] * 100  # mu = +1 is forward scattering in Mitsuba's table
     assert phase_dict(HenyeyGreenstein(0.5)) == {"type": "hg", "g": 0.5}
+
+
+@pytest.mark.parametrize("phase", [Isotropic(), HenyeyGreenstein(0.7)])
+def test_emissive_plane_blur_matches_closed_form(phase):
+    # model.md "Blur, uniform infinite fronto-parallel plane of radiance L0 at range D":
+    # L_blur = L0 b int_0^D exp(-c (D - z)) [2 pi int_0^1 p(mu) exp(-c z / mu) dmu] dz
+    depth, l0 = 1.0, np.array([1.0, 2.0, 0.5])
+    a, b = np.array([0.2, 0.1, 0.3]), np.array([0.3, 0.5, 0.2])
+    c = a + b
+    cam = Camera(8, 6, 40.0, 40.0, 3.5, 2.5)
+    light = Light([0.0, 0.0, 0.0], [0, 0, 1], [0.0, 0.0, 0.0], IsotropicProfile())
+    panel = Plane([0.0, 0.0, depth], (1, 0, 0), (0, 1, 0), (60.0, 60.0), radiance=l0)
+    scene = Scene(Rig(cam, [light]), Water(a, b, phase), [panel])
+    imgs = render_mitsuba(scene, spp=4096, components=["direct", "blur_isc", "backscatter"])[0]
+    mu = np.linspace(1e-4, 1.0, 4000)
+    z = np.linspace(0.0, depth, 2001)
+    inner = np.array(
+        [
+            2 * np.pi * np.trapezoid(phase(mu) * np.exp(-ci * z[:, None] / mu), mu, axis=1)
+            for ci in c
+        ]
+    )  # (C, Z)
+    blur = l0 * b * np.trapezoid(np.exp(-c[:, None] * (depth - z)) * inner, z, axis=1)
+    centre = (slice(1, 5), slice(2, 6))
+    got_blur = imgs["blur_isc"][centre].astype(float).mean(axis=(0, 1))
+    np.testing.assert_allclose(got_blur, blur, rtol=0.02)
+    got_dir = imgs["direct"][centre].astype(float).mean(axis=(0, 1))
+    rays = _pixel_rays(cam)[centre]
+    np.testing.assert_allclose(
+        got_dir, (l0 * np.exp(-c * depth / rays[..., 2:3])).mean(axis=(0, 1)), rtol=0.01
+    )
+    assert np.all(imgs["backscatter"] == 0)  # the only light source is off

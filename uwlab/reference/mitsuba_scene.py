@@ -330,17 +330,151 @@ def scene_dict(
 # --------------------------------------------------------------------------- rendering
 
 
-def _render_once(scene: Scene, *, variant: str | None, **kwargs: Any) -> NDArray[np.float64]:
-    """All channels of one configuration, (H, W, C) float64, by chunks of three."""
-    mi = _mitsuba(variant)
-    nc = scene.n_channels
-    out = np.zeros(scene.camera.shape + (nc,))
-    for start in range(0, nc, 3):
-        sl = slice(start, min(start + 3, nc))
-        msc = mi.load_dict(scene_dict(scene, channels=sl, variant=variant, **kwargs))
-        img = np.asarray(mi.render(msc), dtype=np.float64)
-        out[..., sl] = img[..., : sl.stop - sl.start]
-    return out
+class _Session:
+    """One loaded Mitsuba scene per channel chunk; configurations switch parameters.
+
+    Switching the medium albedo, reflectances and source intensities through
+    ``mi.traverse`` keeps the JIT kernels (one per ``max_depth``), which is much
+    cheaper than loading a new scene per configuration.
+    """
+
+    def __init__(self, scene: Scene, *, spp: int, variant: str | None) -> None:
+        self.mi = mi = _mitsuba(variant)
+        self.scene = scene
+        self.spp = int(spp)
+        nc = scene.n_channels
+        self.chunks = [slice(k, min(k + 3, nc)) for k in range(0, nc, 3)]
+        self.loaded = []
+        for sl in self.chunks:
+            msc = mi.load_dict(
+                scene_dict(scene, max_depth=2, spp=spp, channels=sl, variant=variant)
+            )
+            params = mi.traverse(msc)
+            orig = {k: self._get(params[k]) for k in params.keys() if self._switchable(k)}
+            self.loaded.append((msc, params, orig))
+        self.integrators: dict[int, Any] = {}
+
+    @staticmethod
+    def _switchable(key: str) -> bool:
+        return (
+            key == "water_medium.albedo.value.value"
+            or key.endswith(
+                (
+                    ".bsdf.reflectance.value",
+                    ".bsdf.reflectance.data",
+                    ".emitter.radiance.value",
+                    ".emitter.radiance.data",
+                    ".intensity.value",
+                )
+            )
+            and not key.startswith("water_medium")
+        )
+
+    @staticmethod
+    def _get(v: Any) -> NDArray[np.float64]:
+        return np.array(v, dtype=np.float64)
+
+    def _set(self, params: Any, key: str, value: NDArray[np.float64]) -> None:
+        mi = self.mi
+        if key.endswith(".data"):
+            params[key] = mi.TensorXf(np.asarray(value, dtype=np.float32))
+        else:
+            params[key] = mi.Color3f(*[float(x) for x in np.asarray(value).reshape(-1)[:3]])
+
+    def render(
+        self,
+        *,
+        depth: int,
+        seed: int,
+        absorb: bool = False,
+        black: bool = False,
+        src: str = "lights",
+    ) -> NDArray[np.float64]:
+        mi = self.mi
+        if depth not in self.integrators:
+            self.integrators[depth] = mi.load_dict({"type": "volpath", "max_depth": depth})
+        out = np.zeros(self.scene.camera.shape + (self.scene.n_channels,))
+        for sl, (msc, params, orig) in zip(self.chunks, self.loaded, strict=True):
+            for key, val in orig.items():
+                zero = (
+                    (key.startswith("water_medium") and absorb)
+                    or (".bsdf." in key and black)
+                    or (".emitter." in key and (black or src != "emission"))
+                    or (key.startswith("light_") and src != "lights")
+                )
+                self._set(params, key, np.zeros_like(val) if zero else val)
+            params.update()
+            img = mi.render(msc, integrator=self.integrators[depth], seed=int(seed), spp=self.spp)
+            out[..., sl] = np.asarray(img, dtype=np.float64)[..., : sl.stop - sl.start]
+        return out
+
+
+def render_components(
+    scene: Scene,
+    *,
+    spp: int,
+    components: Iterable[str],
+    seeds: Sequence[int] = (0,),
+    variant: str | None = None,
+) -> tuple[list[dict[str, NDArray[np.float64]]], float]:
+    """Like :func:`render_mitsuba` for several seeds at once (one kernel compilation).
+
+    Returns one component dictionary (float64 images) per seed and the total time.
+    """
+    comps = ["single_total" if c == "total" else c for c in components]
+    for c in comps:
+        if c not in REFERENCE_COMPONENTS:
+            raise ConfigError(f"unknown component {c!r}; known: {sorted(REFERENCE_COMPONENTS)}")
+    if int(spp) < 1:
+        raise ConfigError(f"must be >= 1, got {spp}", key="spp")
+    t0 = time.perf_counter()
+    has_emission = any(getattr(s, "radiance", None) is not None for s in scene.surfaces)
+    has_lights = any(np.any(light.intensity > 0) for light in scene.lights)
+    session = _Session(scene, spp=spp, variant=variant)
+    results = []
+    for seed in seeds:
+        cache: dict[tuple[Any, ...], NDArray[np.float64]] = {}
+
+        def r(
+            depth: int,
+            *,
+            absorb: bool = False,
+            black: bool = False,
+            src: str = "lights",
+            cache: dict[tuple[Any, ...], NDArray[np.float64]] = cache,
+            seed: int = seed,
+        ) -> NDArray[np.float64]:
+            key = (depth, absorb, black, src)
+            if src == "lights" and not has_lights:
+                return np.zeros(scene.camera.shape + (scene.n_channels,))
+            if key not in cache:
+                cache[key] = session.render(
+                    depth=depth, seed=seed, absorb=absorb, black=black, src=src
+                )
+            return cache[key]
+
+        out: dict[str, NDArray[np.float64]] = {}
+        need = set(comps)
+        if "single_total" in need:
+            need |= {"direct", "backscatter", "blur_isc"}
+        if "direct" in need:
+            out["direct"] = r(2, absorb=True)
+            if has_emission:
+                out["direct"] = out["direct"] + r(1, absorb=True, src="emission")
+        if "backscatter" in need:
+            out["backscatter"] = r(2, black=True)
+        if "blur_isc" in need:
+            out["blur_isc"] = (r(3) - r(3, black=True)) - (r(2) - r(2, black=True))
+            if has_emission:
+                out["blur_isc"] = out["blur_isc"] + r(2, src="emission") - r(1, src="emission")
+        if "single_total" in need:
+            out["single_total"] = out["direct"] + out["backscatter"] + out["blur_isc"]
+        if "multiple" in need:
+            out["multiple"] = r(-1)
+            if has_emission:
+                out["multiple"] = out["multiple"] + r(-1, src="emission")
+        results.append({k: out[k] for k in comps})
+    return results, time.perf_counter() - t0
 
 
 def render_mitsuba(
@@ -361,9 +495,8 @@ def render_mitsuba(
     spp : int
         Samples per pixel of every render.
     max_depth : int
-        Depth of the single-scattering renders (3: at most one scattering event in
-        the medium plus one reflection). Only used by ``"blur_isc"``/``"single_total"``;
-        any other value is rejected unless it is 3 (kept for an explicit API).
+        Depth of the single-scattering renders; must be 3 (at most one scattering
+        event in the medium plus one reflection); kept for an explicit API.
     components : iterable of str
         Keys of :data:`REFERENCE_COMPONENTS` (``"total"`` is an alias of
         ``"single_total"``).
@@ -377,59 +510,18 @@ def render_mitsuba(
     images : dict of str -> (H, W, C) float32
         Mean radiance per pixel [W m^-2 sr^-1], OpenCV axes like uwlab's.
     seconds : float
-        Wall-clock time spent in Mitsuba (loading and rendering).
+        Wall-clock time spent in Mitsuba (loading, compiling and rendering).
 
     Examples
     --------
     >>> imgs, sec = render_mitsuba(scene, spp=64, components=["direct"])  # doctest: +SKIP
     """
-    comps = ["single_total" if c == "total" else c for c in components]
-    for c in comps:
-        if c not in REFERENCE_COMPONENTS:
-            raise ConfigError(f"unknown component {c!r}; known: {sorted(REFERENCE_COMPONENTS)}")
-    if int(spp) < 1:
-        raise ConfigError(f"must be >= 1, got {spp}", key="spp")
     if max_depth != 3:
         raise ConfigError(f"single-scattering renders use max_depth 3, got {max_depth}")
-    has_emission = any(getattr(s, "radiance", None) is not None for s in scene.surfaces)
-    cache: dict[tuple[Any, ...], NDArray[np.float64]] = {}
-    t0 = time.perf_counter()
-
-    def r(depth: int, *, absorb: bool = False, black: bool = False, src: str = "lights"):
-        key = (depth, absorb, black, src)
-        if key not in cache:
-            cache[key] = _render_once(
-                scene,
-                variant=variant,
-                max_depth=depth,
-                spp=spp,
-                seed=seed,
-                medium_albedo_zero=absorb,
-                black_surfaces=black,
-                lights_on=src == "lights",
-                emission_on=src == "emission",
-            )
-        return cache[key]
-
-    out: dict[str, NDArray[np.float64]] = {}
-    need = set(comps)
-    if "single_total" in need:
-        need |= {"direct", "backscatter", "blur_isc"}
-    if "direct" in need:
-        out["direct"] = r(2, absorb=True)
-        if has_emission:
-            out["direct"] = out["direct"] + r(1, absorb=True, src="emission")
-    if "backscatter" in need:
-        out["backscatter"] = r(2, black=True)
-    if "blur_isc" in need:
-        out["blur_isc"] = (r(3) - r(3, black=True)) - (r(2) - r(2, black=True))
-        if has_emission:
-            out["blur_isc"] = out["blur_isc"] + r(2, src="emission") - r(1, src="emission")
-    if "single_total" in need:
-        out["single_total"] = out["direct"] + out["backscatter"] + out["blur_isc"]
-    if "multiple" in need:
-        out["multiple"] = r(-1)
-        if has_emission:
-            out["multiple"] = out["multiple"] + r(-1, src="emission")
-    seconds = time.perf_counter() - t0
-    return {k: out[k].astype(np.float32) for k in comps}, seconds
+    comps = list(components)
+    res, seconds = render_components(
+        scene, spp=spp, components=comps, seeds=[seed], variant=variant
+    )
+    return {
+        ("single_total" if k == "total" else k): v.astype(np.float32) for k, v in res[0].items()
+    } | {k: res[0]["single_total"].astype(np.float32) for k in comps if k == "total"}, seconds

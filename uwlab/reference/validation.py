@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from uwlab.errors import ConfigError
 from uwlab.optics import Water
 from uwlab.optics.phase import FournierForand, HenyeyGreenstein, PhaseFunction
-from uwlab.reference.mitsuba_scene import render_mitsuba
+from uwlab.reference.mitsuba_scene import render_components, render_mitsuba
 from uwlab.scene import Camera, Light, Plane, Rig, Scene, SpotProfile
 
 #: relative tolerances of issue 2 ("How it is judged")
@@ -156,14 +156,13 @@ def reference_components(
     if seeds < 2:
         raise ConfigError(f"must be >= 2 to estimate the error, got {seeds}", key="seeds")
     per = max(1, spp // seeds)
-    runs: list[dict[str, NDArray[np.float32]]] = []
-    total = 0.0
-    for k in range(seeds):
-        imgs, sec = render_mitsuba(
-            scene, spp=per, components=components, seed=1000 + k, variant=variant
-        )
-        runs.append(imgs)
-        total += sec
+    runs, total = render_components(
+        scene,
+        spp=per,
+        components=components,
+        seeds=[1000 + k for k in range(seeds)],
+        variant=variant,
+    )
     mean = {c: np.asarray(np.mean([r[c] for r in runs], axis=0), np.float64) for c in components}
     se = {
         c: np.std([block_mean(r[c], bl.get(c, 8)) for r in runs], axis=0, ddof=1) / np.sqrt(seeds)
