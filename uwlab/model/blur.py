@@ -91,85 +91,150 @@ def equidistant_rays(xy: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.stack([xy[:, 0] * s, xy[:, 1] * s, np.cos(theta)], axis=1)
 
 
-@dataclass
-class BlurGrid:
-    """Coarse equidistant grid: cell size delta [rad], origin, shape, and pixel -> cell map."""
+def taper(r: NDArray[np.float64], r1: float, r2: float) -> NDArray[np.float64]:
+    """Partition of unity: 1 below r1, raised-cosine to 0 at r2 (same units as r)."""
+    t = np.clip((r - r1) / (r2 - r1), 0.0, 1.0)
+    return 0.5 * (1.0 + np.cos(np.pi * t))
 
-    delta: float
-    origin: NDArray[np.float64]  # (2,) equidistant coords of cell (0, 0)
-    shape: tuple[int, int]  # (Gy, Gx)
-    cell_y: NDArray[np.int64]  # (N,)
-    cell_x: NDArray[np.int64]
-    box: tuple[int, int, int, int]  # cells receiving: y0, y1, x0, x1 (inclusive)
+
+class GridConvolution:
+    """Shift-invariant convolution on a grid uniform in equidistant-angle coordinates.
+
+    Sources (pixel flux) are binned into the nearest cell; receivers read their cell
+    (``bilinear=False``, exact counterpart of the binning) or interpolate bilinearly.
+    The kernel is given per channel and range level as a function of cell offsets.
+    """
+
+    def __init__(
+        self,
+        xy: NDArray[np.float64],
+        delta: float,
+        ref: NDArray[np.float64],
+        margin: float,
+        *,
+        support: float | None,
+        bilinear: bool,
+        theta_cap: float = 1.45,
+    ):
+        self.delta = delta
+        lo = np.maximum(xy.min(axis=0) - margin, -theta_cap)
+        hi = np.minimum(xy.max(axis=0) + margin, theta_cap)
+        i0 = np.floor((lo - ref) / delta).astype(int)
+        i1 = np.ceil((hi - ref) / delta).astype(int)
+        self.origin = ref + i0 * delta
+        gx = int(i1[0] - i0[0] + 1)
+        gy = int(i1[1] - i0[1] + 1)
+        self.shape = (gy, gx)
+        fx = (xy[:, 0] - self.origin[0]) / delta
+        fy = (xy[:, 1] - self.origin[1]) / delta
+        self.cell_x = np.rint(fx).astype(np.int64)
+        self.cell_y = np.rint(fy).astype(np.int64)
+        self.cell_flat = self.cell_y * gx + self.cell_x
+        self.bilinear = bilinear
+        if bilinear:
+            x0 = np.clip(np.floor(fx).astype(np.int64), 0, gx - 2)
+            y0 = np.clip(np.floor(fy).astype(np.int64), 0, gy - 2)
+            ax = fx - x0
+            ay = fy - y0
+            self._corners = [
+                (y0 * gx + x0, (1 - ax) * (1 - ay)),
+                (y0 * gx + x0 + 1, ax * (1 - ay)),
+                ((y0 + 1) * gx + x0, (1 - ax) * ay),
+                ((y0 + 1) * gx + x0 + 1, ax * ay),
+            ]
+        by0, by1 = int(self.cell_y.min()), int(self.cell_y.max())
+        bx0, bx1 = int(self.cell_x.min()), int(self.cell_x.max())
+        if support is None:
+            ny = gy + (by1 - by0) + 1
+            nx = gx + (bx1 - bx0) + 1
+            oy = np.arange(by0 - gy + 1, by1 + 1)
+            ox = np.arange(bx0 - gx + 1, bx1 + 1)
+        else:
+            r = int(np.ceil(support))
+            ny, nx = gy + 1, gx + 1
+            oy = np.arange(-r, r + 1)
+            ox = np.arange(-r, r + 1)
+        self.fft_shape = (sfft.next_fast_len(ny, real=True), sfft.next_fast_len(nx, real=True))
+        self.offsets = np.meshgrid(oy, ox, indexing="ij")
 
     @property
     def n_cells(self) -> int:
         return self.shape[0] * self.shape[1]
 
-    @property
-    def cell_flat(self) -> NDArray[np.int64]:
-        return self.cell_y * self.shape[1] + self.cell_x
-
-    def cell_rays(self) -> NDArray[np.float64]:
+    def cell_xy(self) -> NDArray[np.float64]:
         gy, gx = np.mgrid[0 : self.shape[0], 0 : self.shape[1]]
-        xy = np.stack([gx.reshape(-1), gy.reshape(-1)], axis=1) * self.delta + self.origin
-        return equidistant_rays(xy)
+        return np.stack([gx.reshape(-1), gy.reshape(-1)], axis=1) * self.delta + self.origin
 
     def cell_solid_angle(self) -> NDArray[np.float64]:
-        gy, gx = np.mgrid[0 : self.shape[0], 0 : self.shape[1]]
-        xy = np.stack([gx.reshape(-1), gy.reshape(-1)], axis=1) * self.delta + self.origin
-        th = np.hypot(xy[:, 0], xy[:, 1])
+        th = np.hypot(*self.cell_xy().T)
         s = np.divide(np.sin(th), th, out=np.ones_like(th), where=th > 1e-15)
         return s * self.delta**2
 
+    def set_kernels(self, values: NDArray[np.float64]) -> None:
+        """``values`` (C, L, len(oy), len(ox)) on :attr:`offsets`; stored as FFTs."""
+        ny, nx = self.fft_shape
+        oy, ox = self.offsets
+        nc, nl = values.shape[:2]
+        self.k_hat = np.empty((nc, nl, ny, nx // 2 + 1), dtype=np.complex64)
+        for ch in range(nc):
+            for k in range(nl):
+                kw = np.zeros((ny, nx), dtype=np.float32)
+                kw[oy % ny, ox % nx] = values[ch, k]
+                self.k_hat[ch, k] = sfft.rfft2(kw, workers=-1)
 
-def make_grid(
-    rays: NDArray[np.float64],
-    focal: float,
-    *,
-    factor: int,
-    margin: float,
-    ref: NDArray[np.float64],
-    theta_cap: float = 1.45,
-) -> BlurGrid:
-    """Coarse grid of ``factor`` pixels per cell covering the image plus ``margin`` radians.
+    def bin_sources(self, f: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.bincount(self.cell_flat, weights=f, minlength=self.n_cells)
 
-    ``ref`` is the equidistant position of a cell centre (chosen so that, near the axis,
-    cell boundaries fall between pixel centres and every cell holds factor^2 pixels).
-    """
-    delta = factor / focal
-    xy = equidistant_coords(rays)
-    lo = np.maximum(xy.min(axis=0) - margin, -theta_cap)
-    hi = np.minimum(xy.max(axis=0) + margin, theta_cap)
-    i0 = np.floor((lo - ref) / delta).astype(int)
-    i1 = np.ceil((hi - ref) / delta).astype(int)
-    origin = ref + i0 * delta
-    gx = int(i1[0] - i0[0] + 1)
-    gy = int(i1[1] - i0[1] + 1)
-    cx = np.rint((xy[:, 0] - origin[0]) / delta).astype(np.int64)
-    cy = np.rint((xy[:, 1] - origin[1]) / delta).astype(np.int64)
-    box = (int(cy.min()), int(cy.max()), int(cx.min()), int(cx.max()))
-    return BlurGrid(delta, origin, (gy, gx), cy, cx, box)
+    def convolve(self, src: NDArray[np.float64], ch: int) -> list[NDArray[np.float64]]:
+        """Convolution of cell sources (n_cells,) with each range level's kernel."""
+        gy, gx = self.shape
+        s_hat = sfft.rfft2(src.reshape(gy, gx).astype(np.float32), s=self.fft_shape, workers=-1)
+        return [
+            sfft.irfft2(s_hat * self.k_hat[ch, k], s=self.fft_shape, workers=-1)[:gy, :gx].reshape(-1)
+            for k in range(self.k_hat.shape[1])
+        ]
+
+    def correlate(self, rec: list[NDArray[np.float64]], ch: int) -> NDArray[np.float64]:
+        """Adjoint of :meth:`convolve`: sum_k K_k^T rec_k (n_cells,)."""
+        gy, gx = self.shape
+        acc = None
+        for k, r in enumerate(rec):
+            term = sfft.rfft2(r.reshape(gy, gx).astype(np.float32), s=self.fft_shape, workers=-1) * np.conj(self.k_hat[ch, k])
+            acc = term if acc is None else acc + term
+        assert acc is not None
+        return sfft.irfft2(acc, s=self.fft_shape, workers=-1)[:gy, :gx].reshape(-1).astype(np.float64)
+
+    def read(self, cells: NDArray[np.float64]) -> NDArray[np.float64]:
+        if not self.bilinear:
+            return cells[self.cell_flat]
+        return sum(cells[idx] * w for idx, w in self._corners)  # type: ignore[return-value]
+
+    def read_adjoint(self, y: NDArray[np.float64]) -> NDArray[np.float64]:
+        if not self.bilinear:
+            return np.bincount(self.cell_flat, weights=y, minlength=self.n_cells)
+        out = np.zeros(self.n_cells)
+        for idx, w in self._corners:
+            out += np.bincount(idx, weights=w * y, minlength=self.n_cells)
+        return out
 
 
-def grid_reference(shape: tuple[int, int], rays: NDArray[np.float64], factor: int) -> NDArray[np.float64]:
+def grid_reference(shape: tuple[int, int], xy: NDArray[np.float64], factor: int) -> NDArray[np.float64]:
     """Equidistant position of the centre of the factor x factor pixel block nearest the axis."""
     h, w = shape
-    xy = equidistant_coords(rays)
     k = int(np.argmin(np.hypot(xy[:, 0], xy[:, 1])))
     v, u = divmod(k, w)
-    u0 = min(max(u - (u % factor), 0), w - factor)
-    v0 = min(max(v - (v % factor), 0), h - factor)
-    block = (np.arange(v0, v0 + factor)[:, None] * w + np.arange(u0, u0 + factor)[None, :]).reshape(-1)
+    u0 = min(max(u - (u % factor), 0), max(w - factor, 0))
+    v0 = min(max(v - (v % factor), 0), max(h - factor, 0))
+    block = (np.arange(v0, min(v0 + factor, h))[:, None] * w + np.arange(u0, min(u0 + factor, w))[None, :]).reshape(-1)
     return xy[block].mean(axis=0)
 
 
 def range_levels(d: NDArray[np.float64], n_max: int = 4) -> NDArray[np.float64]:
-    """Log-spaced range levels spanning the finite ranges ``d``."""
+    """Log-spaced range levels spanning the finite ranges ``d`` (at least two)."""
     lo, hi = float(d.min()), float(d.max())
     if hi <= lo * 1.02:
         return np.array([lo, lo * 1.02])
-    n = int(min(n_max, max(2, np.ceil(np.log(hi / lo) / np.log(1.25)) + 1)))
+    n = int(min(n_max, max(2, np.ceil(np.log(hi / lo) / np.log(1.3)) + 1)))
     return np.geomspace(lo, hi, n)
 
 
@@ -178,10 +243,23 @@ class BlurOperator:
 
     Parameters
     ----------
-    rays : (N, 3) pixel rays, omega : (N,) pixel solid angles, shape : (H, W)
-    rng : (N,) range of each pixel (inf: open water), water : Water
-    focal : mean focal length in pixels
+    rays : (N, 3) unit pixel rays; omega : (N,) pixel solid angles [sr]; shape : (H, W)
+    rng : (N,) range of each pixel [m] (inf: open water); water : Water
+    focal : mean focal length [px]
+    project : callable mapping rays (M, 3) to pixel positions (M, 2) (cells outside the image)
+    extend : "none" | "replicate"
+        How sources beyond the field of view are formed inside the operator: not at all
+        (pass them to :meth:`forward` as ``outside``) or from the nearest image pixel.
     """
+
+    #: taper between the fine and the coarse grid [fine cells ~ pixels]
+    TAPER = (20.0, 40.0)
+    #: pixels per coarse cell
+    COARSE = 8
+    #: near-field window half-width [px]
+    RADIUS = 2
+    #: angular extent covered beyond the image [rad]
+    MARGIN = 1.2
 
     def __init__(
         self,
@@ -191,179 +269,190 @@ class BlurOperator:
         rng: NDArray[np.float64],
         water: Water,
         focal: float,
+        project,  # type: ignore[no-untyped-def]
         *,
-        factor: int | None = None,
-        radius: int | None = None,
-        margin: float = 1.0,
+        extend: str = "none",
         n_levels: int = 4,
     ):
         h, w = shape
         self.shape = shape
-        self.rays = np.ascontiguousarray(rays)
-        self.omega = np.ascontiguousarray(omega)
+        self.rays = np.ascontiguousarray(rays, dtype=np.float64)
+        self.omega = np.ascontiguousarray(omega, dtype=np.float64)
         self.water = water
-        nc = water.n_channels
+        self.extend = extend
         valid = np.isfinite(rng)
         self.enabled = bool(np.any(valid)) and bool(np.any(water.scattering > 0))
-        if factor is None:
-            factor = int(max(1, min(8, round(max(h, w) / 240))))
-        if radius is None:
-            radius = factor + 1
-        self.factor = factor
-        self.radius = radius
-        # effective range: open-water pixels take the range of the nearest surface pixel
+        if not self.enabled:
+            return
+        # open-water pixels take the range of the nearest surface pixel
         d_eff = np.where(valid, rng, 0.0).reshape(h, w)
-        if self.enabled and not np.all(valid):
+        if not np.all(valid):
             _, (iy, ix) = distance_transform_edt(~valid.reshape(h, w), return_indices=True)
             d_eff = d_eff[iy, ix]
         d_eff = d_eff.reshape(-1)
-        self.grid = make_grid(self.rays, focal, factor=factor, margin=margin, ref=grid_reference(shape, self.rays, factor))
-        if not self.enabled:
-            return
-        self.levels = range_levels(d_eff[d_eff > 0], n_levels)
+        self.levels = range_levels(d_eff, n_levels)
         self.alphas = np.geomspace(ALPHA_MIN, ALPHA_MAX, N_ALPHA)
         self.la0 = float(np.log(self.alphas[0]))
         self.dla = float(np.log(self.alphas[1]) - self.la0)
         self.stab = shape_table(water, self.levels, self.alphas)
         self.mtab = cumulative_moment(self.stab, self.alphas)
-        # level interpolation weights in log D
         ld = np.log(np.clip(d_eff, self.levels[0], self.levels[-1]))
         x = np.interp(ld, np.log(self.levels), np.arange(self.levels.size))
         self.lev0 = np.minimum(x.astype(np.int64), self.levels.size - 2)
         self.levf = x - self.lev0
         b, c = water.scattering, water.extinction
         self.amp = np.ascontiguousarray(b[None, :] * d_eff[:, None] * np.exp(-c[None, :] * d_eff[:, None]))
-        self.amp[d_eff <= 0] = 0.0
-        self.selfw = blur_kernels.self_weights(
-            self.omega, self.lev0, self.levf, self.mtab, self.la0, self.dla, *_GL8
+        self.selfw = self._self_weights()
+        self._level_weights = [
+            np.where(self.lev0 == k, 1 - self.levf, 0.0) + np.where(self.lev0 + 1 == k, self.levf, 0.0)
+            for k in range(self.levels.size)
+        ]
+        xy = equidistant_coords(self.rays)
+        delta = 1.0 / focal
+        r1, r2 = self.TAPER
+        self.fine = GridConvolution(xy, delta, grid_reference(shape, xy, 1), (r2 + 2) * delta, support=r2, bilinear=False)
+        fc = self.COARSE
+        self.coarse = GridConvolution(xy, fc * delta, grid_reference(shape, xy, fc), self.MARGIN, support=None, bilinear=True)
+        self.fine.set_kernels(self._cell_kernel(self.fine.offsets, delta, 1.0, lambda r: taper(r, r1, r2)))
+        self.coarse.set_kernels(
+            self._cell_kernel(self.coarse.offsets, fc * delta, fc, lambda r: 1.0 - taper(r, r1, r2))
         )
-        self._build_coarse_kernels()
+        # fine-grid kernel on the near window, for the near-field correction
+        rc = self.RADIUS + 2
+        self.rc = rc
+        off = np.arange(-rc, rc + 1)
+        self.kc_near = self._cell_kernel(np.meshgrid(off, off, indexing="ij"), delta, 1.0, lambda r: taper(r, r1, r2))
+        # cells beyond the image: solid angle not covered by pixels, and nearest pixel
+        self._outside = [self._outside_cells(g, project) for g in (self.fine, self.coarse)]
 
-    # -- coarse kernels ---------------------------------------------------------------
-    def _cell_average(self, ch: int, k: int, oy: NDArray[np.float64], ox: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Mean of S over source cells at integer offsets (oy, ox) from the receiving cell."""
-        stab = self.stab[ch, k]
-        lr = np.log(np.maximum(np.hypot(oy, ox) * self.grid.delta, ALPHA_MIN))
-        out = np.interp(lr, np.log(self.alphas), stab)
-        near = (np.abs(oy) <= 3) & (np.abs(ox) <= 3)
-        sub = (np.arange(4) + 0.5) / 4 - 0.5
-        su, sv = np.meshgrid(sub, sub)
-        for idx in np.nonzero(near)[0]:
-            if oy[idx] == 0 and ox[idx] == 0:
-                out[idx] = blur_kernels._self_average(
-                    self.mtab[ch, k], self.la0, self.dla, self.grid.delta**2, *_GL8
-                )
-                continue
-            rr = np.hypot(oy[idx] + sv, ox[idx] + su).reshape(-1) * self.grid.delta
-            out[idx] = np.mean(np.interp(np.log(rr), np.log(self.alphas), stab))
+    # -- kernels ---------------------------------------------------------------------
+    def _self_weights(self) -> NDArray[np.float64]:
+        """Kernel mean over each pixel's own cone (N, C), interpolated in solid angle and range."""
+        lo, hi = float(self.omega.min()), float(self.omega.max())
+        grid = np.geomspace(lo, hi * 1.000001, 33) if hi > lo * 1.0001 else np.array([lo, lo * 1.0001])
+        nc, nl = self.stab.shape[:2]
+        tab = np.array(
+            [
+                [[blur_kernels._self_average(self.mtab[ch, k], self.la0, self.dla, om, *_GL8) for om in grid] for k in range(nl)]
+                for ch in range(nc)
+            ]
+        )
+        lo_g = np.log(grid)
+        lom = np.log(self.omega)
+        out = np.empty((self.omega.size, nc))
+        for ch in range(nc):
+            per_level = np.stack([np.interp(lom, lo_g, tab[ch, k]) for k in range(nl)])
+            i = np.arange(self.omega.size)
+            out[:, ch] = per_level[self.lev0, i] * (1 - self.levf) + per_level[self.lev0 + 1, i] * self.levf
         return out
 
-    def _build_coarse_kernels(self) -> None:
-        gy, gx = self.grid.shape
-        y0, y1, x0, x1 = self.grid.box
-        ny = sfft.next_fast_len(gy + (y1 - y0) + 1, real=True)
-        nx = sfft.next_fast_len(gx + (x1 - x0) + 1, real=True)
-        self.fft_shape = (ny, nx)
-        oy = np.arange(y0 - gy + 1, y1 + 1)
-        ox = np.arange(x0 - gx + 1, x1 + 1)
-        OY, OX = np.meshgrid(oy, ox, indexing="ij")
-        nc = self.water.n_channels
-        nl = self.levels.size
-        self.k_hat = np.empty((nc, nl, ny, nx // 2 + 1), dtype=np.complex128)
-        rc = int(np.ceil(self.radius / self.factor)) + 2
-        self.rc = rc
-        self.kc_near = np.empty((nc, nl, 2 * rc + 1, 2 * rc + 1))
-        ny_off = np.arange(-rc, rc + 1)
-        NY, NX = np.meshgrid(ny_off, ny_off, indexing="ij")
+    def _cell_kernel(self, offsets, cell_angle: float, cell_px: float, window) -> NDArray[np.float64]:  # type: ignore[no-untyped-def]
+        """Cell mean of S * window at integer cell offsets, (C, L, *offsets.shape).
+
+        ``cell_angle``: cell size [rad]; ``window`` takes distances in pixels
+        (``cell_px`` pixels per cell). Cells within 3 of the origin are averaged over 4x4
+        sub-samples, the origin's own cell analytically.
+        """
+        oy, ox = (np.asarray(o, dtype=np.float64) for o in offsets)
+        r = np.hypot(oy, ox)
+        la = np.log(self.alphas)
+        nc, nl = self.stab.shape[:2]
+        out = np.empty((nc, nl) + oy.shape)
+        lr = np.log(np.maximum(r * cell_angle, ALPHA_MIN))
+        win = window(r * cell_px)
+        near = np.nonzero((np.abs(oy) <= 3) & (np.abs(ox) <= 3))
+        sub = (np.arange(4) + 0.5) / 4 - 0.5
+        su, sv = (m.reshape(-1) for m in np.meshgrid(sub, sub))
+        w0 = float(window(np.array(0.0)))
         for ch in range(nc):
             for k in range(nl):
-                kw = np.zeros((ny, nx))
-                vals = self._cell_average(ch, k, OY.reshape(-1).astype(float), OX.reshape(-1).astype(float))
-                kw[OY.reshape(-1) % ny, OX.reshape(-1) % nx] = vals
-                self.k_hat[ch, k] = sfft.rfft2(kw, workers=-1)
-                self.kc_near[ch, k] = self._cell_average(
-                    ch, k, NY.reshape(-1).astype(float), NX.reshape(-1).astype(float)
-                ).reshape(2 * rc + 1, 2 * rc + 1)
-
-    # -- application -----------------------------------------------------------------
-    def _coarse_sources(self, F: NDArray[np.float64]) -> NDArray[np.float64]:
-        nc = F.shape[1]
-        flat = self.grid.cell_flat
-        src = np.zeros((self.grid.n_cells, nc))
-        for ch in range(nc):
-            src[:, ch] = np.bincount(flat, weights=F[:, ch], minlength=self.grid.n_cells)
-        return src
-
-    def uncovered_solid_angle(self, camera_project) -> NDArray[np.float64]:  # type: ignore[no-untyped-def]
-        """Solid angle of each coarse cell outside the image that its pixels do not cover.
-
-        Cells whose centre projects inside the image get 0 (their pixels carry the flux);
-        ``camera_project`` maps rays (M, 3) to pixel positions (M, 2).
-        """
-        h, w = self.shape
-        cov = np.bincount(self.grid.cell_flat, weights=self.omega, minlength=self.grid.n_cells)
-        cr = self.grid.cell_rays()
-        uv = np.full((cr.shape[0], 2), -1e9)
-        front = cr[:, 2] > 1e-6
-        uv[front] = camera_project(cr[front])
-        inside = front & (uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= h - 0.5)
-        out = np.maximum(self.grid.cell_solid_angle() - cov, 0.0)
-        out[inside] = 0.0
+                vals = np.interp(lr, la, self.stab[ch, k]) * win
+                for idx in zip(*near, strict=True):
+                    if oy[idx] == 0 and ox[idx] == 0:
+                        vals[idx] = w0 * blur_kernels._self_average(
+                            self.mtab[ch, k], self.la0, self.dla, cell_angle**2, *_GL8
+                        )
+                        continue
+                    rr = np.hypot(oy[idx] + sv, ox[idx] + su)
+                    vals[idx] = np.mean(np.interp(np.log(rr * cell_angle), la, self.stab[ch, k]) * window(rr * cell_px))
+                out[ch, k] = vals
         return out
 
-    def forward(self, F: NDArray[np.float64], extra: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
-        """Blur radiance (N, C) of pixel source flux F (N, C) plus optional cell flux ``extra``
-        (n_cells, C) of surfaces outside the pixels' cones."""
+    def _outside_cells(self, grid: GridConvolution, project) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]]:  # type: ignore[no-untyped-def]
+        h, w = self.shape
+        cov = np.bincount(grid.cell_flat, weights=self.omega, minlength=grid.n_cells)
+        dom = grid.cell_solid_angle()
+        unc = np.maximum(dom - cov, 0.0)
+        cand = np.nonzero(unc > 1e-3 * dom)[0]
+        rays = equidistant_rays(grid.cell_xy()[cand])
+        uv = np.full((cand.size, 2), -1e9)
+        front = rays[:, 2] > 1e-6
+        uv[front] = project(rays[front])
+        inside = front & (uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= h - 0.5)
+        keep = ~inside & front
+        cells = cand[keep]
+        uv = uv[keep]
+        px = np.clip(np.rint(uv), [0, 0], [w - 1, h - 1]).astype(np.int64)
+        nearest = px[:, 1] * w + px[:, 0]
+        return cells, unc[cells], nearest
+
+    def outside_rays(self) -> list[NDArray[np.float64]]:
+        """Rays of the cells beyond the image, per grid (fine, coarse)."""
+        return [equidistant_rays(g.cell_xy()[cells]) for g, (cells, _, _) in zip((self.fine, self.coarse), self._outside, strict=True)]
+
+    # -- application -------------------------------------------------------------------
+    def forward(self, F: NDArray[np.float64], outside: list[NDArray[np.float64]] | None = None) -> NDArray[np.float64]:
+        """Blur radiance (N, C) of pixel source flux F (N, C).
+
+        ``outside``: per grid, the outgoing radiance (M, C) seen along :meth:`outside_rays`
+        (surfaces beyond the field of view); with ``extend="replicate"`` the nearest
+        pixel's radiance F/Omega is used instead.
+        """
         n, nc = F.shape
         if not self.enabled:
             return np.zeros((n, nc))
         F = np.ascontiguousarray(F, dtype=np.float64)
-        src = self._coarse_sources(F)
-        if extra is not None:
-            src = src + extra
-        gy, gx = self.grid.shape
-        ny, nx = self.fft_shape
         out = np.zeros((n, nc))
-        flat_cells = self.grid.cell_flat
-        for ch in range(nc):
-            s_hat = sfft.rfft2(src[:, ch].reshape(gy, gx), s=(ny, nx), workers=-1)
-            acc = np.zeros(n)
-            for k in range(self.levels.size):
-                conv = sfft.irfft2(s_hat * self.k_hat[ch, k], s=(ny, nx), workers=-1)[:gy, :gx].reshape(-1)
-                wk = np.where(self.lev0 == k, 1 - self.levf, 0.0) + np.where(self.lev0 + 1 == k, self.levf, 0.0)
-                acc += wk * conv[flat_cells]
-            out[:, ch] = acc * self.amp[:, ch]
+        for gi, grid in enumerate((self.fine, self.coarse)):
+            cells, unc, nearest = self._outside[gi]
+            for ch in range(nc):
+                src = grid.bin_sources(F[:, ch])
+                if outside is not None:
+                    src[cells] += unc * outside[gi][:, ch]
+                elif self.extend == "replicate":
+                    src[cells] += unc * F[nearest, ch] / self.omega[nearest]
+                convs = grid.convolve(src, ch)
+                acc = np.zeros(n)
+                for k, conv in enumerate(convs):
+                    acc += self._level_weights[k] * grid.read(conv)
+                out[:, ch] += acc * self.amp[:, ch]
         out += self._near(F, blur_kernels.near_forward)
         return out
 
     def adjoint(self, Y: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Adjoint of :meth:`forward` with respect to F."""
+        """Adjoint of :meth:`forward` with respect to F (``outside`` = None)."""
         n, nc = Y.shape
         if not self.enabled:
             return np.zeros((n, nc))
         Y = np.ascontiguousarray(Y, dtype=np.float64)
-        gy, gx = self.grid.shape
-        ny, nx = self.fft_shape
-        flat_cells = self.grid.cell_flat
         out = np.zeros((n, nc))
-        for ch in range(nc):
-            ya = Y[:, ch] * self.amp[:, ch]
-            acc_hat = None
-            for k in range(self.levels.size):
-                wk = np.where(self.lev0 == k, 1 - self.levf, 0.0) + np.where(self.lev0 + 1 == k, self.levf, 0.0)
-                rec = np.bincount(flat_cells, weights=wk * ya, minlength=gy * gx).reshape(gy, gx)
-                term = sfft.rfft2(rec, s=(ny, nx), workers=-1) * np.conj(self.k_hat[ch, k])
-                acc_hat = term if acc_hat is None else acc_hat + term
-            back = sfft.irfft2(acc_hat, s=(ny, nx), workers=-1)[:gy, :gx].reshape(-1)
-            out[:, ch] = back[flat_cells]
+        for gi, grid in enumerate((self.fine, self.coarse)):
+            cells, unc, nearest = self._outside[gi]
+            for ch in range(nc):
+                ya = Y[:, ch] * self.amp[:, ch]
+                rec = [grid.read_adjoint(self._level_weights[k] * ya) for k in range(self.levels.size)]
+                back = grid.correlate(rec, ch)
+                out[:, ch] += back[grid.cell_flat]
+                if self.extend == "replicate":
+                    out[:, ch] += np.bincount(nearest, weights=back[cells] * unc, minlength=n) / self.omega
         out += self._near(Y, blur_kernels.near_adjoint)
         return out
 
     def _near(self, X: NDArray[np.float64], fn) -> NDArray[np.float64]:  # type: ignore[no-untyped-def]
         h, w = self.shape
         return fn(
-            X, h, w, self.radius, self.rays, self.selfw, self.lev0, self.levf, self.amp,
-            self.stab, self.la0, self.dla, self.kc_near, self.rc, self.grid.cell_y, self.grid.cell_x,
+            X, h, w, self.RADIUS, self.rays, self.selfw, self.lev0, self.levf, self.amp,
+            self.stab, self.la0, self.dla, self.kc_near, self.rc, self.fine.cell_y, self.fine.cell_x,
         )
 
 

@@ -95,7 +95,7 @@ def near_forward(F, H, W, R, rays, selfw, lev0, levf, amp, stab, la0, dla, kcn, 
         xi = i - yi * W
         k0 = lev0[i]
         f = levf[i]
-        acc = np.zeros(nc)
+        acc = out[i]
         for dy in range(-R, R + 1):
             yj = yi + dy
             if yj < 0 or yj >= H:
@@ -123,7 +123,7 @@ def near_forward(F, H, W, R, rays, selfw, lev0, levf, amp, stab, la0, dla, kcn, 
                     kc = (1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox]
                     acc[ch] += (sv - kc) * fj
         for ch in range(nc):
-            out[i, ch] = acc[ch] * amp[i, ch]
+            acc[ch] *= amp[i, ch]
     return out
 
 
@@ -136,7 +136,7 @@ def near_adjoint(Y, H, W, R, rays, selfw, lev0, levf, amp, stab, la0, dla, kcn, 
     for j in nb.prange(n):
         yj = j // W
         xj = j - yj * W
-        acc = np.zeros(nc)
+        acc = out[j]
         for dy in range(-R, R + 1):
             yi = yj - dy
             if yi < 0 or yi >= H:
@@ -164,6 +164,4 @@ def near_adjoint(Y, H, W, R, rays, selfw, lev0, levf, amp, stab, la0, dla, kcn, 
                     sv = _tap_weight(rays, i, j, stab, la0, dla, k0, f, ch, xk, xf)
                     kc = (1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox]
                     acc[ch] += (sv - kc) * amp[i, ch] * Y[i, ch]
-        for ch in range(nc):
-            out[j, ch] = acc[ch]
     return out

@@ -11,7 +11,7 @@ import math
 import numba as nb
 import numpy as np
 
-PSI_MIN = 1e-5
+PSI_MIN = 1e-8
 HALF_PI = 0.5 * math.pi
 
 

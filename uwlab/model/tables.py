@@ -20,7 +20,7 @@ from uwlab.scene.lights import (
     TabulatedProfile,
 )
 
-PSI_MIN = 1e-5  # below this the phase function is held constant (negligible solid angle)
+PSI_MIN = 1e-8  # below this the phase function is held constant (negligible solid angle)
 N_PSI = 4096
 N_THETA = 4096
 
@@ -36,7 +36,7 @@ class PhaseTable:
     @classmethod
     def of(cls, phase: PhaseFunction, n: int = N_PSI) -> PhaseTable:
         lpsi = np.linspace(np.log(PSI_MIN), np.log(np.pi), n)
-        p = np.asarray(phase(np.cos(np.exp(lpsi))), dtype=np.float64)
+        p = np.asarray(phase.at_angle(np.exp(lpsi)), dtype=np.float64)
         log_p = np.log(np.maximum(p, 1e-300))
         return cls(float(lpsi[0]), float(lpsi[1] - lpsi[0]), log_p)
 

@@ -112,6 +112,10 @@ class Camera:
         """Pixel positions (..., 2) of camera-frame points (..., 3) (with distortion)."""
         p = np.asarray(points, dtype=np.float64)
         shape = p.shape[:-1]
+        if not self.distorted:
+            q = p.reshape(-1, 3)
+            out = np.stack([self.fx * q[:, 0] / q[:, 2] + self.cx, self.fy * q[:, 1] / q[:, 2] + self.cy], axis=1)
+            return out.reshape(*shape, 2)
         uv, _ = cv2.projectPoints(
             p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K, np.asarray(self.dist)
         )

@@ -1,0 +1,113 @@
+"""The affine model L = Gamma albedo + offset as an operator (paper eq. 13-15).
+
+Gamma = Gamma_dir + Gamma_isc (diagonal per channel) + Gamma_blur (space-variant,
+applied through :class:`uwlab.model.blur.BlurOperator`, never as a dense matrix).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uwlab.model import components as comp
+from uwlab.model.blur import BlurOperator
+from uwlab.model.geometry import Geometry, trace
+from uwlab.model.render import _outside_radiance, make_blur_operator
+from uwlab.scene.scene import Scene
+
+
+@dataclass
+class AffineOperator:
+    """g = forward(albedo) + offset, in radiance units, on (H, W, C) arrays.
+
+    Attributes
+    ----------
+    shape : (H, W, C)
+    diagonal : (H, W, C) Gamma_dir + Gamma_isc
+    offset : (H, W, C) backscatter + attenuated emission + blur of emission and of
+        surfaces outside the field of view
+    valid : (H, W) bool, the pixel sees a surface
+    source_gain : (N, C) E / pi * Omega, albedo -> source flux of the blur
+    """
+
+    shape: tuple[int, int, int]
+    diagonal: NDArray[np.float64]
+    offset: NDArray[np.float64]
+    valid: NDArray[np.bool_]
+    source_gain: NDArray[np.float64]
+    blur: BlurOperator
+    geometry: Geometry
+
+    def _check(self, x: NDArray[np.floating], name: str) -> NDArray[np.float64]:
+        x = np.asarray(x, dtype=np.float64)
+        if x.shape != self.shape:
+            raise ValueError(f"`{name}` must be {self.shape}, got {x.shape}")
+        return x
+
+    def forward(self, albedo: NDArray[np.floating]) -> NDArray[np.float64]:
+        """Gamma @ albedo (H, W, C)."""
+        x = self._check(albedo, "albedo")
+        n = self.shape[0] * self.shape[1]
+        xf = x.reshape(n, -1)
+        out = self.diagonal.reshape(n, -1) * xf + self.blur.forward(xf * self.source_gain)
+        return out.reshape(self.shape)
+
+    def adjoint(self, y: NDArray[np.floating]) -> NDArray[np.float64]:
+        """Gamma^T @ y (H, W, C)."""
+        yy = self._check(y, "y")
+        n = self.shape[0] * self.shape[1]
+        yf = yy.reshape(n, -1)
+        out = self.diagonal.reshape(n, -1) * yf + self.source_gain * self.blur.adjoint(yf)
+        return out.reshape(self.shape)
+
+    def apply(self, albedo: NDArray[np.floating]) -> NDArray[np.float64]:
+        """The modelled image: forward(albedo) + offset."""
+        return self.forward(albedo) + self.offset
+
+    def blur_forward(self, albedo: NDArray[np.floating]) -> NDArray[np.float64]:
+        """Gamma_blur @ albedo only (H, W, C)."""
+        x = self._check(albedo, "albedo")
+        n = self.shape[0] * self.shape[1]
+        return self.blur.forward(x.reshape(n, -1) * self.source_gain).reshape(self.shape)
+
+
+def build_operator(scene: Scene, *, quality: str = "fast") -> AffineOperator:
+    """The affine model of ``scene`` (its surfaces' albedo is ignored: it is the unknown).
+
+    Surfaces outside the field of view (plane surfaces seen by the blur's extended grid)
+    contribute to the offset with their scene albedo; depth-map scenes extend the albedo
+    beyond the image by replicating the border (linear in the albedo).
+    """
+    quad = comp.Quadrature.named(quality)
+    geom = trace(scene)
+    water = scene.water
+    h, w = geom.shape
+    nc = scene.n_channels
+    diag = comp.direct_gain(geom, water) + comp.scatter_gain(geom, water, quad=quad)
+    bs = comp.backscatter(geom, water, quad=quad)
+    emis = comp.emission_direct(geom, water)
+    blur = make_blur_operator(scene, geom)
+    e = geom.light_geom.irradiance(geom.lights.intensity, water.extinction)
+    gain = e / np.pi * geom.solid_angle[:, None]
+    gain[~geom.valid] = 0.0
+    offset = bs + emis
+    if blur.enabled:
+        src_emis = geom.hit.emission * geom.solid_angle[:, None]
+        outside = None
+        if blur.extend == "none":
+            outside = [_outside_radiance(scene, r) for r in blur.outside_rays()]
+        if outside is not None or np.any(src_emis):
+            if outside is None:
+                outside = [np.zeros((len(r), nc)) for r in blur.outside_rays()]
+            offset = offset + blur.forward(src_emis, outside)
+    return AffineOperator(
+        (h, w, nc),
+        diag.reshape(h, w, nc),
+        offset.reshape(h, w, nc),
+        geom.valid.reshape(h, w),
+        np.ascontiguousarray(gain),
+        blur,
+        geom,
+    )

@@ -1,0 +1,225 @@
+"""Render the four components of a scene (model.md), fast or by brute-force quadrature."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uwlab.errors import InputError
+from uwlab.model import components as comp
+from uwlab.model.blur import BlurOperator
+from uwlab.model.geometry import Geometry, intersect_all, light_geometry, trace
+from uwlab.scene.scene import Scene
+from uwlab.scene.surfaces import DepthMap
+
+COMPONENTS = ("direct", "blur", "backscatter", "illumination_scatter")
+
+Progress = Callable[[str], None]
+
+
+def _edge_pixels(geom: Geometry) -> NDArray[np.intp]:
+    """Pixels whose 3x3 neighbourhood changes surface (hit/miss) or range by > 1 %."""
+    h, w = geom.shape
+    d = np.where(geom.valid, geom.range, np.inf).reshape(h, w)
+    pad = np.pad(d, 1, mode="edge")
+    edge = np.zeros((h, w), dtype=bool)
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            nb = pad[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
+            with np.errstate(invalid="ignore"):
+                jump = np.isfinite(d) != np.isfinite(nb)
+                both = np.isfinite(d) & np.isfinite(nb)
+                jump |= both & (np.abs(nb - d) > 0.01 * d)
+            edge |= jump
+    return np.nonzero(edge.reshape(-1))[0]
+
+
+def _subpixel_offsets(n: int) -> NDArray[np.float64]:
+    s = (np.arange(n) + 0.5) / n - 0.5
+    su, sv = np.meshgrid(s, s)
+    return np.stack([su.reshape(-1), sv.reshape(-1)], axis=1)
+
+
+def _supersampled(
+    scene: Scene, pixels: NDArray[np.intp], n: int, want_bs: bool, quad: comp.Quadrature
+) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+    """Cone-mean direct and backscatter radiance (M, C) of ``pixels`` from n x n sub-rays."""
+    cam = scene.camera
+    water = scene.water
+    h, w = cam.shape
+    v, u = np.divmod(pixels, w)
+    offs = _subpixel_offsets(n)
+    uu = (u[:, None] + offs[None, :, 0]).reshape(-1)
+    vv = (v[:, None] + offs[None, :, 1]).reshape(-1)
+    rays = cam.rays_at(uu, vv).reshape(-1, 3)
+    hit = intersect_all(scene, rays, pixel_rays=False)
+    has_depth_map = any(isinstance(s, DepthMap) for s in scene.surfaces)
+    if has_depth_map:  # depth maps are defined at pixel centres only
+        return np.zeros((0, water.n_channels)), None
+    valid = np.isfinite(hit.t)
+    pts = rays * np.where(valid, hit.t, 0.0)[:, None]
+    from uwlab.model.tables import LightTable
+
+    lights = LightTable.of(scene.lights)
+    lg = light_geometry(pts, hit.normal, lights)
+    lg.g[:, ~valid] = 0.0
+    c = water.extinction
+    e = lg.irradiance(lights.intensity, c)
+    dd = np.where(valid, hit.t, 0.0)[:, None]
+    att = np.exp(-dd * c[None, :])
+    direct = (hit.albedo * e / np.pi + hit.emission) * att
+    direct[~valid] = 0.0
+    direct = direct.reshape(pixels.size, n * n, -1).mean(axis=1)
+    bs = None
+    if want_bs:
+        bs = comp.backscatter_rays(rays, hit.t, water, lights, quad=quad)
+        bs = bs.reshape(pixels.size, n * n, -1).mean(axis=1)
+    return direct, bs
+
+
+def _outside_radiance(scene: Scene, rays: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Outgoing radiance (albedo E / pi + emission) of plane surfaces seen along ``rays``."""
+    from uwlab.model.tables import LightTable
+
+    hit = intersect_all(scene, rays, pixel_rays=False)
+    valid = np.isfinite(hit.t)
+    pts = rays * np.where(valid, hit.t, 0.0)[:, None]
+    lights = LightTable.of(scene.lights)
+    lg = light_geometry(pts, hit.normal, lights)
+    lg.g[:, ~valid] = 0.0
+    e = lg.irradiance(lights.intensity, scene.water.extinction)
+    out = hit.albedo * e / np.pi + hit.emission
+    out[~valid] = 0.0
+    return out
+
+
+def make_blur_operator(scene: Scene, geom: Geometry) -> BlurOperator:
+    cam = scene.camera
+    extend = "replicate" if any(isinstance(s, DepthMap) for s in scene.surfaces) else "none"
+    return BlurOperator(
+        geom.rays,
+        geom.solid_angle,
+        geom.shape,
+        geom.range,
+        scene.water,
+        float(np.sqrt(cam.fx * cam.fy)),
+        cam.project,
+        extend=extend,
+    )
+
+
+def outgoing_radiance(geom: Geometry, scene: Scene) -> NDArray[np.float64]:
+    """L_out (N, C) leaving each pixel's surface point: albedo E / pi + emission."""
+    e = geom.light_geom.irradiance(geom.lights.intensity, scene.water.extinction)
+    out = geom.hit.albedo * e / np.pi + geom.hit.emission
+    out[~geom.valid] = 0.0
+    return out
+
+
+def render(
+    scene: Scene,
+    *,
+    components: Iterable[str] | None = None,
+    quality: str = "fast",
+    progress: Progress | None = None,
+    timings: dict[str, float] | None = None,
+) -> dict[str, NDArray[np.float32]]:
+    """Render the single-scattering components of ``scene``.
+
+    Parameters
+    ----------
+    scene : Scene
+    components : iterable of str, optional
+        Subset of :data:`COMPONENTS` (default: all four).
+    quality : {"fast", "exact"}
+        ``fast``: the default quadratures, adaptive supersampling at depth edges, the
+        split near/far blur operator. ``exact``: brute-force quadrature (slow; small
+        images): fine quadratures, 4x4 supersampling of every pixel, illumination scatter
+        at every pixel and the blur by direct integration over the sphere at each point of
+        the line of sight (:func:`uwlab.model.exact.exact_blur`).
+    progress : callable(str), optional
+        Called with the name of each component as it starts.
+    timings : dict, optional
+        Filled with the seconds each step took.
+
+    Returns
+    -------
+    dict of str -> (H, W, C) float32
+        The requested components and ``total`` (their sum), mean radiance per pixel
+        [W m^-2 sr^-1].
+    """
+    wanted = list(COMPONENTS if components is None else components)
+    for name in wanted:
+        if name not in COMPONENTS:
+            raise InputError(f"unknown component {name!r}; choose from {', '.join(COMPONENTS)}")
+    quad = comp.Quadrature.named(quality)
+    t_all = time.perf_counter()
+    tick = {"t": t_all}
+
+    def lap(name: str) -> None:
+        now = time.perf_counter()
+        if timings is not None:
+            timings[name] = now - tick["t"]
+        tick["t"] = now
+
+    def say(name: str) -> None:
+        if progress is not None:
+            progress(name)
+
+    geom = trace(scene)
+    lap("trace")
+    h, w = geom.shape
+    nc = scene.n_channels
+    water = scene.water
+    albedo = geom.hit.albedo
+    out: dict[str, NDArray[np.float64]] = {}
+    need_bs = "backscatter" in wanted
+    edges = _edge_pixels(geom) if quality == "fast" else np.arange(geom.n_pixels)
+    ss = 3 if quality == "fast" else 4
+    if "direct" in wanted:
+        say("direct")
+        direct = albedo * comp.direct_gain(geom, water) + comp.emission_direct(geom, water)
+        if edges.size:
+            d_ss, _ = _supersampled(scene, edges, ss, False, quad)
+            if d_ss.shape[0]:
+                direct[edges] = d_ss
+        out["direct"] = direct
+        lap("direct")
+    if need_bs:
+        say("backscatter")
+        bs = comp.backscatter(geom, water, quad=quad)
+        if edges.size and not any(isinstance(s, DepthMap) for s in scene.surfaces):
+            _, bs_ss = _supersampled(scene, edges, ss, True, quad)
+            assert bs_ss is not None
+            bs[edges] = bs_ss
+        out["backscatter"] = bs
+        lap("backscatter")
+    if "illumination_scatter" in wanted:
+        say("illumination_scatter")
+        out["illumination_scatter"] = albedo * comp.scatter_gain(geom, water, quad=quad)
+        lap("illumination_scatter")
+    if "blur" in wanted:
+        say("blur")
+        if quality == "exact":
+            from uwlab.model.exact import exact_blur
+
+            out["blur"] = exact_blur(scene, geom)
+        else:
+            op = make_blur_operator(scene, geom)
+            lout = outgoing_radiance(geom, scene)
+            outside = None
+            if op.enabled and op.extend == "none":
+                outside = [_outside_radiance(scene, r) for r in op.outside_rays()]
+            out["blur"] = op.forward(lout * geom.solid_angle[:, None], outside)
+        lap("blur")
+    result = {k: v.reshape(h, w, nc).astype(np.float32) for k, v in out.items()}
+    total = np.zeros((h, w, nc), dtype=np.float32)
+    for v in result.values():
+        total += v
+    result["total"] = total
+    if timings is not None:
+        timings["total"] = time.perf_counter() - t_all
+    return result
