@@ -10,8 +10,8 @@ The full specification is docs/reference/light-controller-protocol.md.
 Examples
 --------
 >>> encode_command("I0", 0.5)
-b'I0 0.5000*06\\n'
->>> parse_reply(b"OK I0 0.5000*4E\\n", expect="I0").values
+b'I0 0.5000*42\\n'
+>>> parse_reply(b"OK I0 0.5000*66\\n", expect="I0").values
 ('0.5000',)
 """
 
