@@ -40,6 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--width", type=int, default=40)
     ap.add_argument("--cases", nargs="*", default=None)
     ap.add_argument("--equal-error", action="store_true")
+    ap.add_argument("--equal-error-spp", type=int, default=1024)
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
 
@@ -79,6 +80,7 @@ def main(argv: list[str] | None = None) -> int:
         if uw_render is not None:
             t0 = time.perf_counter()
             uw = uw_render(scene)
+            uw = {k: np.asarray(v, np.float64) for k, v in uw.items()}
             row["uwlab_seconds"] = time.perf_counter() - t0
             row["compare"] = compare_components(uw, ref, mask=surface_pixels(scene))
             row["uwlab_vs_multiple"] = multiple_scattering_departure(
@@ -90,8 +92,17 @@ def main(argv: list[str] | None = None) -> int:
         scene = validation_scene(
             width=args.width, height=height, **validation_cases()["fronto-hg-tau1"]
         )
-        results["equal_error"] = spp_for_error(scene, reference_spp=4 * args.spp, max_spp=args.spp)
-        print("equal_error", json.dumps(results["equal_error"]), flush=True)
+        for comp, block in (("direct", 1), ("single_total", 1), ("single_total", 8)):
+            key = f"equal_error_{comp}_block{block}"
+            results[key] = spp_for_error(
+                scene,
+                component=comp,
+                block=block,
+                reference_spp=4 * args.equal_error_spp,
+                max_spp=args.equal_error_spp,
+                start_spp=max(1, args.equal_error_spp // 4),
+            )
+            print(key, json.dumps(results[key]), flush=True)
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(json.dumps(results, indent=2))

@@ -253,20 +253,27 @@ def multiple_scattering_departure(
     multiple: NDArray[np.floating[Any]],
     *,
     block: int = 8,
-) -> dict[str, float]:
+) -> dict[str, Any]:
     """How much the full multiple-scattering render exceeds the single-scattering total.
 
     Returns median, 90th percentile and max of multiple / single - 1 over blocks and
-    channels.
+    channels, the median over the central 2 x 2 blocks (``centre``), over the four corner
+    blocks (``corners``), and the median per channel (``per_channel``).
     """
     s = block_mean(single_total, block)
     mm = block_mean(multiple, block)
-    ok = s > 0
-    ratio = mm[ok] / s[ok] - 1.0
+    with np.errstate(all="ignore"):
+        r = np.where(s > 0, mm / s - 1.0, np.nan)
+    hb, wb = r.shape[:2]
+    centre = r[hb // 2 - 1 : hb // 2 + 1, wb // 2 - 1 : wb // 2 + 1]
+    corners = r[[0, 0, -1, -1], [0, -1, 0, -1]]
     return {
-        "median": float(np.median(ratio)),
-        "p90": float(np.percentile(ratio, 90)),
-        "max": float(np.max(ratio)),
+        "median": float(np.nanmedian(r)),
+        "p90": float(np.nanpercentile(r, 90)),
+        "max": float(np.nanmax(r)),
+        "centre": float(np.nanmedian(centre)),
+        "corners": float(np.nanmedian(corners)),
+        "per_channel": [float(x) for x in np.nanmedian(r.reshape(-1, r.shape[-1]), axis=0)],
     }
 
 
@@ -278,12 +285,16 @@ def spp_for_error(
     reference_spp: int = 4096,
     start_spp: int = 4,
     max_spp: int = 4096,
+    block: int = 1,
     variant: str | None = None,
 ) -> dict[str, float]:
     """Smallest power-of-two spp whose render is within ``target`` of a high-spp reference.
 
-    The error is the relative RMS over pixels, ||x - ref|| / ||ref|| (all channels), of
-    ``component`` (:func:`render_mitsuba` keys). The reference uses another seed; its own
+    The error is the relative RMS over pixels (``block`` = 1) or over ``block`` x ``block``
+    block means, ||x - ref|| / ||ref|| (all channels), of ``component``
+    (:func:`render_mitsuba` keys). Per-pixel RMS of components containing illumination
+    scatter is dominated by volpath's heavy-tailed fireflies; block means measure the
+    error a smooth comparison sees. The reference uses another seed; its own
     noise (estimated from its two halves) is subtracted in quadrature.
 
     Returns
@@ -293,12 +304,10 @@ def spp_for_error(
         ``reference_error``; if ``max_spp`` is reached first, ``spp_extrapolated`` and
         ``seconds_extrapolated`` scale spp and time by (error / target)^2.
     """
-    halves = [
-        render_mitsuba(
-            scene, spp=reference_spp // 2, components=[component], seed=77 + k, variant=variant
-        )[0][component].astype(np.float64)
-        for k in range(2)
-    ]
+    runs, _ = render_components(
+        scene, spp=reference_spp // 2, components=[component], seeds=[77, 78], variant=variant
+    )
+    halves = [block_mean(r[component], block) for r in runs]
     ref = 0.5 * (halves[0] + halves[1])
     norm = float(np.linalg.norm(ref))
     ref_err = 0.5 * float(np.linalg.norm(halves[0] - halves[1])) / norm
@@ -307,7 +316,7 @@ def spp_for_error(
         t0 = time.perf_counter()
         img = render_mitsuba(scene, spp=spp, components=[component], seed=5, variant=variant)[0]
         sec = time.perf_counter() - t0
-        raw = float(np.linalg.norm(img[component] - ref)) / norm
+        raw = float(np.linalg.norm(block_mean(img[component], block) - ref)) / norm
         err = float(np.sqrt(max(raw**2 - ref_err**2, 0.0)))
         if err <= target or spp >= max_spp:
             # Monte Carlo error ~ 1/sqrt(spp): the spp (and time) that would reach target
@@ -320,5 +329,6 @@ def spp_for_error(
                 "error": err,
                 "reference_spp": float(reference_spp),
                 "reference_error": ref_err,
+                "block": float(block),
             }
         spp *= 2
