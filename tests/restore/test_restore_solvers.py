@@ -210,6 +210,6 @@ def test_numba_kernels_match_numpy():
     np.testing.assert_allclose(got_p, ref_p, atol=1e-6)
     ref_x = np.clip(x - tau * (at - 0.5 * divergence(got_p)), 0.1, 0.9)
     got_x, got_xbar = x.copy(), np.empty_like(x)
-    K.tv_primal_step(got_x, got_xbar, at, got_p, 0.5, tau, 0.1, 0.9)
+    K.tv_primal_step(got_x, got_xbar, at, got_p, 0.5, tau, 0.1, 0.9, 1.0)
     np.testing.assert_allclose(got_x, ref_x, atol=1e-6)
     np.testing.assert_allclose(got_xbar, 2 * ref_x - x, atol=1e-6)

@@ -16,10 +16,16 @@ from numpy.typing import NDArray
 
 @numba.njit(parallel=True, cache=True)
 def _dual(
-    xb: NDArray[np.float32], px: NDArray[np.float32], py: NDArray[np.float32], a: float, c: int
+    xb: NDArray[np.float32],
+    px: NDArray[np.float32],
+    py: NDArray[np.float32],
+    a: float,
+    rho: float,
+    c: int,
 ) -> None:
     h, n = xb.shape
     af = np.float32(a)
+    rf = np.float32(rho)
     for i in numba.prange(h):
         last = i == h - 1
         for m in range(n):
@@ -28,8 +34,8 @@ def _dual(
             u = px[i, m] + af * gx
             v = py[i, m] + af * gy
             nn = max(np.float32(1.0), np.sqrt(u * u + v * v))
-            px[i, m] = u / nn
-            py[i, m] = v / nn
+            px[i, m] += rf * (u / nn - px[i, m])
+            py[i, m] += rf * (v / nn - py[i, m])
 
 
 @numba.njit(parallel=True, cache=True)
@@ -43,10 +49,11 @@ def _primal(
     tau: NDArray[np.float32],
     lo: float,
     hi: float,
+    rho: float,
     c: int,
 ) -> None:
     h, n = x.shape
-    muf, lof, hif = np.float32(mu), np.float32(lo), np.float32(hi)
+    muf, lof, hif, rf = np.float32(mu), np.float32(lo), np.float32(hi), np.float32(rho)
     for i in numba.prange(h):
         for m in range(n):
             d = np.float32(0.0)
@@ -60,12 +67,13 @@ def _primal(
                 d -= py[i - 1, m]
             old = x[i, m]
             v = min(max(old - tau[i, m] * (at[i, m] - muf * d), lof), hif)
-            x[i, m] = v
+            x[i, m] = old + rf * (v - old)
             xb[i, m] = np.float32(2.0) * v - old
 
 
 @numba.njit(parallel=True, cache=True)
 def _q(
+    out: NDArray[np.float32],
     p1: NDArray[np.float32],
     s: NDArray[np.float32],
     gx: NDArray[np.float32],
@@ -79,7 +87,7 @@ def _q(
         t = 0.0
         for m in range(n):
             q = p1[i, m] + sf * (s[i, m] * gx[i, m] - sy[i, m])
-            p1[i, m] = q
+            out[i, m] = q
             t += q * q
         acc[i] = t
     return float(acc.sum())
@@ -89,9 +97,14 @@ def _rows(a: NDArray[np.float32]) -> NDArray[np.float32]:
     return a.reshape(a.shape[0], -1)
 
 
-def tv_dual_step(xbar: NDArray[np.float32], p: NDArray[np.float32], a: float) -> None:
-    """p <- proj_{|.|<=1}(p + a grad(xbar)) in place; xbar (H, W, C), p (2, H, W, C)."""
-    _dual(_rows(xbar), _rows(p[0]), _rows(p[1]), float(a), int(xbar.shape[2]))
+def tv_dual_step(
+    xbar: NDArray[np.float32], p: NDArray[np.float32], a: float, rho: float = 1.0
+) -> None:
+    """p <- p + rho (proj_{|.|<=1}(p + a grad(xbar)) - p) in place.
+
+    xbar (H, W, C), p (2, H, W, C); rho is the over-relaxation (1 = plain step).
+    """
+    _dual(_rows(xbar), _rows(p[0]), _rows(p[1]), float(a), float(rho), int(xbar.shape[2]))
 
 
 def tv_primal_step(
@@ -103,8 +116,9 @@ def tv_primal_step(
     tau: NDArray[np.float32],
     lo: float,
     hi: float,
+    rho: float = 1.0,
 ) -> None:
-    """x_new = clip(x - tau (at - mu div p)); xbar = 2 x_new - x; x = x_new (in place)."""
+    """xt = clip(x - tau (at - mu div p)); xbar = 2 xt - x; x <- x + rho (xt - x) in place."""
     _primal(
         _rows(x),
         _rows(xbar),
@@ -115,16 +129,18 @@ def tv_primal_step(
         _rows(tau),
         float(lo),
         float(hi),
+        float(rho),
         int(x.shape[2]),
     )
 
 
 def data_dual_q(
+    out: NDArray[np.float32],
     p1: NDArray[np.float32],
     s: NDArray[np.float32],
     gx: NDArray[np.float32],
     sy: NDArray[np.float32],
     sig: float,
 ) -> float:
-    """p1 <- p1 + sig (s gx - sy) in place; returns sum(p1^2)."""
-    return float(_q(_rows(p1), _rows(s), _rows(gx), _rows(sy), float(sig)))
+    """out <- p1 + sig (s gx - sy); returns sum(out^2)."""
+    return float(_q(_rows(out), _rows(p1), _rows(s), _rows(gx), _rows(sy), float(sig)))

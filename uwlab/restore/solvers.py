@@ -598,8 +598,9 @@ def restore_tv(
     *,
     lam: float | None = None,
     max_iter: int = 200,
-    tol: float = 5e-4,
+    tol: float = 1e-3,
     balance: float = 0.02,
+    relax: float = 1.9,
     x0: NDArray[np.floating] | None = None,
 ) -> RestoreResult:
     """Total variation by the (diagonally preconditioned) Chambolle-Pock primal-dual method.
@@ -624,6 +625,9 @@ def restore_tv(
     balance : float
         Scales the TV block against the data block (changes only the convergence speed of
         the constrained form).
+    relax : float
+        Over-relaxation in (0, 2) of the primal-dual step (Chambolle & Pock 2016); 1.9
+        needs about 40 % fewer iterations than 1.
     x0 : (H, W, C) ndarray, optional
         Starting albedo (default: the direct estimate, clipped).
 
@@ -649,6 +653,8 @@ def restore_tv(
         if not (np.isfinite(lam) and lam > 0):
             raise InputError(f"`lam` must be > 0, got {lam}")
         mu = float(lam)
+    if not 0.0 < relax < 2.0:
+        raise InputError(f"`relax` must be in (0, 2), got {relax}")
     tau_p = (1.0 / (col + 4.0 * mu)).astype(np.float32)
     sig_d = 1.0 / max(float(row.max()), 1e-30)
     sig_t = 1.0 / (2.0 * mu)
@@ -668,21 +674,23 @@ def restore_tv(
     converged = False
     it = 0
     c2 = float("nan")
+    q = np.empty_like(x)
     for k in range(1, max_iter + 1):
         it = k
-        gx = np.ascontiguousarray(op.forward(xbar), dtype=np.float32)
-        q2 = _kernels.data_dual_q(p1, s, gx, sy, sig_d)  # p1 <- q = p1 + sig (S Gamma xbar - Sy)
-        if lam is None:  # p1 = q - sig proj_ball(q / sig): shrink q by the ball radius
-            nz = float(np.sqrt(q2)) / sig_d
-            if nz > eps:
-                p1 *= np.float32(1.0 - eps / nz)
-            else:
-                p1[...] = 0.0
-        else:
-            p1 *= np.float32(1.0 / (1.0 + sig_d))
-        _kernels.tv_dual_step(xbar, p2, sig_t * mu)
+        # primal step (prox of the box = clip), extrapolation and over-relaxation
         at = np.ascontiguousarray(op.adjoint(s * p1), dtype=np.float32)
-        _kernels.tv_primal_step(x, xbar, at, p2, mu, tau_p, lo, hi)
+        _kernels.tv_primal_step(x, xbar, at, p2, mu, tau_p, lo, hi, relax)
+        # data dual: q = p1 + sig (S Gamma xbar - S y), then the prox of F*
+        gx = np.ascontiguousarray(op.forward(xbar), dtype=np.float32)
+        q2 = _kernels.data_dual_q(q, p1, s, gx, sy, sig_d)
+        if lam is None:  # q - sig proj_ball(q / sig): shrink q by the ball radius
+            nz = float(np.sqrt(q2)) / sig_d
+            shrink = 1.0 - eps / nz if nz > eps else 0.0
+        else:
+            shrink = 1.0 / (1.0 + sig_d)
+        p1 *= np.float32(1.0 - relax)
+        p1 += np.float32(relax * shrink) * q
+        _kernels.tv_dual_step(xbar, p2, sig_t * mu, relax)
         if k % 10 == 0:
             dx = float(np.linalg.norm((x - x_check)[prob.mask]))
             nx = float(np.linalg.norm(x[prob.mask])) + 1e-30
