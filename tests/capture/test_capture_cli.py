@@ -12,7 +12,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from uwlab.capture.session import file_sha256, read_manifest
 from uwlab.cli.main import main
@@ -145,21 +144,4 @@ def test_fault_exit_1_then_resume(tmp_path):
     assert p.returncode == 0, stderr
     s = json.loads(stdout)
     assert (s["frames_resumed"], s["frames_captured"]) == (n, N_FRAMES - n)
-    _check_session(out)
-
-
-@pytest.mark.skipif(
-    not hasattr(__import__("uwlab.model").model, "render"),
-    reason="uwlab.model.render not yet available",
-)
-def test_new_user_sim_session_with_the_model(tmp_path):
-    out = tmp_path / "s"
-    r = subprocess.run(
-        [sys.executable, "-m", "uwlab", "capture", str(PLAN), "--out", str(out), "--sim", "--json"],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        cwd=ROOT,
-    )
-    assert r.returncode == 0, r.stderr
     _check_session(out)

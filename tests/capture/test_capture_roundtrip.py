@@ -9,6 +9,8 @@ sensor noise predicted from shot + read + quantisation noise.
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -23,6 +25,7 @@ from uwlab.scene.config import load_rig, load_water
 from uwlab.scene.scene import Rig, Scene
 from uwlab.scene.surfaces import Plane
 
+ROOT = Path(__file__).resolve().parents[2]
 Z_MEAN_TOL = 0.05  # |mean z| over ~10^5 samples (std of the mean ~ 0.003)
 Z_STD_TOL = 0.08  # |std z - 1|
 
@@ -54,8 +57,10 @@ def rebuild_scene(session: Path, side: dict) -> Scene:
 
 
 def zscores(session: Path, render) -> tuple[np.ndarray, int]:
+    """Per-sample (L_hat - L) / sigma_L over every unsaturated sample of every frame."""
     zs = []
     n_frames = 0
+    cache: dict[str, np.ndarray] = {}
     for img_path, side in iter_frames(session):
         bgr = cv2.imread(str(img_path), cv2.IMREAD_UNCHANGED)
         dn = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB).astype(np.float64)
@@ -63,7 +68,10 @@ def zscores(session: Path, render) -> tuple[np.ndarray, int]:
         k = np.array(s["k"])
         scale = s["gain_e"] * k * side["exposure_s"]  # DN per unit radiance
         l_hat = (dn - s["black_level"]) / scale
-        l_true = np.asarray(render(rebuild_scene(session, side))["total"], dtype=np.float64)
+        key = json.dumps([side["lights"], side["target"]], sort_keys=True)
+        if key not in cache:  # exposures and repeats share a render
+            cache[key] = np.asarray(render(rebuild_scene(session, side))["total"], dtype=np.float64)
+        l_true = cache[key]
         var_dn = (
             s["gain_e"] ** 2 * k * l_true * side["exposure_s"] + s["read_noise_dn"] ** 2 + 1 / 12
         )
@@ -97,3 +105,32 @@ def test_session_frames_reproduce_radiance(small_plan_path, renderer, tmp_path):
     l_wrong = renderer(rebuild_scene(out, wrong))["total"]
     l_right = renderer(rebuild_scene(out, side))["total"]
     assert l_wrong.sum() > 1.5 * l_right.sum()
+
+
+def test_new_user_sim_session_reproduces_model_radiance(small_plan_path, tmp_path):
+    """`uwlab capture PLAN --out DIR --sim` as a user runs it, checked with uwlab.model.render."""
+    from uwlab.model import render
+
+    out = tmp_path / "s"
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "uwlab",
+            "capture",
+            str(small_plan_path),
+            "--out",
+            str(out),
+            "--sim",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip().endswith("10/10 frames (10 captured now, 0 already there)")
+    z, n = zscores(out, lambda scene: render(scene, quality="fast"))
+    assert n == 10 and z.size > 0.8 * 10 * 48 * 64 * 3
+    assert abs(z.mean()) < Z_MEAN_TOL
+    assert abs(z.std() - 1.0) < Z_STD_TOL
