@@ -134,7 +134,7 @@ def _batch(st, h, w, n):
                 out_dir=str(tmp / f"out{workers}"),
                 nav=str(tmp / "nav.csv"),
                 method="tv",
-                operator_factory=st.factory,
+                operator_factory=f"{st.__file__}:factory",
             )
             t = time.perf_counter()
             rows = run_batch(names, cfg, workers=workers)

@@ -149,7 +149,8 @@ def test_posterior_draws_write_std(survey, standin):
 
 def test_two_local_workers(survey, standin):
     tmp, names = survey
-    rows = run_batch(names, _cfg(tmp, operator_factory=standin.factory), workers=2)
+    spec = f"{standin.__file__}:factory"  # by name: workers are spawned, not forked
+    rows = run_batch(names, _cfg(tmp, operator_factory=spec), workers=2)
     assert [r["status"] for r in rows] == ["ok"] * 3
 
 

@@ -16,6 +16,7 @@ and the batch goes on.
 from __future__ import annotations
 
 import json
+import multiprocessing
 import os
 import tempfile
 import time
@@ -51,7 +52,40 @@ class BatchConfig:
     draws: int = 0
     seed: int = 0
     output_format: str = "npy"  # "npy" | "tif"
-    operator_factory: OperatorFactory | None = None  # default uwlab.model.build_operator
+    #: default uwlab.model.build_operator; a callable, or "module:function" /
+    #: "/path/file.py:function" (resolved in the worker, so it survives "spawn")
+    operator_factory: OperatorFactory | str | None = None
+
+
+def resolve_factory(spec: OperatorFactory | str | None) -> OperatorFactory:
+    """The operator factory named by ``spec`` (see :attr:`BatchConfig.operator_factory`)."""
+    if spec is None:
+        return _default_factory
+    if callable(spec):
+        return spec
+    import importlib
+    import importlib.util
+    import sys
+
+    target, sep, attr = str(spec).rpartition(":")
+    if not sep or not target or not attr:
+        raise InputError(f"operator factory must be 'module:function', got {spec!r}")
+    if target.endswith(".py"):
+        name = "uwlab_factory_" + Path(target).stem
+        mod = sys.modules.get(name)
+        if mod is None:
+            file_spec = importlib.util.spec_from_file_location(name, target)
+            if file_spec is None or file_spec.loader is None:
+                raise InputError(f"cannot load operator factory file {target}")
+            mod = importlib.util.module_from_spec(file_spec)
+            sys.modules[name] = mod
+            file_spec.loader.exec_module(mod)
+    else:
+        mod = importlib.import_module(target)
+    fn = getattr(mod, attr, None)
+    if not callable(fn):
+        raise InputError(f"{spec!r} is not a callable")
+    return fn  # type: ignore[no-any-return]
 
 
 def _default_factory(scene: Any) -> Any:
@@ -211,7 +245,7 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
             f"{image}: image has {radiance.shape[2]} channels, the water {water.n_channels}"
         )
     depth, depth_src = _load_geometry(image, cfg, cam)
-    factory = cfg.operator_factory or _default_factory
+    factory = resolve_factory(cfg.operator_factory)
     var = None
     if rig.sensor is not None and rig.sensor.k is not None:
         var = sensor_noise_variance(radiance, rig.sensor)
@@ -355,7 +389,9 @@ def _iter_rows(
                 bar.update(1)
                 yield i, row
         else:
-            with ProcessPoolExecutor(max_workers=workers) as pool:
+            # "spawn": forking a process whose numba/OpenMP threads already ran is unsafe
+            ctx = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
                 pf = {pool.submit(restore_one, im, cfg): i for i, im in enumerate(images)}
                 for f in as_completed(pf):
                     i = pf[f]
@@ -399,5 +435,6 @@ def summary_table(rows: Iterable[dict[str, Any]]) -> str:
 def config_dict(cfg: BatchConfig) -> dict[str, Any]:
     """The batch configuration as plain values (for the resolved-config file)."""
     d = asdict(cfg)
-    d.pop("operator_factory", None)
+    if callable(d.get("operator_factory")):
+        d["operator_factory"] = repr(d["operator_factory"])
     return d
