@@ -135,3 +135,45 @@ def test_simulated_camera_reads_lights_through_driver(small_plan_path, renderer)
         want = np.clip(np.round(s.black_level + s.gain_e * s.k * l_full * 0.002), 0, s.white_level)
         np.testing.assert_array_equal(full.image, want.astype(np.uint16))
         assert full.image.dtype == np.uint16
+
+
+def test_simulated_board_pose_matches_charuco_estimate(renderer):
+    """The board drawn at a pose is found by ChArUco + solvePnP at that pose (convention check)."""
+    from uwlab.calibrate.board import load_board
+    from uwlab.calibrate.charuco import detect, match_points
+    from uwlab.capture.lights import SimulatedLightController
+    from uwlab.optics.water import Water
+    from uwlab.scene.camera import Camera
+    from uwlab.scene.config import load_rig
+    from uwlab.scene.scene import Rig
+
+    base = load_rig(ROOT / "calib" / "examples" / "tank" / "rig.toml")
+    cam_model = Camera(320, 240, 300.0, 300.0, 159.5, 119.5)
+    rig = Rig(cam_model, base.lights, base.sensor)
+    water = Water([0.05, 0.05, 0.05], [0.02, 0.02, 0.02])
+    board = load_board(ROOT / "calib" / "boards" / "charuco_7x5.toml")
+    pose = TargetPose((0.25, -0.3, 0.05), (-0.12, -0.1, 0.75))
+    with SimulatedLightController() as lights:
+        for ch in (0, 1):
+            lights.set_intensity(ch, 1.0)
+            lights.set_enabled(ch, True)
+        lights.wait_settled()
+        cam = SimulatedCamera(
+            rig,
+            water,
+            lights=lights,
+            channels={"port": 0, "starboard": 1},
+            board=board,
+            renderer=renderer,
+            rng=0,
+        )
+        cam.set_target(pose)
+        cam.set_exposure(0.002)
+        frame = cam.capture()
+    det = detect(frame.image, board)
+    assert det.n_corners >= 8
+    obj, img = match_points(det, board)
+    ok, rvec, tvec = cv2.solvePnP(obj, img, cam_model.K, np.zeros(5))
+    assert ok
+    np.testing.assert_allclose(tvec.ravel(), pose.tvec, atol=0.01)  # m
+    np.testing.assert_allclose(rvec.ravel(), pose.rvec, atol=0.03)  # rad
