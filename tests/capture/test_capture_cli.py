@@ -92,6 +92,7 @@ def test_kill_at_random_points_then_resume(tmp_path):
     stdout, stderr = p.communicate(timeout=120)
     assert p.returncode == 0, stderr
     assert json.loads(stdout)["frames_captured"] == N_FRAMES
+    assert "frame/s" not in stderr  # no progress bar when stderr is not a TTY
     reference = _check_session(ref)
 
     out = tmp_path / "s"
@@ -145,3 +146,49 @@ def test_fault_exit_1_then_resume(tmp_path):
     s = json.loads(stdout)
     assert (s["frames_resumed"], s["frames_captured"]) == (n, N_FRAMES - n)
     _check_session(out)
+
+
+def test_progress_bar_on_a_tty(tmp_path):
+    import fcntl
+    import pty
+    import select
+    import struct
+    import termios
+
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 100, 0, 0))
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            str(HERE / "standin_cli.py"),
+            str(PLAN),
+            "--out",
+            str(tmp_path / "s"),
+            "--sim",
+        ],
+        stderr=slave,
+        stdout=subprocess.PIPE,
+        env=env,
+        cwd=ROOT,
+    )
+    os.close(slave)
+    buf = b""
+    while True:
+        r, _, _ = select.select([master], [], [], 0.1)
+        if r:
+            try:
+                data = os.read(master, 4096)
+            except OSError:
+                break
+            if not data:
+                break
+            buf += data
+        elif p.poll() is not None:
+            break
+    os.close(master)
+    stdout, _ = p.communicate(timeout=60)
+    assert p.returncode == 0
+    text = buf.decode(errors="replace")
+    assert "10/10" in text and "frame/s" in text and "tilted" in text  # bar with the step name
+    assert b"frame/s" not in stdout  # data on stdout only

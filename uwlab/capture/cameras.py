@@ -73,7 +73,7 @@ def board_plane(board: Board, pose: TargetPose, *, texels_per_m: float) -> Plane
 
 def _default_renderer(quality: str) -> Renderer:
     def render(scene: Scene) -> Mapping[str, NDArray[np.floating[Any]]]:
-        from uwlab.model import render as model_render  # type: ignore[attr-defined]
+        from uwlab.model import render as model_render
 
         return model_render(scene, components=None, quality=quality)
 

@@ -700,6 +700,8 @@ def run_session(
                 break
             if f.step_index != current_step:
                 current_step = f.step_index
+                if bar is not None:
+                    bar.set_postfix_str(f.step)
                 if isinstance(camera, SimulatedCamera):
                     camera.set_target(f.target)
                 if f.prompt:
