@@ -121,3 +121,17 @@ def test_fuzz_single_byte_corruption_never_accepted_silently(kw, values, pos, fl
 def test_roundtrip_ok(kw, values):
     r = P.parse_reply(P.encode_ok(kw, *values), expect=kw)
     assert r.values == tuple(str(v) for v in values)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.binary(max_size=140))
+def test_fuzz_firmware_always_answers_one_framed_line(data):
+    """The simulated firmware answers any bytes with exactly one valid reply line."""
+    from uwlab.capture.firmware import Firmware
+
+    reply = Firmware().handle(data + b"\n")
+    assert reply.endswith(b"\n") and reply.count(b"\n") == 1
+    try:
+        P.parse_reply(reply)
+    except (P.DeviceRefusal, DeviceFaultError):
+        pass  # a well-formed ER reply

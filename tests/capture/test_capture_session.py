@@ -158,6 +158,19 @@ def test_other_plan_in_same_dir_refused(plan, renderer, tmp_path, small_plan_pat
         other.unlink()
     with pytest.raises(ConfigError, match="different plan"):
         _run(plan2, out, renderer)
+    (out / "my_notes.txt").write_text("keep")
+    with PtyServer() as fw, SerialLightController(fw.port) as lights:
+        cam = SimulatedCamera(
+            plan2.rig,
+            plan2.water,
+            lights=lights,
+            channels=plan2.channels,
+            board=plan2.board,
+            renderer=renderer,
+        )
+        r = run_session(plan2, out, camera=cam, lights=lights, overwrite=True, max_frames=2)
+    assert r.n_resumed == 0 and len(read_manifest(out)["frames"]) == 2
+    assert (out / "my_notes.txt").read_text() == "keep"  # --overwrite removes session files only
     junk = tmp_path / "junk"
     junk.mkdir()
     (junk / "notes.txt").write_text("mine")
@@ -215,3 +228,28 @@ def test_plan_expansion_order(plan):
     assert [x.repeat for x in f[:4]] == [0, 1, 0, 1]
     assert dict(f[4].lights) == {"port": 0.5, "starboard": 0.0}
     assert f[8].step == "tilted" and np.allclose(f[8].target.rvec, [0.3, -0.2, 0.0])
+
+
+def test_lock_serialises_threads(pty_firmware):
+    """Two threads share one driver: every exchange stays paired with its own reply."""
+    import threading
+
+    errors = []
+    with SerialLightController(pty_firmware.port, timeout_s=0.5) as ctl:
+
+        def worker(ch):
+            try:
+                for i in range(40):
+                    level = round((i % 10) / 10 + 0.01 * ch, 4)
+                    assert ctl.set_intensity(ch, level) == level
+                    assert ctl.channel_status(ch).setpoint == level
+            except Exception as exc:  # pragma: no cover - reported below
+                errors.append(exc)
+
+        threads = [threading.Thread(target=worker, args=(ch,)) for ch in (0, 1, 2)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert errors == []
+        assert ctl.transport.n_retries == 0

@@ -22,6 +22,7 @@ import sys
 import threading
 import time
 import tty
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Self
@@ -143,7 +144,8 @@ class Firmware:
 
     def __init__(self, model: ControllerModel | None = None):
         self.model = model or ControllerModel()
-        self.log: list[tuple[bytes, bytes]] = []
+        #: the last exchanges (command line, reply line), for diagnostics
+        self.log: deque[tuple[bytes, bytes]] = deque(maxlen=1000)
 
     def handle(self, line: bytes) -> bytes:
         """One command line in, one reply line out (terminators included)."""

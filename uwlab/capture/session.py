@@ -492,15 +492,12 @@ def _prepare_dir(out: Path, plan: SessionPlan, *, overwrite: bool) -> dict[str, 
                         f"(sha256 {str(old.get('plan_sha256'))[:12]}..., "
                         f"this plan {plan.digest[:12]}...); use another --out or --overwrite"
                     )
-                shutil.rmtree(out)
+                _remove_session(out)
         elif _only_setup_files(out):
             pass  # interrupted while setting up: start afresh
-        elif not overwrite:
-            raise ConfigError(
-                f"{out} exists and is not a capture session; use another --out or --overwrite"
-            )
         else:
-            shutil.rmtree(out)
+            # never delete what is not ours, not even with --overwrite
+            raise ConfigError(f"{out} exists and is not a capture session; use another --out")
     (out / "frames").mkdir(parents=True, exist_ok=True)
     if not session_file.exists():
         for name, text in plan.extra_files.items():
@@ -546,6 +543,18 @@ def _only_setup_files(out: Path) -> bool:
         if p.name not in _SETUP_FILES and not (p.name.startswith(".") and p.name.endswith(".tmp")):
             return False
     return True
+
+
+def _remove_session(out: Path) -> None:
+    """Delete the files of a session (only those a session writes), for --overwrite."""
+    frames = out / "frames"
+    if frames.is_dir():
+        shutil.rmtree(frames)
+    for name in (*_SETUP_FILES - {"frames"}, "session.json", "manifest.json"):
+        with contextlib.suppress(FileNotFoundError):
+            (out / name).unlink()
+    for p in out.glob(".*.tmp"):
+        p.unlink()
 
 
 def _verify(out: Path, manifest: dict[str, Any]) -> tuple[list[dict[str, Any]], list[str]]:
@@ -658,7 +667,8 @@ def run_session(
         Session directory; an existing session of the same plan is resumed.
     camera, lights : Camera, LightController
     overwrite : bool
-        Replace a directory that holds something else (another plan, not a session).
+        Replace a session of a different plan in ``out`` (only the files a session
+        writes are deleted). A non-empty directory that is not a session is always refused.
     progress : bool, optional
         Progress bar on stderr; default: only when stderr is a TTY.
     prompt : callable, optional

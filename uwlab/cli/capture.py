@@ -45,7 +45,9 @@ def add_parser(subparsers: Any) -> None:
         "--dry-run", action="store_true", help="print the expanded plan and exit; touches nothing"
     )
     p.add_argument(
-        "--overwrite", action="store_true", help="replace a directory holding something else"
+        "--overwrite",
+        action="store_true",
+        help="replace a session of a different plan in --out (its files only)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar, no summary")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
