@@ -238,16 +238,34 @@ def _fill_masked(x: F32, mask: NDArray[np.bool_], sigma: float = 4.0) -> F32:
 # --------------------------------------------------------------------------- direct
 
 
-def restore_direct(prob: _Problem) -> RestoreResult:
-    """Subtract the backscatter, divide by the diagonal: x = (g - b) / diag (no deblurring).
+def restore_direct(prob: _Problem, *, gain: str = "diagonal") -> RestoreResult:
+    """Subtract the backscatter, divide by the gain: x = (g - b) / diag (no deblurring).
+
+    Parameters
+    ----------
+    gain : {"diagonal", "rowsum"}
+        ``"diagonal"`` (default, issue 3's definition): divide by ``op.diagonal`` =
+        Gamma_dir + Gamma_isc. ``"rowsum"``: divide by Gamma 1 (one extra operator call),
+        which also removes the blur's flux (not its spread).
 
     Notes
     -----
-    Exact when the blur is negligible; the blur then remains in the estimate as a glow
-    of the bright neighbours. No iterations, no regularisation.
+    Exact when the blur is negligible. With ``"diagonal"`` the blur remains in the
+    estimate as a glow of the bright neighbours and a bias of about Gamma_blur 1 / diag
+    (20 % when the blur is a fifth of the direct radiance). No iterations, no
+    regularisation.
     """
-    x = prob.direct()
-    return RestoreResult(prob.finish(x), "direct", 0, prob.chi2(x) / max(prob.n, 1))
+    if gain == "diagonal":
+        x = prob.direct()
+    elif gain == "rowsum":
+        g1 = np.asarray(prob.op.forward(np.ones(prob.y.shape, np.float32)), np.float32)
+        x = np.zeros_like(prob.y)
+        np.divide(prob.y, g1, out=x, where=prob.mask & (g1 > 0))
+    else:
+        raise InputError(f"`gain` must be 'diagonal' or 'rowsum', got {gain!r}")
+    res = RestoreResult(prob.finish(x), "direct", 0, prob.chi2(x) / max(prob.n, 1))
+    res.info["gain"] = gain
+    return res
 
 
 # --------------------------------------------------------------------------- tikhonov
