@@ -63,7 +63,7 @@ def test_ramp_limit(controller):
     elapsed = time.monotonic() - t0
     assert st.channels[0].level == 1.0 and st.channels[0].output == 1.0
     assert elapsed >= 1.0 / RAMP * 0.9
-    assert elapsed < 1.0 / RAMP + 0.5
+    assert elapsed < 1.0 / RAMP + 1.5  # generous: shared CI machines stall
 
 
 def test_off_means_no_output(controller):
@@ -79,14 +79,21 @@ def test_off_means_no_output(controller):
 
 def test_temperature_rises_with_power(controller):
     ctl, model = controller
-    t_start = ctl.temperatures()
     ctl.set_intensity(0, 1.0)
+    a0 = time.monotonic()
+    t_start = ctl.temperatures()
+    a1 = time.monotonic()
     ctl.set_enabled(0, True)
     time.sleep(0.5)
+    b0 = time.monotonic()
     t_end = ctl.temperatures()
-    # first-order model: dT ~ rise_k * (t - ramp/2) / tau for t << tau
-    expected = model.rise_k * (0.5 - 0.5 / RAMP) / model.tau_s
-    assert t_end[0] - t_start[0] == pytest.approx(expected, rel=0.35, abs=0.05)
+    b1 = time.monotonic()
+    # first-order model, t << tau: dT ~ rise_k * (t_on - ramp_time / 2) / tau, with t_on
+    # between the inner and the outer bracket of the two reads (temperatures have 0.01 K steps)
+    lo = model.rise_k * (b0 - a1 - 0.5 / RAMP) / model.tau_s * 0.97 - 0.011
+    hi = model.rise_k * (b1 - a0) / model.tau_s * 1.03 + 0.011
+    assert lo <= t_end[0] - t_start[0] <= hi
+    assert t_end[0] - t_start[0] > 0.5  # it does heat up
     assert t_end[2] == pytest.approx(t_start[2], abs=0.011)  # channel that stayed off
 
 

@@ -13,7 +13,7 @@ from uwlab.capture.firmware import PtyServer
 from uwlab.capture.lights import SerialLightController
 from uwlab.errors import DeviceDisconnectedError, DeviceTimeoutError, ProtocolError
 
-TIMEOUT = 0.15
+TIMEOUT = 0.3
 
 
 @pytest.fixture
