@@ -78,7 +78,11 @@ def main() -> int:
 
     op = _real_operator(h, w) if args.real else st.StandInOperator(h, w)
     truth = st.test_albedo(h, w)
-    g, var, sat = st.simulate(op, truth)
+    sensor = dict(st.SENSOR)
+    if args.real:  # scale k so that the brightest pixels reach ~12000 DN
+        peak = float(np.percentile(op.apply(truth), 99.5))
+        sensor["k"] = (12000.0 / (sensor["gain_e"] * sensor["t"] * peak),) * 3
+    g, var, sat = st.simulate(op, truth, sensor=sensor)
     print(f"operator: {'uwlab.model' if args.real else 'stand-in'}, image {w}x{h}x3")
     t = time.perf_counter()
     op.forward(truth)

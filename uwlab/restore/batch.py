@@ -276,7 +276,7 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
         },
         "solver": {
             "iterations": res.iterations,
-            "residual_chi2_per_n": res.residual,
+            "residual_chi2_per_n": res.residual if np.isfinite(res.residual) else None,
             "converged": res.converged,
             "info": {k: v for k, v in res.info.items() if _jsonable(v)},
         },
@@ -309,7 +309,8 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
         Path(tmp).write_text(text)
 
     _atomic_write(paths["sidecar"], write_text)
-    return {"status": "ok", "iterations": res.iterations, "residual": res.residual}
+    resid = res.residual if np.isfinite(res.residual) else None
+    return {"status": "ok", "iterations": res.iterations, "residual": resid}
 
 
 def _jsonable(v: Any) -> bool:

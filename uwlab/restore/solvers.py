@@ -238,7 +238,9 @@ def _fill_masked(x: F32, mask: NDArray[np.bool_], sigma: float = 4.0) -> F32:
 # --------------------------------------------------------------------------- direct
 
 
-def restore_direct(prob: _Problem, *, gain: str = "diagonal") -> RestoreResult:
+def restore_direct(
+    prob: _Problem, *, gain: str = "diagonal", residual: bool = False
+) -> RestoreResult:
     """Subtract the backscatter, divide by the gain: x = (g - b) / diag (no deblurring).
 
     Parameters
@@ -247,6 +249,9 @@ def restore_direct(prob: _Problem, *, gain: str = "diagonal") -> RestoreResult:
         ``"diagonal"`` (default, issue 3's definition): divide by ``op.diagonal`` =
         Gamma_dir + Gamma_isc. ``"rowsum"``: divide by Gamma 1 (one extra operator call),
         which also removes the blur's flux (not its spread).
+    residual : bool
+        Compute the model residual chi^2/N (one operator application; default off, so
+        that ``direct`` stays a per-pixel operation). NaN when off.
 
     Notes
     -----
@@ -263,7 +268,8 @@ def restore_direct(prob: _Problem, *, gain: str = "diagonal") -> RestoreResult:
         np.divide(prob.y, g1, out=x, where=prob.mask & (g1 > 0))
     else:
         raise InputError(f"`gain` must be 'diagonal' or 'rowsum', got {gain!r}")
-    res = RestoreResult(prob.finish(x), "direct", 0, prob.chi2(x) / max(prob.n, 1))
+    chi2 = prob.chi2(x) / max(prob.n, 1) if residual else float("nan")
+    res = RestoreResult(prob.finish(x), "direct", 0, chi2)
     res.info["gain"] = gain
     return res
 
