@@ -134,3 +134,39 @@ def test_unused_exchange_fails(transcript):
     with pytest.raises(AssertionError, match="1 scripted exchanges unused"):
         with transcript([ID, (b"T?", b"OK T? 20.0000 20.0000")]) as ctl:
             assert ctl.n_channels == 2
+
+
+def _xor(body: bytes) -> int:
+    c = 0
+    for b in body:
+        c ^= b
+    return c
+
+
+def test_firmware_answers_the_documented_transcript():
+    """fixtures/capture/transcript_firmware.txt, replayed against the simulated firmware."""
+    from pathlib import Path
+
+    from uwlab.capture.firmware import ControllerModel, Firmware
+
+    path = Path(__file__).resolve().parents[2] / "fixtures" / "capture" / "transcript_firmware.txt"
+    now = [0.0]
+    fw = Firmware(ControllerModel(clock=lambda: now[0]))
+    pending = None
+    n = 0
+    for raw in path.read_text().splitlines():
+        if not raw or raw.startswith("#"):
+            continue
+        tag, text = raw[:2], raw[2:].encode()
+        if tag == "@ ":
+            now[0] = float(text)
+        elif tag == "> ":
+            assert pending is None, f"two commands in a row before {raw!r}"
+            pending = fw.handle(text + b"*%02X\n" % _xor(text))
+        elif tag == "< ":
+            assert pending == text + b"*%02X\n" % _xor(text), f"expected {text!r}, got {pending!r}"
+            pending = None
+            n += 1
+        else:
+            raise AssertionError(f"bad transcript line {raw!r}")
+    assert pending is None and n == 18  # every scripted exchange was played
