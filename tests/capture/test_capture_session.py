@@ -253,3 +253,24 @@ def test_lock_serialises_threads(pty_firmware):
             t.join()
         assert errors == []
         assert ctl.transport.n_retries == 0
+
+
+def test_transient_faults_are_transparent_to_a_session(plan, renderer, tmp_path):
+    """Dropped, garbled and delayed replies all through a session: retried, same frames."""
+    ref, out = tmp_path / "ref", tmp_path / "out"
+    _run(plan, ref, renderer)
+    with PtyServer() as fw, SerialLightController(fw.port, timeout_s=0.2, retries=2) as lights:
+        for k, kind in enumerate(["drop", "garble", "delay"] * 6):
+            fw.inject(kind, after=7 + 11 * k, delay_s=0.3)
+        cam = SimulatedCamera(
+            plan.rig,
+            plan.water,
+            lights=lights,
+            channels=plan.channels,
+            board=plan.board,
+            renderer=renderer,
+        )
+        run_session(plan, out, camera=cam, lights=lights, progress=False)
+        assert lights.transport.n_retries >= 10
+    _assert_complete(out, 10)
+    assert _checksums(out) == _checksums(ref)

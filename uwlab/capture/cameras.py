@@ -113,6 +113,8 @@ class SimulatedCamera(Camera):
     -----
     Gain multiplies the sensor's ``gain_e`` (DN per electron). Renders are cached per
     (light outputs, pose): repeats and exposure brackets cost only the sensor model.
+    Strobe timing is not modelled: a channel's output level is taken as constant during
+    the whole exposure.
     """
 
     gain_range = (1.0, 16.0)
