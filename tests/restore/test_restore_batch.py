@@ -170,3 +170,27 @@ def test_dask_local_cluster_on_loopback(survey, standin):
         )
     assert [r["status"] for r in rows] == ["ok"] * 3
     assert (tmp / "out" / "IMG_2.albedo.npy").is_file()
+
+
+def test_cli_rejects_unknown_option_before_writing(survey, capsys):
+    tmp, names = survey
+    rc = main(
+        [
+            "restore",
+            names[0],
+            "--rig",
+            str(tmp / "rig.toml"),
+            "--water",
+            str(tmp / "water.toml"),
+            "--nav",
+            str(tmp / "nav.csv"),
+            "--out",
+            str(tmp / "never"),
+            "--method",
+            "direct",
+            "-O",
+            "lam=3",
+        ]
+    )
+    assert rc == 2 and "lam" in capsys.readouterr().err
+    assert not (tmp / "never").exists()

@@ -73,10 +73,10 @@ def run(args: argparse.Namespace) -> int:
     for src in (args.depth_dir, args.nav):
         if src is not None and not Path(src).exists():
             raise InputError(f"not found: {src}")
+    from uwlab.restore.solvers import check_options
+
     options = dict(args.option)
-    tau = options.pop("tau", None)
-    if tau is not None:
-        options["tau"] = float(tau)
+    check_options(args.method, options)
     cfg = BatchConfig(
         rig=args.rig,
         water=args.water,

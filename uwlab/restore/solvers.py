@@ -808,6 +808,20 @@ METHODS: dict[str, Callable[..., RestoreResult]] = {
 }
 
 
+def check_options(method: str, options: dict[str, Any]) -> None:
+    """Raise InputError for an option the solver of ``method`` does not take."""
+    import inspect
+
+    if method not in METHODS:
+        raise InputError(f"`method` must be one of {sorted(METHODS)}, got {method!r}")
+    params = inspect.signature(METHODS[method]).parameters
+    known = {k for k, p in params.items() if p.kind is p.KEYWORD_ONLY}
+    known |= {"noise_variance", "mask", "tau", "clip"}
+    bad = sorted(set(options) - known)
+    if bad:
+        raise InputError(f"method {method!r} has no option {bad}; options: {sorted(known)}")
+
+
 def restore(
     image: NDArray[np.floating],
     operator: AffineOperator,
@@ -862,6 +876,7 @@ def restore(
     """
     if method not in METHODS:
         raise InputError(f"`method` must be one of {sorted(METHODS)}, got {method!r}")
+    check_options(method, options)
     t0 = time.perf_counter()
     prob = _prepare(image, operator, noise_variance=noise_variance, mask=mask, tau=tau, clip=clip)
     res = METHODS[method](prob, **options)
