@@ -203,3 +203,56 @@ def test_direct_rowsum_removes_blur_flux():
     diag = restore(g, op, "direct", noise_variance=var, mask=~sat)
     rows = restore(g, op, "direct", noise_variance=var, mask=~sat, gain="rowsum")
     assert rmse(rows.albedo, truth, ok) < WIDE * rmse(diag.albedo, truth, ok)
+
+
+def test_cli_scheduler_on_local_cluster(tmp_path):
+    """`--scheduler ADDRESS` runs the batch on a Dask cluster (loopback LocalCluster)."""
+    distributed = pytest.importorskip("dask.distributed")
+    scene, truth, g, sat, sensor, dn = _simulate(CLEAR, rng=4)
+    (tmp_path / "rig.toml").write_text(
+        RIG.format(w=W, h=H, cx=(W - 1) / 2, cy=(H - 1) / 2, k=float(sensor.k[0]))
+    )
+    (tmp_path / "water.toml").write_text(
+        'schema = "uwlab.water/1"\nabsorption = [0.35, 0.08, 0.06]\n'
+        'scattering = [0.04, 0.05, 0.06]\nphase = { model = "hg", g = 0.9 }\n'
+    )
+    nav = ["image,altitude_m,roll_deg,pitch_deg"]
+    images = []
+    for i in range(2):
+        cv2.imwrite(str(tmp_path / f"IMG_{i}.png"), np.ascontiguousarray(dn[..., ::-1]))
+        nav.append(f"IMG_{i}.png,{NAV.altitude_m},{NAV.roll_deg},{NAV.pitch_deg}")
+        images.append(str(tmp_path / f"IMG_{i}.png"))
+    (tmp_path / "nav.csv").write_text("\n".join(nav) + "\n")
+    with distributed.LocalCluster(
+        n_workers=1,
+        processes=False,
+        threads_per_worker=1,
+        host="127.0.0.1",
+        protocol="tcp://",
+        dashboard_address=None,
+    ) as cluster:
+        rc = main(
+            [
+                "restore",
+                *images,
+                "--rig",
+                str(tmp_path / "rig.toml"),
+                "--water",
+                str(tmp_path / "water.toml"),
+                "--nav",
+                str(tmp_path / "nav.csv"),
+                "--out",
+                str(tmp_path / "out"),
+                "--method",
+                "direct",
+                "--scheduler",
+                cluster.scheduler_address,
+            ]
+        )
+    assert rc == 0
+    for i in range(2):
+        a = np.load(tmp_path / "out" / f"IMG_{i}.albedo.npy")
+        ok = np.isfinite(a).all(axis=2)
+        assert rmse(a, truth, ok) < WIDE * rmse(
+            fit_gain(np.where(ok[..., None], g, np.nan), truth, ok), truth, ok
+        )

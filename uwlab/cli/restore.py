@@ -58,7 +58,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from uwlab.restore.batch import BatchConfig, config_dict, run_batch, summary_table
+    from uwlab.restore.batch import (
+        BatchConfig,
+        atomic_write_text,
+        config_dict,
+        run_batch,
+        summary_table,
+    )
     from uwlab.scene.config import load_rig, load_water_file
 
     if args.workers < 1:
@@ -92,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
     )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "restore-config.json").write_text(json.dumps(config_dict(cfg), indent=2))
+    atomic_write_text(out / "restore-config.json", json.dumps(config_dict(cfg), indent=2))
     progress = sys.stderr.isatty() and not args.quiet
     rows = run_batch(
         list(args.images), cfg, workers=args.workers, scheduler=args.scheduler, progress=progress

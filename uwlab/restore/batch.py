@@ -109,6 +109,15 @@ def _atomic_write(path: Path, write: Callable[[str], None]) -> None:
         raise
 
 
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and a rename."""
+
+    def w(tmp: str) -> None:
+        Path(tmp).write_text(text)
+
+    _atomic_write(path, w)
+
+
 def _save_npy(path: Path, arr: NDArray[Any]) -> None:
     def w(tmp: str) -> None:
         with open(tmp, "wb") as fh:
@@ -305,10 +314,7 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
     }
     text = json.dumps(side, indent=2)
 
-    def write_text(tmp: str) -> None:
-        Path(tmp).write_text(text)
-
-    _atomic_write(paths["sidecar"], write_text)
+    atomic_write_text(paths["sidecar"], text)
     resid = res.residual if np.isfinite(res.residual) else None
     return {"status": "ok", "iterations": res.iterations, "residual": resid}
 
