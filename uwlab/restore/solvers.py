@@ -603,7 +603,7 @@ def _wiener_k(G2: NDArray[np.float64], H2: NDArray[np.float64], noise: float) ->
     if total <= noise:
         return 1e6  # all noise: suppress everything
     lo, hi = -12.0, 6.0
-    for _ in range(40):
+    for _ in range(24):
         mid = 0.5 * (lo + hi)
         k = 10.0**mid
         r = float(np.sum(G2 * (k / (H2 + k)) ** 2))
