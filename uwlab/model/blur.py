@@ -23,8 +23,6 @@ so the operator is split (ADR 0002):
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import scipy.fft as sfft
 from numpy.typing import NDArray
@@ -66,7 +64,9 @@ def shape_table(
     return out
 
 
-def cumulative_moment(stab: NDArray[np.float64], alphas: NDArray[np.float64]) -> NDArray[np.float64]:
+def cumulative_moment(
+    stab: NDArray[np.float64], alphas: NDArray[np.float64]
+) -> NDArray[np.float64]:
     """M(a) = int_0^a S(alpha) alpha dalpha on the alpha grid (same shape as stab)."""
     la = np.log(alphas)
     f = stab * alphas**2  # integrand in d log(alpha)
@@ -183,14 +183,16 @@ class GridConvolution:
                 self.k_hat[ch, k] = sfft.rfft2(kw, workers=-1)
 
     def bin_sources(self, f: NDArray[np.float64]) -> NDArray[np.float64]:
-        return np.bincount(self.cell_flat, weights=f, minlength=self.n_cells)
+        return np.bincount(self.cell_flat, weights=f, minlength=self.n_cells).astype(np.float64)
 
     def convolve(self, src: NDArray[np.float64], ch: int) -> list[NDArray[np.float64]]:
         """Convolution of cell sources (n_cells,) with each range level's kernel."""
         gy, gx = self.shape
         s_hat = sfft.rfft2(src.reshape(gy, gx).astype(np.float32), s=self.fft_shape, workers=-1)
         return [
-            sfft.irfft2(s_hat * self.k_hat[ch, k], s=self.fft_shape, workers=-1)[:gy, :gx].reshape(-1)
+            sfft.irfft2(s_hat * self.k_hat[ch, k], s=self.fft_shape, workers=-1)[:gy, :gx].reshape(
+                -1
+            )
             for k in range(self.k_hat.shape[1])
         ]
 
@@ -199,10 +201,14 @@ class GridConvolution:
         gy, gx = self.shape
         acc = None
         for k, r in enumerate(rec):
-            term = sfft.rfft2(r.reshape(gy, gx).astype(np.float32), s=self.fft_shape, workers=-1) * np.conj(self.k_hat[ch, k])
+            term = sfft.rfft2(
+                r.reshape(gy, gx).astype(np.float32), s=self.fft_shape, workers=-1
+            ) * np.conj(self.k_hat[ch, k])
             acc = term if acc is None else acc + term
         assert acc is not None
-        return sfft.irfft2(acc, s=self.fft_shape, workers=-1)[:gy, :gx].reshape(-1).astype(np.float64)
+        return (
+            sfft.irfft2(acc, s=self.fft_shape, workers=-1)[:gy, :gx].reshape(-1).astype(np.float64)
+        )
 
     def read(self, cells: NDArray[np.float64]) -> NDArray[np.float64]:
         if not self.bilinear:
@@ -211,21 +217,26 @@ class GridConvolution:
 
     def read_adjoint(self, y: NDArray[np.float64]) -> NDArray[np.float64]:
         if not self.bilinear:
-            return np.bincount(self.cell_flat, weights=y, minlength=self.n_cells)
+            return np.bincount(self.cell_flat, weights=y, minlength=self.n_cells).astype(np.float64)
         out = np.zeros(self.n_cells)
         for idx, w in self._corners:
             out += np.bincount(idx, weights=w * y, minlength=self.n_cells)
         return out
 
 
-def grid_reference(shape: tuple[int, int], xy: NDArray[np.float64], factor: int) -> NDArray[np.float64]:
+def grid_reference(
+    shape: tuple[int, int], xy: NDArray[np.float64], factor: int
+) -> NDArray[np.float64]:
     """Equidistant position of the centre of the factor x factor pixel block nearest the axis."""
     h, w = shape
     k = int(np.argmin(np.hypot(xy[:, 0], xy[:, 1])))
     v, u = divmod(k, w)
     u0 = min(max(u - (u % factor), 0), max(w - factor, 0))
     v0 = min(max(v - (v % factor), 0), max(h - factor, 0))
-    block = (np.arange(v0, min(v0 + factor, h))[:, None] * w + np.arange(u0, min(u0 + factor, w))[None, :]).reshape(-1)
+    block = (
+        np.arange(v0, min(v0 + factor, h))[:, None] * w
+        + np.arange(u0, min(u0 + factor, w))[None, :]
+    ).reshape(-1)
     return xy[block].mean(axis=0)
 
 
@@ -285,11 +296,11 @@ class BlurOperator:
         if not self.enabled:
             return
         # open-water pixels take the range of the nearest surface pixel
-        d_eff = np.where(valid, rng, 0.0).reshape(h, w)
+        d_img = np.where(valid, rng, 0.0).reshape(h, w)
         if not np.all(valid):
             _, (iy, ix) = distance_transform_edt(~valid.reshape(h, w), return_indices=True)
-            d_eff = d_eff[iy, ix]
-        d_eff = d_eff.reshape(-1)
+            d_img = d_img[iy, ix]
+        d_eff = d_img.reshape(-1)
         self.levels = range_levels(d_eff, n_levels)
         self.alphas = np.geomspace(ALPHA_MIN, ALPHA_MAX, N_ALPHA)
         self.la0 = float(np.log(self.alphas[0]))
@@ -301,19 +312,28 @@ class BlurOperator:
         self.lev0 = np.minimum(x.astype(np.int64), self.levels.size - 2)
         self.levf = x - self.lev0
         b, c = water.scattering, water.extinction
-        self.amp = np.ascontiguousarray(b[None, :] * d_eff[:, None] * np.exp(-c[None, :] * d_eff[:, None]))
+        self.amp = np.ascontiguousarray(
+            b[None, :] * d_eff[:, None] * np.exp(-c[None, :] * d_eff[:, None])
+        )
         self.selfw = self._self_weights()
         self._level_weights = [
-            np.where(self.lev0 == k, 1 - self.levf, 0.0) + np.where(self.lev0 + 1 == k, self.levf, 0.0)
+            np.where(self.lev0 == k, 1 - self.levf, 0.0)
+            + np.where(self.lev0 + 1 == k, self.levf, 0.0)
             for k in range(self.levels.size)
         ]
         xy = equidistant_coords(self.rays)
         delta = 1.0 / focal
         r1, r2 = self.TAPER
-        self.fine = GridConvolution(xy, delta, grid_reference(shape, xy, 1), (r2 + 2) * delta, support=r2, bilinear=False)
+        self.fine = GridConvolution(
+            xy, delta, grid_reference(shape, xy, 1), (r2 + 2) * delta, support=r2, bilinear=False
+        )
         fc = self.COARSE
-        self.coarse = GridConvolution(xy, fc * delta, grid_reference(shape, xy, fc), self.MARGIN, support=None, bilinear=True)
-        self.fine.set_kernels(self._cell_kernel(self.fine.offsets, delta, 1.0, lambda r: taper(r, r1, r2)))
+        self.coarse = GridConvolution(
+            xy, fc * delta, grid_reference(shape, xy, fc), self.MARGIN, support=None, bilinear=True
+        )
+        self.fine.set_kernels(
+            self._cell_kernel(self.fine.offsets, delta, 1.0, lambda r: taper(r, r1, r2))
+        )
         self.coarse.set_kernels(
             self._cell_kernel(self.coarse.offsets, fc * delta, fc, lambda r: 1.0 - taper(r, r1, r2))
         )
@@ -321,19 +341,50 @@ class BlurOperator:
         rc = self.RADIUS + 2
         self.rc = rc
         off = np.arange(-rc, rc + 1)
-        self.kc_near = self._cell_kernel(np.meshgrid(off, off, indexing="ij"), delta, 1.0, lambda r: taper(r, r1, r2))
+        self.kc_near = self._cell_kernel(
+            np.meshgrid(off, off, indexing="ij"), delta, 1.0, lambda r: taper(r, r1, r2)
+        )
+        # near-field taps: ratio of the kernel's mean over a pixel to its centre value
+        R = self.RADIUS
+        poff = np.arange(-R, R + 1)
+        PY, PX = np.meshgrid(poff, poff, indexing="ij")
+        mean = self._cell_kernel((PY, PX), delta, 1.0, lambda r: np.ones_like(r))
+        centre = np.stack(
+            [
+                np.stack(
+                    [
+                        np.interp(
+                            np.log(np.maximum(np.hypot(PY, PX) * delta, ALPHA_MIN)),
+                            np.log(self.alphas),
+                            self.stab[ch, k],
+                        )
+                        for k in range(self.levels.size)
+                    ]
+                )
+                for ch in range(self.stab.shape[0])
+            ]
+        )
+        self.rho = np.ascontiguousarray(mean / centre)
         # cells beyond the image: solid angle not covered by pixels, and nearest pixel
-        self._outside = [self._outside_cells(g, project) for g in (self.fine, self.coarse)]
+        self._outside = [self._outside_cells(g, project, focal) for g in (self.fine, self.coarse)]
 
     # -- kernels ---------------------------------------------------------------------
     def _self_weights(self) -> NDArray[np.float64]:
         """Kernel mean over each pixel's own cone (N, C), interpolated in solid angle and range."""
         lo, hi = float(self.omega.min()), float(self.omega.max())
-        grid = np.geomspace(lo, hi * 1.000001, 33) if hi > lo * 1.0001 else np.array([lo, lo * 1.0001])
+        grid = (
+            np.geomspace(lo, hi * 1.000001, 33) if hi > lo * 1.0001 else np.array([lo, lo * 1.0001])
+        )
         nc, nl = self.stab.shape[:2]
         tab = np.array(
             [
-                [[blur_kernels._self_average(self.mtab[ch, k], self.la0, self.dla, om, *_GL8) for om in grid] for k in range(nl)]
+                [
+                    [
+                        blur_kernels._self_average(self.mtab[ch, k], self.la0, self.dla, om, *_GL8)
+                        for om in grid
+                    ]
+                    for k in range(nl)
+                ]
                 for ch in range(nc)
             ]
         )
@@ -343,10 +394,14 @@ class BlurOperator:
         for ch in range(nc):
             per_level = np.stack([np.interp(lom, lo_g, tab[ch, k]) for k in range(nl)])
             i = np.arange(self.omega.size)
-            out[:, ch] = per_level[self.lev0, i] * (1 - self.levf) + per_level[self.lev0 + 1, i] * self.levf
+            out[:, ch] = (
+                per_level[self.lev0, i] * (1 - self.levf) + per_level[self.lev0 + 1, i] * self.levf
+            )
         return out
 
-    def _cell_kernel(self, offsets, cell_angle: float, cell_px: float, window) -> NDArray[np.float64]:  # type: ignore[no-untyped-def]
+    def _cell_kernel(
+        self, offsets, cell_angle: float, cell_px: float, window
+    ) -> NDArray[np.float64]:  # type: ignore[no-untyped-def]
         """Cell mean of S * window at integer cell offsets, (C, L, *offsets.shape).
 
         ``cell_angle``: cell size [rad]; ``window`` takes distances in pixels
@@ -374,11 +429,16 @@ class BlurOperator:
                         )
                         continue
                     rr = np.hypot(oy[idx] + sv, ox[idx] + su)
-                    vals[idx] = np.mean(np.interp(np.log(rr * cell_angle), la, self.stab[ch, k]) * window(rr * cell_px))
+                    vals[idx] = np.mean(
+                        np.interp(np.log(rr * cell_angle), la, self.stab[ch, k])
+                        * window(rr * cell_px)
+                    )
                 out[ch, k] = vals
         return out
 
-    def _outside_cells(self, grid: GridConvolution, project) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]]:  # type: ignore[no-untyped-def]
+    def _outside_cells(
+        self, grid: GridConvolution, project, focal: float
+    ) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]]:  # type: ignore[no-untyped-def]
         h, w = self.shape
         cov = np.bincount(grid.cell_flat, weights=self.omega, minlength=grid.n_cells)
         dom = grid.cell_solid_angle()
@@ -388,7 +448,16 @@ class BlurOperator:
         uv = np.full((cand.size, 2), -1e9)
         front = rays[:, 2] > 1e-6
         uv[front] = project(rays[front])
-        inside = front & (uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= h - 0.5)
+        # a cell is fully inside (its pixels carry its flux) when its centre lies deeper in
+        # the image than its own size; border cells are topped up to their solid angle
+        m = 0.75 * grid.delta * focal + 0.5
+        inside = (
+            front
+            & (uv[:, 0] >= m - 0.5)
+            & (uv[:, 0] <= w - 0.5 - m)
+            & (uv[:, 1] >= m - 0.5)
+            & (uv[:, 1] <= h - 0.5 - m)
+        )
         keep = ~inside & front
         cells = cand[keep]
         uv = uv[keep]
@@ -398,10 +467,15 @@ class BlurOperator:
 
     def outside_rays(self) -> list[NDArray[np.float64]]:
         """Rays of the cells beyond the image, per grid (fine, coarse)."""
-        return [equidistant_rays(g.cell_xy()[cells]) for g, (cells, _, _) in zip((self.fine, self.coarse), self._outside, strict=True)]
+        return [
+            equidistant_rays(g.cell_xy()[cells])
+            for g, (cells, _, _) in zip((self.fine, self.coarse), self._outside, strict=True)
+        ]
 
     # -- application -------------------------------------------------------------------
-    def forward(self, F: NDArray[np.float64], outside: list[NDArray[np.float64]] | None = None) -> NDArray[np.float64]:
+    def forward(
+        self, F: NDArray[np.float64], outside: list[NDArray[np.float64]] | None = None
+    ) -> NDArray[np.float64]:
         """Blur radiance (N, C) of pixel source flux F (N, C).
 
         ``outside``: per grid, the outgoing radiance (M, C) seen along :meth:`outside_rays`
@@ -440,33 +514,57 @@ class BlurOperator:
             cells, unc, nearest = self._outside[gi]
             for ch in range(nc):
                 ya = Y[:, ch] * self.amp[:, ch]
-                rec = [grid.read_adjoint(self._level_weights[k] * ya) for k in range(self.levels.size)]
+                rec = [
+                    grid.read_adjoint(self._level_weights[k] * ya) for k in range(self.levels.size)
+                ]
                 back = grid.correlate(rec, ch)
                 out[:, ch] += back[grid.cell_flat]
                 if self.extend == "replicate":
-                    out[:, ch] += np.bincount(nearest, weights=back[cells] * unc, minlength=n) / self.omega
+                    out[:, ch] += (
+                        np.bincount(nearest, weights=back[cells] * unc, minlength=n) / self.omega
+                    )
         out += self._near(Y, blur_kernels.near_adjoint)
         return out
 
     def _near(self, X: NDArray[np.float64], fn) -> NDArray[np.float64]:  # type: ignore[no-untyped-def]
         h, w = self.shape
         return fn(
-            X, h, w, self.RADIUS, self.rays, self.selfw, self.lev0, self.levf, self.amp,
-            self.stab, self.la0, self.dla, self.kc_near, self.rc, self.fine.cell_y, self.fine.cell_x,
+            X,
+            h,
+            w,
+            self.RADIUS,
+            self.rays,
+            self.selfw,
+            self.lev0,
+            self.levf,
+            self.amp,
+            self.stab,
+            self.la0,
+            self.dla,
+            self.kc_near,
+            self.rc,
+            self.fine.cell_y,
+            self.fine.cell_x,
+            self.rho,
         )
 
 
 _GL8 = np.polynomial.legendre.leggauss(8)
 
 
-def uniform_plane_blur(water: Water, d: float, *, n: int = 4000) -> NDArray[np.float64]:
+def uniform_plane_blur(water: Water, d: float) -> NDArray[np.float64]:
     """Closed form of model.md: blur of the central pixel facing a uniform infinite plane of
     unit radiance at range d: b int_0^d exp(-c (d - z)) 2 pi int_0^1 p(mu) exp(-c z / mu) dmu dz."""
     from scipy.integrate import quad
 
-    out = []
-    for b, c in zip(water.scattering, water.extinction, strict=True):
-        def inner(z: float, c: float = c) -> float:
-            return 2 * np.pi * quad(lambda mu: float(water.phase(mu)) * np.exp(-c * z / max(mu, 1e-300)), 0, 1, limit=200, points=[0.99, 0.999])[0]
-        out.append(b * quad(lambda z: np.exp(-c * (d - z)) * inner(z), 0, d, limit=200)[0])
-    return np.array(out)
+    def per_channel(b: float, c: float) -> float:
+        def inner(z: float) -> float:
+            def f(mu: float) -> float:
+                return float(water.phase(mu)) * np.exp(-c * z / max(mu, 1e-300))
+
+            return 2 * np.pi * quad(f, 0, 1, limit=200, points=[0.99, 0.999])[0]
+
+        return b * quad(lambda z: np.exp(-c * (d - z)) * inner(z), 0, d, limit=200)[0]
+
+    pairs = zip(water.scattering, water.extinction, strict=True)
+    return np.array([per_channel(b, c) for b, c in pairs])

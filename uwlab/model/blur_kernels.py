@@ -57,12 +57,13 @@ def self_weights(omega, lev0, levf, mtab, la0, dla, gx, gw):  # type: ignore[no-
 
 
 @nb.njit(inline="always", cache=True)
-def _tap_weight(rays, i, j, stab, la0, dla, k0, f, ch, x_idx, x_frac):  # type: ignore[no-untyped-def]
+def _tap_weight(rho, stab, k0, f, ch, x_idx, x_frac, py, px):  # type: ignore[no-untyped-def]
+    """S at the tap's true angle times the cell-mean / centre-value ratio ``rho``."""
     t0 = stab[ch, k0]
     t1 = stab[ch, k0 + 1]
     s0 = t0[x_idx] * (1.0 - x_frac) + t0[x_idx + 1] * x_frac
     s1 = t1[x_idx] * (1.0 - x_frac) + t1[x_idx + 1] * x_frac
-    return (1 - f) * s0 + f * s1
+    return (1 - f) * s0 * rho[ch, k0, py, px] + f * s1 * rho[ch, k0 + 1, py, px]
 
 
 @nb.njit(inline="always", cache=True)
@@ -83,7 +84,9 @@ def _alpha_index(rays, i, j, la0, dla, n):  # type: ignore[no-untyped-def]
 
 
 @nb.njit(parallel=True, cache=True)
-def near_forward(F, H, W, R, rays, selfw, lev0, levf, amp, stab, la0, dla, kcn, rc, cell_y, cell_x):  # type: ignore[no-untyped-def]
+def near_forward(
+    F, H, W, R, rays, selfw, lev0, levf, amp, stab, la0, dla, kcn, rc, cell_y, cell_x, rho
+):  # type: ignore[no-untyped-def]
     """Near-field blur (N, C) of source flux F (N, C)."""
     n, nc = F.shape
     na = stab.shape[2]
@@ -119,7 +122,7 @@ def near_forward(F, H, W, R, rays, selfw, lev0, levf, amp, stab, la0, dla, kcn, 
                     fj = F[j, ch]
                     if fj == 0.0:
                         continue
-                    sv = _tap_weight(rays, i, j, stab, la0, dla, k0, f, ch, xk, xf)
+                    sv = _tap_weight(rho, stab, k0, f, ch, xk, xf, dy + R, dx + R)
                     kc = (1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox]
                     acc[ch] += (sv - kc) * fj
         for ch in range(nc):
@@ -128,7 +131,9 @@ def near_forward(F, H, W, R, rays, selfw, lev0, levf, amp, stab, la0, dla, kcn, 
 
 
 @nb.njit(parallel=True, cache=True)
-def near_adjoint(Y, H, W, R, rays, selfw, lev0, levf, amp, stab, la0, dla, kcn, rc, cell_y, cell_x):  # type: ignore[no-untyped-def]
+def near_adjoint(
+    Y, H, W, R, rays, selfw, lev0, levf, amp, stab, la0, dla, kcn, rc, cell_y, cell_x, rho
+):  # type: ignore[no-untyped-def]
     """Adjoint of :func:`near_forward` (gather over the receivers i of each source j)."""
     n, nc = Y.shape
     na = stab.shape[2]
@@ -161,7 +166,7 @@ def near_adjoint(Y, H, W, R, rays, selfw, lev0, levf, amp, stab, la0, dla, kcn, 
                     continue
                 xk, xf = _alpha_index(rays, i, j, la0, dla, na)
                 for ch in range(nc):
-                    sv = _tap_weight(rays, i, j, stab, la0, dla, k0, f, ch, xk, xf)
+                    sv = _tap_weight(rho, stab, k0, f, ch, xk, xf, dy + R, dx + R)
                     kc = (1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox]
                     acc[ch] += (sv - kc) * amp[i, ch] * Y[i, ch]
     return out

@@ -10,7 +10,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.ndimage import map_coordinates
 
 from uwlab.model import kernels
 from uwlab.model.geometry import Geometry, light_geometry
@@ -22,25 +21,53 @@ from uwlab.optics.water import Water
 class Quadrature:
     """Node counts of the quadratures; ``fast`` is the default, ``exact`` the reference."""
 
-    bs_nodes: int = 8  # Gauss-Legendre nodes per backscatter panel
-    bs_max_width: float = 0.35  # widest backscatter panel in phi [rad]
-    isc_nodes: int = 4  # Gauss-Legendre nodes per illumination-scatter panel
-    isc_phi: int = 16  # azimuths of the illumination-scatter directions
-    isc_psi_ratio: float = 2.5  # growth of the graded psi panels
-    isc_points: int = 600  # surface points on which E_sc is evaluated (then interpolated)
+    bs_nodes: int = 5  # Gauss-Legendre nodes per backscatter panel
+    bs_max_width: float = 0.7  # widest backscatter panel in phi [rad]
+    bs_step: int = 3  # backscatter evaluated every bs_step pixels, interpolated between
+    isc_nodes: int = 3  # Gauss-Legendre nodes per illumination-scatter panel
+    isc_phi: int = 10  # azimuths of the illumination-scatter directions
+    isc_psi_ratio: float = 3.5  # growth of the graded psi panels
+    isc_points: int = 300  # surface points on which E_sc is evaluated (then interpolated)
 
     @classmethod
     def named(cls, quality: str) -> Quadrature:
         if quality == "fast":
             return cls()
         if quality == "exact":
-            return cls(bs_nodes=24, bs_max_width=0.15, isc_nodes=8, isc_phi=32, isc_psi_ratio=1.8, isc_points=0)
+            return cls(
+                bs_nodes=16,
+                bs_max_width=0.2,
+                bs_step=1,
+                isc_nodes=6,
+                isc_phi=24,
+                isc_psi_ratio=2.0,
+                isc_points=0,
+            )
         raise ValueError(f"quality must be 'fast' or 'exact', got {quality!r}")
 
 
 GAMMA_EDGES = np.array(
-    [0.0, 1e-4, 3e-4, 1e-3, 3e-3, 0.01, 0.03, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0, 1.3, np.pi / 2,
-     1.9, 2.3, 2.7, np.pi]
+    [
+        0.0,
+        1e-4,
+        3e-4,
+        1e-3,
+        3e-3,
+        0.01,
+        0.03,
+        0.1,
+        0.2,
+        0.35,
+        0.5,
+        0.75,
+        1.0,
+        1.3,
+        np.pi / 2,
+        1.9,
+        2.3,
+        2.7,
+        np.pi,
+    ]
 )
 
 
@@ -96,9 +123,23 @@ def backscatter_rays(
     )
 
 
-def backscatter(geom: Geometry, water: Water, *, quad: Quadrature = Quadrature()) -> NDArray[np.float64]:
-    """Backscatter (N, C) of every pixel's centre ray, up to its surface (or to infinity)."""
-    return backscatter_rays(geom.rays, geom.range, water, geom.lights, quad=quad)
+def backscatter(
+    geom: Geometry, water: Water, *, quad: Quadrature = Quadrature()
+) -> NDArray[np.float64]:
+    """Backscatter (N, C) of every pixel's centre ray, up to its surface (or to infinity).
+
+    Smooth wherever the range is: evaluated every ``quad.bs_step`` pixels and interpolated
+    (:func:`interpolate_smooth`), directly at range discontinuities.
+    """
+
+    def evaluate(idx: NDArray[np.intp]) -> NDArray[np.float64]:
+        return backscatter_rays(geom.rays[idx], geom.range[idx], water, geom.lights, quad=quad)
+
+    if quad.bs_step <= 1:
+        return evaluate(np.arange(geom.n_pixels))
+    return interpolate_smooth(
+        geom, quad.bs_step, evaluate, water.n_channels, surface_only=False, range_tol=0.01
+    )
 
 
 def scatter_irradiance_points(
@@ -134,63 +175,101 @@ def scatter_irradiance_points(
     )
 
 
-def scatter_irradiance(geom: Geometry, water: Water, *, quad: Quadrature = Quadrature()) -> NDArray[np.float64]:
-    """E_sc (N, C) at every pixel's surface point.
+def interpolate_smooth(
+    geom: Geometry,
+    step: int,
+    evaluate,  # type: ignore[no-untyped-def]
+    n_out: int,
+    *,
+    surface_only: bool,
+    range_tol: float = 0.05,
+) -> NDArray[np.float64]:
+    """A field that is smooth over each surface, from a coarse grid of pixels.
 
-    E_sc is smooth over a surface: it is evaluated on a coarse grid of about
-    ``quad.isc_points`` pixels and interpolated bilinearly; pixels whose four grid
-    neighbours are not all on the surface, or differ in range by more than 5 %, are
-    evaluated directly. ``isc_points = 0`` evaluates every pixel.
+    ``evaluate(indices) -> (len(indices), n_out)`` is called on every ``step``-th pixel
+    (plus the last row and column); the others are interpolated bilinearly, except
+    pixels whose four grid neighbours do not all see the same kind of thing (surface or
+    open water) within ``range_tol`` relative range: those are evaluated directly.
     """
     h, w = geom.shape
-    nc = water.n_channels
     valid = geom.valid
-    out = np.zeros((geom.n_pixels, nc))
-    pts = geom.points
-    if quad.isc_points <= 0 or h * w <= 4 * quad.isc_points:
-        idx = np.nonzero(valid)[0]
-        out[idx] = scatter_irradiance_points(pts[idx], geom.hit.normal[idx], water, geom.lights, quad=quad)
-        return out
-    step = max(2, int(np.ceil(np.sqrt(h * w / quad.isc_points))))
-    gy = np.arange(0, h + step - 1, step).clip(max=h - 1)
-    gxs = np.arange(0, w + step - 1, step).clip(max=w - 1)
-    gy = np.unique(gy)
-    gxs = np.unique(gxs)
+    gy = np.unique(np.arange(0, h + step - 1, step).clip(max=h - 1))
+    gxs = np.unique(np.arange(0, w + step - 1, step).clip(max=w - 1))
     grid_flat = (gy[:, None] * w + gxs[None, :]).reshape(-1)
-    gvalid = valid[grid_flat]
-    gvals = np.zeros((grid_flat.size, nc))
-    sel = grid_flat[gvalid]
-    gvals[gvalid] = scatter_irradiance_points(pts[sel], geom.hit.normal[sel], water, geom.lights, quad=quad)
-    gvals = gvals.reshape(gy.size, gxs.size, nc)
-    gmask = gvalid.reshape(gy.size, gxs.size).astype(np.float64)
-    grange = np.where(gvalid, geom.range[grid_flat], 0.0).reshape(gy.size, gxs.size)
-    # fractional grid coordinates of every pixel
+    out = np.zeros((geom.n_pixels, n_out))
+    gok = valid[grid_flat] if surface_only else np.ones(grid_flat.size, dtype=bool)
+    gvals = np.zeros((grid_flat.size, n_out))
+    gvals[gok] = evaluate(grid_flat[gok])
+    gvals = gvals.reshape(gy.size, gxs.size, n_out)
+    ginf = ~valid[grid_flat].reshape(gy.size, gxs.size)
+    grange = np.where(ginf, 0.0, geom.range[grid_flat].reshape(gy.size, gxs.size))
     yy = np.interp(np.arange(h), gy, np.arange(gy.size))
     xx = np.interp(np.arange(w), gxs, np.arange(gxs.size))
-    cy, cx = np.meshgrid(yy, xx, indexing="ij")
-    coords = np.stack([cy.reshape(-1), cx.reshape(-1)])
-    wsum = map_coordinates(gmask, coords, order=1, mode="nearest")
-    # a pixel needs direct evaluation when a grid neighbour is off-surface or far in range
-    y0 = np.floor(cy).astype(int).reshape(-1)
-    x0 = np.floor(cx).astype(int).reshape(-1)
+    y0 = np.minimum(np.floor(yy).astype(int), max(gy.size - 2, 0))
+    x0 = np.minimum(np.floor(xx).astype(int), max(gxs.size - 2, 0))
+    fy = (yy - y0)[:, None, None]
+    fx = (xx - x0)[None, :, None]
     y1 = np.minimum(y0 + 1, gy.size - 1)
     x1 = np.minimum(x0 + 1, gxs.size - 1)
-    corners_ok = gmask[y0, x0] * gmask[y0, x1] * gmask[y1, x0] * gmask[y1, x1] > 0
-    rng = np.where(valid, geom.range, 1.0)
-    rmax = np.maximum.reduce([grange[y0, x0], grange[y0, x1], grange[y1, x0], grange[y1, x1]])
-    rmin = np.minimum.reduce([grange[y0, x0], grange[y0, x1], grange[y1, x0], grange[y1, x1]])
-    smooth = corners_ok & ((rmax - rmin) <= 0.05 * rng)
-    for ch in range(nc):
-        num = map_coordinates(gvals[..., ch] * gmask, coords, order=1, mode="nearest")
-        out[:, ch] = np.divide(num, wsum, out=np.zeros_like(num), where=wsum > 0)
-    refine = np.nonzero(valid & ~smooth)[0]
+    Y0, X0 = np.meshgrid(y0, x0, indexing="ij")
+    Y1, X1 = np.meshgrid(y1, x1, indexing="ij")
+    interp = (
+        gvals[Y0, X0] * (1 - fy) * (1 - fx)
+        + gvals[Y0, X1] * (1 - fy) * fx
+        + gvals[Y1, X0] * fy * (1 - fx)
+        + gvals[Y1, X1] * fy * fx
+    )
+    out[:] = interp.reshape(-1, n_out)
+    corners_inf = [ginf[Y0, X0], ginf[Y0, X1], ginf[Y1, X0], ginf[Y1, X1]]
+    corners_r = [grange[Y0, X0], grange[Y0, X1], grange[Y1, X0], grange[Y1, X1]]
+    pix_inf = ~valid.reshape(h, w)
+    same = np.ones((h, w), dtype=bool)
+    for ci in corners_inf:
+        same &= ci == pix_inf
+    rmax = np.maximum.reduce(corners_r)
+    rmin = np.minimum.reduce(corners_r)
+    rpix = np.where(pix_inf, 1.0, geom.range.reshape(h, w))
+    smooth = same & ((rmax - rmin) <= range_tol * rpix)
+    need = ~smooth.reshape(-1)
+    if surface_only:
+        need &= valid
+    refine = np.nonzero(need)[0]
     if refine.size:
-        out[refine] = scatter_irradiance_points(pts[refine], geom.hit.normal[refine], water, geom.lights, quad=quad)
-    out[~valid] = 0.0
+        out[refine] = evaluate(refine)
+    if surface_only:
+        out[~valid] = 0.0
     return out
 
 
-def scatter_gain(geom: Geometry, water: Water, *, quad: Quadrature = Quadrature()) -> NDArray[np.float64]:
+def scatter_irradiance(
+    geom: Geometry, water: Water, *, quad: Quadrature = Quadrature()
+) -> NDArray[np.float64]:
+    """E_sc (N, C) at every pixel's surface point.
+
+    E_sc is smooth over a surface: it is evaluated on a coarse grid of about
+    ``quad.isc_points`` pixels and interpolated (:func:`interpolate_smooth`);
+    ``isc_points = 0`` evaluates every pixel.
+    """
+    h, w = geom.shape
+    pts = geom.points
+
+    def evaluate(idx: NDArray[np.intp]) -> NDArray[np.float64]:
+        return scatter_irradiance_points(
+            pts[idx], geom.hit.normal[idx], water, geom.lights, quad=quad
+        )
+
+    if quad.isc_points <= 0 or h * w <= 4 * quad.isc_points:
+        out = np.zeros((geom.n_pixels, water.n_channels))
+        idx = np.nonzero(geom.valid)[0]
+        out[idx] = evaluate(idx)
+        return out
+    step = max(2, int(np.ceil(np.sqrt(h * w / quad.isc_points))))
+    return interpolate_smooth(geom, step, evaluate, water.n_channels, surface_only=True)
+
+
+def scatter_gain(
+    geom: Geometry, water: Water, *, quad: Quadrature = Quadrature()
+) -> NDArray[np.float64]:
     """Diagonal of Gamma_isc (N, C): E_sc / pi * exp(-c D)."""
     c = water.extinction
     e = scatter_irradiance(geom, water, quad=quad)

@@ -23,10 +23,32 @@ from uwlab.model.tables import LightTable
 from uwlab.scene.scene import Scene
 from uwlab.scene.surfaces import DepthMap, Plane, SurfaceHit
 
-PSI_EDGES = np.array([0.0, 1e-4, 1e-3, 4e-3, 0.01, 0.03, 0.06, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0, 1.3, np.pi / 2, 2.2, np.pi])
+PSI_EDGES = np.array(
+    [
+        0.0,
+        1e-4,
+        1e-3,
+        4e-3,
+        0.01,
+        0.03,
+        0.06,
+        0.1,
+        0.2,
+        0.35,
+        0.5,
+        0.75,
+        1.0,
+        1.3,
+        np.pi / 2,
+        2.2,
+        np.pi,
+    ]
+)
 
 
-def _intersect_from(planes: list[Plane], origins: NDArray[np.float64], dirs: NDArray[np.float64], nc: int) -> SurfaceHit:
+def _intersect_from(
+    planes: list[Plane], origins: NDArray[np.float64], dirs: NDArray[np.float64], nc: int
+) -> SurfaceHit:
     """Nearest front-face hits of rays from arbitrary origins (M, 3) on plane surfaces."""
     m = dirs.shape[0]
     hit = SurfaceHit.empty(m, nc)
@@ -98,7 +120,9 @@ def exact_blur(
         e1 /= np.linalg.norm(e1)
         e2 = np.cross(d, e1)
         sp, cp = np.sin(psi)[:, None], np.cos(psi)[:, None]
-        om = cp[..., None] * d + sp[..., None] * (np.cos(phi)[None, :, None] * e1 + np.sin(phi)[None, :, None] * e2)
+        om = cp[..., None] * d + sp[..., None] * (
+            np.cos(phi)[None, :, None] * e1 + np.sin(phi)[None, :, None] * e2
+        )
         om = om.reshape(-1, 3)  # (P*F, 3)
         origins = np.repeat((t[:, None] * d[None, :]), om.shape[0], axis=0)
         dirs = np.tile(om, (t.size, 1))

@@ -26,12 +26,16 @@ class LightGeometry:
     s: NDArray[np.float64]  # (K, N)
     g: NDArray[np.float64]  # (K, N)
 
-    def irradiance(self, intensity: NDArray[np.float64], c: NDArray[np.float64]) -> NDArray[np.float64]:
+    def irradiance(
+        self, intensity: NDArray[np.float64], c: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
         """E (N, C) = sum_k I_k G_k exp(-c s_k) [W/m^2]."""
         n = self.s.shape[1]
         out = np.zeros((n, c.size))
         for k in range(self.s.shape[0]):
-            out += (self.g[k][:, None] * intensity[k][None, :]) * np.exp(-self.s[k][:, None] * c[None, :])
+            out += (self.g[k][:, None] * intensity[k][None, :]) * np.exp(
+                -self.s[k][:, None] * c[None, :]
+            )
         return out
 
 

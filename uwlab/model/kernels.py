@@ -47,7 +47,7 @@ def profile_at(cos_t, prof):  # type: ignore[no-untyped-def]
 
 @nb.njit(cache=True)
 def _cone_crossings(d, xi, a, cos_c, tmax, out, n_out):  # type: ignore[no-untyped-def]
-    """Append to ``out`` the t in (0, tmax) where the ray t*d crosses the cone (xi, a, acos(cos_c))."""
+    """Append to ``out`` the t in (0, tmax) where the ray t*d crosses the cone (xi, a, cos_c)."""
     da = d[0] * a[0] + d[1] * a[1] + d[2] * a[2]
     xa = xi[0] * a[0] + xi[1] * a[1] + xi[2] * a[2]
     dx = d[0] * xi[0] + d[1] * xi[1] + d[2] * xi[2]

@@ -41,10 +41,10 @@ class AffineOperator:
     geometry: Geometry
 
     def _check(self, x: NDArray[np.floating], name: str) -> NDArray[np.float64]:
-        x = np.asarray(x, dtype=np.float64)
-        if x.shape != self.shape:
-            raise ValueError(f"`{name}` must be {self.shape}, got {x.shape}")
-        return x
+        arr: NDArray[np.float64] = np.asarray(x, dtype=np.float64)
+        if arr.shape != self.shape:
+            raise ValueError(f"`{name}` must be {self.shape}, got {arr.shape}")
+        return arr
 
     def forward(self, albedo: NDArray[np.floating]) -> NDArray[np.float64]:
         """Gamma @ albedo (H, W, C)."""

@@ -20,20 +20,31 @@ COMPONENTS = ("direct", "blur", "backscatter", "illumination_scatter")
 Progress = Callable[[str], None]
 
 
-def _edge_pixels(geom: Geometry) -> NDArray[np.intp]:
-    """Pixels whose 3x3 neighbourhood changes surface (hit/miss) or range by > 1 %."""
+def _edge_pixels(geom: Geometry, *, tol: float = 0.005) -> NDArray[np.intp]:
+    """Pixels next to a silhouette or a depth step: the 3x3 neighbourhood changes between
+    surface and open water, or the range's second difference exceeds ``tol`` (relative),
+    which a smooth surface seen at any obliquity does not."""
     h, w = geom.shape
-    d = np.where(geom.valid, geom.range, np.inf).reshape(h, w)
-    pad = np.pad(d, 1, mode="edge")
+    valid = geom.valid.reshape(h, w)
+    d = np.where(valid, geom.range.reshape(h, w), 0.0)
+    pv = np.pad(valid, 1, mode="edge")
+    pd = np.pad(d, 1, mode="reflect", reflect_type="odd")  # linear extrapolation at borders
     edge = np.zeros((h, w), dtype=bool)
     for dy in (-1, 0, 1):
         for dx in (-1, 0, 1):
-            nb = pad[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
-            with np.errstate(invalid="ignore"):
-                jump = np.isfinite(d) != np.isfinite(nb)
-                both = np.isfinite(d) & np.isfinite(nb)
-                jump |= both & (np.abs(nb - d) > 0.01 * d)
-            edge |= jump
+            edge |= pv[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w] != valid
+    for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        fwd = pd[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
+        bwd = pd[1 - dy : 1 - dy + h, 1 - dx : 1 - dx + w]
+        second = np.abs(fwd - 2 * d + bwd) > tol * np.maximum(d, 1e-12)
+        edge |= second & valid
+    edge = (
+        edge
+        | np.pad(edge, 1)[2:, 1:-1]
+        | np.pad(edge, 1)[:-2, 1:-1]
+        | np.pad(edge, 1)[1:-1, 2:]
+        | np.pad(edge, 1)[1:-1, :-2]
+    )
     return np.nonzero(edge.reshape(-1))[0]
 
 

@@ -72,7 +72,7 @@ class Camera:
             xy = np.empty((pts.shape[0], 2))
             xy[:, 0] = (pts[:, 0, 0] - self.cx) / self.fx
             xy[:, 1] = (pts[:, 0, 1] - self.cy) / self.fy
-        return xy.reshape(*shape, 2)
+        return np.asarray(xy.reshape(*shape, 2), dtype=np.float64)
 
     def rays_at(self, u: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
         """Unit ray directions (..., 3) through pixel positions (u, v)."""
@@ -119,4 +119,4 @@ class Camera:
         uv, _ = cv2.projectPoints(
             p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K, np.asarray(self.dist)
         )
-        return uv.reshape(*shape, 2)
+        return np.asarray(uv.reshape(*shape, 2), dtype=np.float64)

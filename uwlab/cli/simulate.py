@@ -1,0 +1,163 @@
+"""`uwlab simulate SCENE.toml --out DIR`: render the model's components of a scene.
+
+Writes (formats.md) DIR/{direct,blur,backscatter,illumination_scatter,total}.npy as float32
+(H, W, C) mean radiance per pixel [W m^-2 sr^-1], DIR/image.png (16-bit, through the sensor
+model when the rig has [sensor], else a linear scaling recorded in meta.json) and
+DIR/meta.json (scene, versions, timing).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uwlab import __version__
+from uwlab.errors import InputError
+
+OUTPUTS = ("direct", "blur", "backscatter", "illumination_scatter")
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser(
+        "simulate", help="render a scene with the single-scattering model", description=__doc__
+    )
+    p.add_argument("scene", help="scene file (uwlab.scene/1)")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument(
+        "--components",
+        default=",".join(OUTPUTS),
+        help="comma-separated subset of: " + ", ".join(OUTPUTS) + " (default: all)",
+    )
+    p.add_argument(
+        "--quality",
+        choices=("fast", "exact"),
+        default="fast",
+        help="fast (default) or brute-force exact",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (default 0)")
+    p.add_argument("--no-noise", action="store_true", help="noise-free image.png (expected DN)")
+    p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.set_defaults(func=run)
+
+
+def _atomic_write(path: Path, write) -> None:  # type: ignore[no-untyped-def]
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _save_npy(path: Path, arr: np.ndarray) -> None:
+    def w(tmp: str) -> None:
+        with open(tmp, "wb") as fh:
+            np.save(fh, arr)
+
+    _atomic_write(path, w)
+
+
+def to_image(
+    total: np.ndarray, scene, *, seed: int, noise: bool
+) -> tuple[np.ndarray, dict[str, Any]]:  # type: ignore[no-untyped-def]
+    """16-bit image of the total radiance and how it was formed."""
+    sensor = scene.rig.sensor
+    if sensor is not None:
+        from uwlab.sensor.model import radiance_to_dn
+
+        dn = radiance_to_dn(total, sensor, rng=np.random.default_rng(seed), noise=noise)
+        return dn, {"mode": "sensor", "seed": seed, "noise": noise}
+    peak = float(np.percentile(total, 99.9)) if total.size else 0.0
+    scale = 65535.0 / peak if peak > 0 else 1.0
+    dn = np.clip(np.rint(total * scale), 0, 65535).astype(np.uint16)
+    return dn, {"mode": "linear", "dn_per_radiance": scale}
+
+
+def run(args: argparse.Namespace) -> int:
+    from uwlab.model import render
+    from uwlab.scene.config import load_scene, rig_to_table, water_to_table
+    from uwlab.sensor.io import write_png16
+
+    wanted = [c.strip() for c in args.components.split(",") if c.strip()]
+    bad = [c for c in wanted if c not in OUTPUTS]
+    if bad or not wanted:
+        raise InputError(
+            f"--components: unknown {', '.join(bad) or '(empty)'}; choose from {', '.join(OUTPUTS)}"
+        )
+    scene_path = Path(args.scene)
+    if not scene_path.is_file():
+        raise InputError(f"scene file not found: {scene_path}")
+    scene = load_scene(scene_path)  # validated before anything is written
+    out = Path(args.out)
+    targets = [out / f"{c}.npy" for c in wanted] + [
+        out / "total.npy",
+        out / "image.png",
+        out / "meta.json",
+    ]
+    existing = [str(t) for t in targets if t.exists()]
+    if existing and not args.overwrite:
+        raise InputError(f"{existing[0]} exists (use --overwrite)")
+    out.mkdir(parents=True, exist_ok=True)
+    show = not args.quiet and sys.stderr.isatty()
+    t0 = time.perf_counter()
+    steps = {"n": 0}
+
+    def progress(name: str) -> None:
+        steps["n"] += 1
+        if show:
+            print(
+                f"[{steps['n']}/{len(wanted)}] {name} ({time.perf_counter() - t0:.1f} s)",
+                file=sys.stderr,
+            )
+
+    timings: dict[str, float] = {}
+    result = render(
+        scene, components=wanted, quality=args.quality, progress=progress, timings=timings
+    )
+    for name in wanted:
+        _save_npy(out / f"{name}.npy", result[name])
+    _save_npy(out / "total.npy", result["total"])
+    image, image_meta = to_image(result["total"], scene, seed=args.seed, noise=not args.no_noise)
+    write_png16(out / "image.png", image)
+    resolved = {"rig": rig_to_table(scene.rig), "water": water_to_table(scene.water)}
+    meta = {
+        "scene": str(scene_path.resolve()),
+        "components": wanted,
+        "quality": args.quality,
+        "shape": list(result["total"].shape),
+        "channels": list(scene.water.channels),
+        "units": "W m^-2 sr^-1 (mean radiance per pixel)",
+        "image": image_meta,
+        "timing_s": {k: round(v, 4) for k, v in timings.items()},
+        "versions": {
+            "uwlab": __version__,
+            "numpy": np.__version__,
+            "python": platform.python_version(),
+        },
+        "resolved": resolved,
+    }
+    text = json.dumps(meta, indent=2)
+
+    def w(tmp: str) -> None:
+        Path(tmp).write_text(text)
+
+    _atomic_write(out / "meta.json", w)
+    if not args.quiet:
+        print(
+            f"wrote {len(wanted) + 3} files to {out} in {time.perf_counter() - t0:.1f} s",
+            file=sys.stderr,
+        )
+    return 0
