@@ -114,7 +114,10 @@ class Camera:
         shape = p.shape[:-1]
         if not self.distorted:
             q = p.reshape(-1, 3)
-            out = np.stack([self.fx * q[:, 0] / q[:, 2] + self.cx, self.fy * q[:, 1] / q[:, 2] + self.cy], axis=1)
+            out = np.stack(
+                [self.fx * q[:, 0] / q[:, 2] + self.cx, self.fy * q[:, 1] / q[:, 2] + self.cy],
+                axis=1,
+            )
             return out.reshape(*shape, 2)
         uv, _ = cv2.projectPoints(
             p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), self.K, np.asarray(self.dist)
