@@ -55,6 +55,7 @@ def _atomic_write(path: Path, write) -> None:  # type: ignore[no-untyped-def]
     os.close(fd)
     try:
         write(tmp)
+        os.chmod(tmp, 0o644)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
