@@ -625,6 +625,7 @@ def restore_tv(
     tol: float = 1e-3,
     balance: float = 0.02,
     relax: float = 1.9,
+    stall: float = 0.3,
     x0: NDArray[np.floating] | None = None,
 ) -> RestoreResult:
     """Total variation by the (diagonally preconditioned) Chambolle-Pock primal-dual method.
@@ -649,6 +650,10 @@ def restore_tv(
     balance : float
         Scales the TV block against the data block (changes only the convergence speed of
         the constrained form).
+    stall : float
+        Also stop (``converged = False``) when the change falls below ``stall * tol``
+        while the residual stays above the target: the discrepancy cannot be met, which
+        happens when the image holds light the model does not (multiple scattering).
     relax : float
         Over-relaxation in (0, 2) of the primal-dual step (Chambolle & Pock 2016); 1.9
         needs about 40 % fewer iterations than 1.
@@ -699,6 +704,7 @@ def restore_tv(
     it = 0
     c2 = float("nan")
     q = np.empty_like(x)
+    changes: list[float] = []
     for k in range(1, max_iter + 1):
         it = k
         # primal step (prox of the box = clip), extrapolation and over-relaxation
@@ -721,14 +727,19 @@ def restore_tv(
             x_check = x.copy()
             if not np.isfinite(dx):
                 raise SolverError("tv: Chambolle-Pock produced non-finite values")
-            if dx / (10.0 * nx) < tol:
+            change = dx / (10.0 * nx)
+            changes.append(change)
+            if change < tol:
                 c2 = prob.chi2(x)
                 if lam is not None or c2 <= prob.target * (1.0 + 10.0 * tol):
                     converged = True
                     break
+                if change < stall * tol:
+                    break  # stationary but the discrepancy cannot be met (model mismatch)
     c2 = prob.chi2(x)
     info = {
         "form": "constrained" if lam is None else "penalised",
+        "relative_change": changes[-1] if changes else None,
         "target_chi2_per_n": prob.tau,
         "mu": mu,
         "sigma_data": sig_d,
