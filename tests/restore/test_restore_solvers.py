@@ -213,3 +213,15 @@ def test_numba_kernels_match_numpy():
     K.tv_primal_step(got_x, got_xbar, at, got_p, 0.5, tau, 0.1, 0.9, 1.0)
     np.testing.assert_allclose(got_x, ref_x, atol=1e-6)
     np.testing.assert_allclose(got_xbar, 2 * ref_x - x, atol=1e-6)
+
+
+def test_tv_stops_when_the_discrepancy_is_unreachable(standin):
+    """Light the model lacks (as multiple scattering adds) makes chi2 = tau N infeasible."""
+    op = standin.StandInOperator(64, 80)
+    a = standin.test_albedo(64, 80)
+    g, var, _ = standin.simulate(op, a)
+    g = g + 0.3 * op.offset  # 30 % more backscatter than modelled
+    r = restore(g, op, "tv", noise_variance=var, max_iter=200)
+    assert r.residual > 1.2 and not r.converged
+    assert r.iterations < 200
+    assert np.all(np.isfinite(r.albedo[op.valid]))
