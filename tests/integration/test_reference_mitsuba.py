@@ -14,6 +14,7 @@ import pytest
 pytest.importorskip("mitsuba")
 
 from uwlab.optics import HenyeyGreenstein, Isotropic, PhaseFunction, Water  # noqa: E402
+from uwlab.optics.phase import FournierForand  # noqa: E402
 from uwlab.reference.mitsuba_scene import phase_dict, render_mitsuba  # noqa: E402
 from uwlab.scene import (  # noqa: E402
     Camera,
@@ -224,7 +225,9 @@ def test_tabphase_table_is_normalised_and_forward():
     assert phase_dict(HenyeyGreenstein(0.5)) == {"type": "hg", "g": 0.5}
 
 
-@pytest.mark.parametrize("phase", [Isotropic(), HenyeyGreenstein(0.7)])
+@pytest.mark.parametrize(
+    "phase", [Isotropic(), HenyeyGreenstein(0.7), FournierForand(1.10, 3.5835)]
+)
 def test_emissive_plane_blur_matches_closed_form(phase):
     # model.md "Blur, uniform infinite fronto-parallel plane of radiance L0 at range D":
     # L_blur = L0 b int_0^D exp(-c (D - z)) [2 pi int_0^1 p(mu) exp(-c z / mu) dmu] dz
@@ -236,13 +239,14 @@ def test_emissive_plane_blur_matches_closed_form(phase):
     panel = Plane([0.0, 0.0, depth], (1, 0, 0), (0, 1, 0), (60.0, 60.0), radiance=l0)
     scene = Scene(Rig(cam, [light]), Water(a, b, phase), [panel])
     imgs = render_mitsuba(scene, spp=4096, components=["direct", "blur_isc", "backscatter"])[0]
-    mu = np.linspace(1e-4, 1.0, 4000)
+    # inner integral in psi (mu = cos psi), log-dense at psi = 0 for forward peaks
+    psi = np.concatenate([[0.0], np.geomspace(1e-7, np.pi / 2 - 1e-4, 20000)])
+    mu = np.cos(psi)
+    with np.errstate(all="ignore"):
+        pw = np.nan_to_num(phase(mu) * np.sin(psi), posinf=0.0)  # p(0) may be inf
     z = np.linspace(0.0, depth, 2001)
     inner = np.array(
-        [
-            2 * np.pi * np.trapezoid(phase(mu) * np.exp(-ci * z[:, None] / mu), mu, axis=1)
-            for ci in c
-        ]
+        [2 * np.pi * np.trapezoid(pw * np.exp(-ci * z[:, None] / mu), psi, axis=1) for ci in c]
     )  # (C, Z)
     blur = l0 * b * np.trapezoid(np.exp(-c[:, None] * (depth - z)) * inner, z, axis=1)
     centre = (slice(1, 5), slice(2, 6))
