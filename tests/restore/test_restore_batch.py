@@ -194,3 +194,18 @@ def test_cli_rejects_unknown_option_before_writing(survey, capsys):
     )
     assert rc == 2 and "lam" in capsys.readouterr().err
     assert not (tmp / "never").exists()
+
+
+def test_npy_radiance_input(survey, standin, tmp_path):
+    tmp, _ = survey
+    op = standin.StandInOperator(H, W, invalid_corner=False)
+    a = standin.test_albedo(H, W, rng=9)
+    np.save(tmp / "img" / "IMG_0.npy", op.apply(a).astype(np.float32))
+    rows = run_batch(
+        [str(tmp / "img" / "IMG_0.npy")],
+        _cfg(tmp, method="direct", operator_factory=standin.factory),
+    )
+    assert rows[0]["status"] == "ok", rows
+    got = np.load(tmp / "out" / "IMG_0.albedo.npy")
+    direct = (op.apply(a) - op.offset) / op.diagonal
+    np.testing.assert_allclose(got, np.clip(direct, 0, 1), atol=1e-5)

@@ -217,6 +217,22 @@ def restore_one(image: str, cfg: BatchConfig) -> dict[str, Any]:
     return row
 
 
+def _load_npy_radiance(image: str) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
+    """A float (H, W, C) radiance array [W m^-2 sr^-1]; NaN marks unusable pixels."""
+    try:
+        arr = np.load(image, allow_pickle=False)
+    except Exception as exc:
+        raise InputError(f"{image}: cannot read ({exc})") from exc
+    if arr.ndim == 2:
+        arr = arr[..., None]
+    if arr.ndim != 3 or not np.issubdtype(arr.dtype, np.floating):
+        raise InputError(
+            f"{image}: a .npy image must be float (H, W, C) radiance, got {arr.dtype} {arr.shape}"
+        )
+    rad = np.asarray(arr, np.float32)
+    return rad, ~np.isfinite(rad)
+
+
 def _load_geometry(image: str, cfg: BatchConfig, camera: Any) -> tuple[NDArray[np.float64], str]:
     from uwlab.restore import geometry as geo
 
@@ -245,7 +261,12 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
     rig = load_rig(cfg.rig)
     water, posterior = load_water_file(cfg.water)
     sensor = rig.sensor if rig.sensor is not None else SensorParams()
-    radiance, saturated, info = load_radiance(image, sensor)
+    if str(image).lower().endswith(".npy"):  # already radiance (e.g. `uwlab simulate`)
+        radiance, saturated = _load_npy_radiance(image)
+        image_format = "npy-radiance"
+    else:
+        radiance, saturated, info = load_radiance(image, sensor)
+        image_format = info.format
     cam = rig.camera
     if radiance.shape[:2] != cam.shape:
         raise InputError(f"{image}: image is {radiance.shape[:2]}, the rig's camera {cam.shape}")
@@ -274,7 +295,7 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
             "rig": str(Path(cfg.rig).resolve()),
             "water": str(Path(cfg.water).resolve()),
             "geometry": depth_src,
-            "image_format": info.format,
+            "image_format": image_format,
         },
         "parameters": {
             "method": cfg.method,
