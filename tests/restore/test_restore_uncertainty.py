@@ -53,3 +53,13 @@ def test_albedo_std_matches_numpy():
     np.testing.assert_allclose(std[1:], np.std(stack, axis=0, ddof=1)[1:], rtol=1e-5)
     np.testing.assert_allclose(mean[1:], np.mean(stack, axis=0)[1:], rtol=1e-5)
     assert np.isnan(std[0, 0, 0])
+
+
+def test_extinction_and_albedo_coordinates_preferred():
+    post = {
+        "c_R": {"median": 0.5, "p16": 0.5, "p84": 0.5},
+        "w_R": {"median": 0.4, "p16": 0.4, "p84": 0.4},
+        "a_R": {"median": 9.0, "p16": 9.0, "p84": 9.0},  # derived: ignored when c, w exist
+    }
+    (w,) = draw_waters(WATER, post, 1, rng=0)
+    assert w.absorption[0] == pytest.approx(0.3) and w.scattering[0] == pytest.approx(0.2)

@@ -10,6 +10,9 @@ or per-channel lists)::
 
     absorption, scattering          per-channel lists
     absorption_<ch>, scattering_<ch>, a_<ch>, b_<ch>   one channel (name or index)
+    c_<ch>, w_<ch>                  extinction and single-scattering albedo (the
+                                    calibration's sampling coordinates; preferred over
+                                    a_<ch>, b_<ch> when both pairs are present)
     g                               Henyey-Greenstein asymmetry (only for an HG water)
 
 The percentile keys may also be spelled ``q16``/``q84``, ``p16``/``p84``,
@@ -59,14 +62,16 @@ def posterior_parameters(
             continue
         med, lo, hi = val["median"], _pick(val, _LO, key), _pick(val, _HI, key)
         base, _, ch = key.partition("_")
-        base = {"a": "absorption", "b": "scattering"}.get(base, base)
+        base = {"a": "absorption", "b": "scattering", "c": "extinction", "w": "ss_albedo"}.get(
+            base, base
+        )
         if key in ("absorption", "scattering"):
             trip = [np.atleast_1d(np.asarray(v, float)) for v in (med, lo, hi)]
             if any(t.size != water.n_channels for t in trip):
                 raise ConfigError(f"must have {water.n_channels} values", key=f"posterior.{key}")
             for c in range(water.n_channels):
                 out[(key, c)] = (float(trip[0][c]), float(trip[1][c]), float(trip[2][c]))
-        elif base in ("absorption", "scattering") and ch:
+        elif base in ("absorption", "scattering", "extinction", "ss_albedo") and ch:
             idx = chans.index(ch) if ch in chans else (int(ch) if ch.isdigit() else -2)
             if not 0 <= idx < water.n_channels:
                 raise ConfigError(
@@ -101,13 +106,19 @@ def draw_waters(
         a = water.absorption.copy()
         b = water.scattering.copy()
         phase = water.phase
+        drawn: dict[tuple[str, int], float] = {}
         for (name, c), (med, lo, hi) in params.items():
             z = gen.standard_normal()
-            v = med + z * ((med - lo) if z < 0 else (hi - med))
-            if name == "absorption":
+            drawn[(name, c)] = med + z * ((med - lo) if z < 0 else (hi - med))
+        for (name, c), v in drawn.items():
+            if name == "absorption" and (("extinction", c) not in drawn):
                 a[c] = max(v, 0.0)
-            elif name == "scattering":
+            elif name == "scattering" and (("extinction", c) not in drawn):
                 b[c] = max(v, 0.0)
+            elif name == "extinction" and ("ss_albedo", c) in drawn:
+                # the sampled coordinates of the calibration: c and w -> a, b
+                w = float(np.clip(drawn[("ss_albedo", c)], 0.0, 1.0))
+                a[c], b[c] = max(v, 0.0) * (1 - w), max(v, 0.0) * w
             elif name == "g" and isinstance(phase, HenyeyGreenstein):
                 phase = HenyeyGreenstein(float(np.clip(v, -0.999, 0.999)))
         out.append(dataclasses.replace(water, absorption=a, scattering=b, phase=phase))
