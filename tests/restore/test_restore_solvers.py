@@ -225,3 +225,11 @@ def test_tv_stops_when_the_discrepancy_is_unreachable(standin):
     assert r.residual > 1.2 and not r.converged
     assert r.iterations < 200
     assert np.all(np.isfinite(r.albedo[op.valid]))
+
+
+def test_nothing_valid_gives_all_nan(standin):
+    op = standin.StandInOperator(16, 20)
+    op.valid = np.zeros((16, 20), bool)
+    for name in METHODS:
+        r = restore(op.apply(np.full(op.shape, 0.5, np.float32)), op, name, noise_variance=1e-6)
+        assert np.all(np.isnan(r.albedo)), name

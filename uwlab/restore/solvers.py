@@ -890,7 +890,11 @@ def restore(
     check_options(method, options)
     t0 = time.perf_counter()
     prob = _prepare(image, operator, noise_variance=noise_variance, mask=mask, tau=tau, clip=clip)
-    res = METHODS[method](prob, **options)
+    if prob.n == 0:  # nothing to restore: every pixel invalid, saturated or masked
+        nan = np.full(prob.y.shape, np.nan, dtype=np.float32)
+        res = RestoreResult(nan, method, 0, float("nan"), None, True, info={"empty": True})
+    else:
+        res = METHODS[method](prob, **options)
     if not np.all(np.isfinite(res.albedo[prob.mask])):
         raise SolverError(f"{method}: non-finite albedo on valid pixels")
     res.seconds = time.perf_counter() - t0
