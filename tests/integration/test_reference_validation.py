@@ -9,7 +9,7 @@ textured plane, two spot lights, HG g = 0.9 and Fournier-Forand, optical depth 0
 Criteria (block means, see docs/explanation/validation.md): direct and backscatter
 within 2 %, blur + illumination scatter within 5 %, where the component is more than
 5 % of the single-scattering total, after allowing 3 Monte Carlo standard errors.
-``UWLAB_REF_SPP`` (default 2048) and ``UWLAB_REF_WIDTH`` (default 64) set the cost,
+``UWLAB_REF_SPP`` (default 4096) and ``UWLAB_REF_WIDTH`` (default 64) set the cost,
 ``UWLAB_REF_QUALITY`` (default "fast") the uwlab path compared.
 """
 
@@ -34,7 +34,7 @@ from uwlab.reference.validation import (  # noqa: E402
 
 pytestmark = [pytest.mark.slow, pytest.mark.reference]
 
-SPP = int(os.environ.get("UWLAB_REF_SPP", "2048"))
+SPP = int(os.environ.get("UWLAB_REF_SPP", "4096"))
 WIDTH = int(os.environ.get("UWLAB_REF_WIDTH", "64"))
 HEIGHT = WIDTH * 3 // 4
 QUALITY = os.environ.get("UWLAB_REF_QUALITY", "fast")
@@ -49,7 +49,7 @@ def _uwlab_render(scene):
 @pytest.mark.parametrize("name", list(validation_cases()))
 def test_components_agree_with_mitsuba(name):
     scene = validation_scene(width=WIDTH, height=HEIGHT, **validation_cases()[name])
-    ref = reference_components(scene, spp=SPP)
+    ref = reference_components(scene, spp=SPP, seeds=8)
     uw = _uwlab_render(scene)
     for key in ("direct", "blur", "backscatter", "illumination_scatter", "total"):
         assert uw[key].shape == (HEIGHT, WIDTH, 3) and uw[key].dtype == np.float32
