@@ -51,7 +51,9 @@ albedo = [0.5, 0.5, 0.5]
 """
 
 
-def _write(tmp: Path, *, rig: str = RIG, water: str = WATER, scene: str = PLANE.replace("{z}", "1.5")) -> Path:
+def _write(
+    tmp: Path, *, rig: str = RIG, water: str = WATER, scene: str = PLANE.replace("{z}", "1.5")
+) -> Path:
     (tmp / "rig.toml").write_text(rig)
     (tmp / "water.toml").write_text(water)
     (tmp / "scene.toml").write_text(scene)
@@ -69,7 +71,9 @@ def test_outputs_follow_formats_md(tmp_path):
         assert np.all(np.isfinite(arr)) and np.all(arr >= 0), name
         parts[name] = arr
     np.testing.assert_allclose(
-        parts["total"], sum(parts[n] for n in ("direct", "blur", "backscatter", "illumination_scatter")), rtol=1e-5
+        parts["total"],
+        sum(parts[n] for n in ("direct", "blur", "backscatter", "illumination_scatter")),
+        rtol=1e-5,
     )
     img = cv2.imread(str(out / "image.png"), cv2.IMREAD_UNCHANGED)
     assert img.dtype == np.uint16 and img.shape == (36, 48, 3)
@@ -86,18 +90,55 @@ def test_outputs_follow_formats_md(tmp_path):
 def test_components_subset_and_no_overwrite(tmp_path):
     scene = _write(tmp_path)
     out = tmp_path / "out"
-    assert main(["simulate", str(scene), "--out", str(out), "--components", "direct,backscatter", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "simulate",
+                str(scene),
+                "--out",
+                str(out),
+                "--components",
+                "direct,backscatter",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     assert sorted(p.name for p in out.iterdir()) == sorted(
         ["direct.npy", "backscatter.npy", "total.npy", "image.png", "meta.json"]
     )
     total = np.load(out / "total.npy")
-    np.testing.assert_allclose(total, np.load(out / "direct.npy") + np.load(out / "backscatter.npy"), rtol=1e-6)
-    assert main(["simulate", str(scene), "--out", str(out), "--components", "direct", "--quiet"]) == 2
-    assert main(["simulate", str(scene), "--out", str(out), "--components", "direct", "--quiet", "--overwrite"]) == 0
+    np.testing.assert_allclose(
+        total, np.load(out / "direct.npy") + np.load(out / "backscatter.npy"), rtol=1e-6
+    )
+    assert (
+        main(["simulate", str(scene), "--out", str(out), "--components", "direct", "--quiet"]) == 2
+    )
+    assert (
+        main(
+            [
+                "simulate",
+                str(scene),
+                "--out",
+                str(out),
+                "--components",
+                "direct",
+                "--quiet",
+                "--overwrite",
+            ]
+        )
+        == 0
+    )
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "uwlab", *args], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "uwlab", *args],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=300,
+    )
 
 
 @pytest.mark.parametrize(
@@ -108,7 +149,10 @@ def _cli(*args: str) -> subprocess.CompletedProcess[str]:
         ({"water": WATER.replace("[0.25, 0.27, 0.30]", "[0.25, -0.27, 0.30]")}, "scattering"),
         ({"water": WATER.replace("g = 0.9", "g = 1.2")}, "g"),
         ({"scene": PLANE.replace("{z}", "0.0")}, "pinhole"),
-        ({"rig": RIG.replace("direction = [0.2, 0.0, 1.0]", "direction = [0.2, 0.0, 1.0]").replace("position = [-0.25, 0.0, 0.0]", "position = [-0.25, 0.0, 3.0]")}, "light"),
+        (
+            {"rig": RIG.replace("position = [-0.25, 0.0, 0.0]", "position = [-0.25, 0.0, 3.0]")},
+            "light",
+        ),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(tmp_path, edit, needle):

@@ -75,7 +75,9 @@ def test_render_is_affine_in_albedo():
     half = render(scene)
     for name in ("direct", "blur", "illumination_scatter"):
         scale = np.abs(full[name]).max()
-        np.testing.assert_allclose(half[name], 0.5 * full[name], rtol=1e-5, atol=1e-6 * scale, err_msg=name)
+        np.testing.assert_allclose(
+            half[name], 0.5 * full[name], rtol=1e-5, atol=1e-6 * scale, err_msg=name
+        )
     np.testing.assert_allclose(half["backscatter"], full["backscatter"], rtol=1e-6)
 
 
@@ -90,14 +92,16 @@ def test_operator_reproduces_render_inside_the_image():
     np.testing.assert_allclose(model[inner], out["total"][inner], rtol=2e-4)
 
 
-@pytest.mark.parametrize("tilt,median_tol,p90_tol", [(0.0, 0.04, 0.07), (0.5, 0.05, 0.12)])
+@pytest.mark.parametrize("tilt,median_tol,p90_tol", [(0.0, 0.025, 0.045), (0.5, 0.03, 0.07)])
 def test_fast_blur_deviation_from_the_exact_path(tilt, median_tol, p90_tol):
     """Measured deviation of the fast blur operator from brute-force quadrature (ADR 0002)."""
     scene = _plane_scene(96, 72, tilt)
     fast = render(scene, components=["blur"])["blur"].reshape(-1, 3)
     geom = trace(scene)
     h, w = geom.shape
-    pixels = np.concatenate([(h // 2) * w + np.arange(2, w - 2, 6), np.arange(2, h - 2, 6) * w + w // 2])
+    pixels = np.concatenate(
+        [(h // 2) * w + np.arange(2, w - 2, 6), np.arange(2, h - 2, 6) * w + w // 2]
+    )
     exact = exact_blur(scene, geom, pixels=pixels)[pixels]
     rel = np.abs(fast[pixels] - exact) / exact
     assert np.median(rel) < median_tol

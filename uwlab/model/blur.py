@@ -64,6 +64,51 @@ def shape_table(
     return out
 
 
+def oblique_plane_blur(
+    water: Water,
+    levels: NDArray[np.float64],
+    taus: NDArray[np.float64],
+    *,
+    n_t: int = 40,
+    n_psi: int = 96,
+    n_phi: int = 48,
+) -> NDArray[np.float64]:
+    """Blur of a uniform infinite plane of unit radiance seen along a ray at incidence tau.
+
+    L(D, tau) = int_0^D exp(-c t) b int_{omega.m > 0} p(omega.d) exp(-c h / omega.m) domega dt
+    with h = (D - t) cos(tau) the height above the plane and m the inward normal
+    (d . m = cos tau). Returns (C, L, T).
+    """
+    pt = PhaseTable.of(water.phase)
+    gx, gw = np.polynomial.legendre.leggauss(n_t)
+    # psi: log-graded near 0 then uniform
+    u = np.linspace(np.log(1e-5), np.log(np.pi), n_psi)
+    psi = np.exp(u)
+    wpsi = np.gradient(u) * psi * np.sin(psi)
+    phi = (np.arange(n_phi) + 0.5) * 2 * np.pi / n_phi
+    out = np.empty((water.n_channels, levels.size, taus.size))
+    p = pt(psi)
+    for it, tau in enumerate(taus):
+        om_m = (
+            np.cos(psi)[:, None] * np.cos(tau)
+            + np.sin(psi)[:, None] * np.sin(tau) * np.cos(phi)[None, :]
+        )
+        ok = om_m > 1e-9
+        inv = np.where(ok, 1.0 / np.where(ok, om_m, 1.0), 0.0)
+        wdir = (p * wpsi)[:, None] * (2 * np.pi / n_phi) * ok
+        for k, d in enumerate(levels):
+            # z = D - t, log-graded towards the surface
+            lz = 0.5 * (np.log(d) - np.log(d * 1e-6)) * gx + 0.5 * (np.log(d) + np.log(d * 1e-6))
+            z = np.exp(lz)
+            wz = 0.5 * (np.log(d) - np.log(d * 1e-6)) * gw * z
+            for ch, (b, c) in enumerate(zip(water.scattering, water.extinction, strict=True)):
+                h = z * np.cos(tau)
+                att = np.exp(-c * h[:, None, None] * inv[None])  # (n_t, psi, phi)
+                inner = np.sum(att * wdir[None], axis=(1, 2))
+                out[ch, k, it] = b * np.sum(wz * np.exp(-c * (d - z)) * inner)
+    return out
+
+
 def cumulative_moment(
     stab: NDArray[np.float64], alphas: NDArray[np.float64]
 ) -> NDArray[np.float64]:
@@ -284,6 +329,7 @@ class BlurOperator:
         *,
         extend: str = "none",
         n_levels: int = 4,
+        normals: NDArray[np.float64] | None = None,
     ):
         h, w = shape
         self.shape = shape
@@ -322,6 +368,12 @@ class BlurOperator:
             for k in range(self.levels.size)
         ]
         xy = equidistant_coords(self.rays)
+        # the equidistant grid stretches tangential distances by theta / sin(theta): a
+        # shift-invariant kernel on it underestimates the local integral by that factor
+        th = np.hypot(xy[:, 0], xy[:, 1])
+        self.grid_scale = np.ascontiguousarray(
+            np.divide(th, np.sin(th), out=np.ones_like(th), where=th > 1e-8)
+        )
         delta = 1.0 / focal
         r1, r2 = self.TAPER
         self.fine = GridConvolution(
@@ -369,6 +421,28 @@ class BlurOperator:
         self._outside = [self._outside_cells(g, project, focal) for g in (self.fine, self.coarse)]
 
     # -- kernels ---------------------------------------------------------------------
+    def _tilt_factor(
+        self, normals: NDArray[np.float64], valid: NDArray[np.bool_]
+    ) -> NDArray[np.float64]:
+        """Per-pixel (N, C) ratio of the blur of a uniform plane seen at the pixel's incidence
+        angle to the perpendicular view the kernel assumes (ADR 0002)."""
+        cos_tau = np.clip(-np.einsum("ij,ij->i", normals, self.rays), 0.0, 1.0)
+        tau = np.where(valid, np.arccos(cos_tau), 0.0)
+        taus = np.linspace(0.0, min(float(tau.max()), 1.45) + 1e-6, 12)
+        tab = oblique_plane_blur(self.water, self.levels, taus)
+        ratio = tab / tab[..., :1]
+        out = np.empty((self.rays.shape[0], ratio.shape[0]))
+        idx = np.arange(self.rays.shape[0])
+        for ch in range(ratio.shape[0]):
+            per_level = np.stack(
+                [np.interp(tau, taus, ratio[ch, k]) for k in range(self.levels.size)]
+            )
+            out[:, ch] = (
+                per_level[self.lev0, idx] * (1 - self.levf)
+                + per_level[self.lev0 + 1, idx] * self.levf
+            )
+        return out
+
     def _self_weights(self) -> NDArray[np.float64]:
         """Kernel mean over each pixel's own cone (N, C), interpolated in solid angle and range."""
         lo, hi = float(self.omega.min()), float(self.omega.max())
@@ -499,7 +573,7 @@ class BlurOperator:
                 acc = np.zeros(n)
                 for k, conv in enumerate(convs):
                     acc += self._level_weights[k] * grid.read(conv)
-                out[:, ch] += acc * self.amp[:, ch]
+                out[:, ch] += acc * self.amp[:, ch] * self.grid_scale
         out += self._near(F, blur_kernels.near_forward)
         return out
 
@@ -513,7 +587,7 @@ class BlurOperator:
         for gi, grid in enumerate((self.fine, self.coarse)):
             cells, unc, nearest = self._outside[gi]
             for ch in range(nc):
-                ya = Y[:, ch] * self.amp[:, ch]
+                ya = Y[:, ch] * self.amp[:, ch] * self.grid_scale
                 rec = [
                     grid.read_adjoint(self._level_weights[k] * ya) for k in range(self.levels.size)
                 ]
@@ -546,6 +620,7 @@ class BlurOperator:
             self.fine.cell_y,
             self.fine.cell_x,
             self.rho,
+            self.grid_scale,
         )
 
 

@@ -85,7 +85,7 @@ def _alpha_index(rays, i, j, la0, dla, n):  # type: ignore[no-untyped-def]
 
 @nb.njit(parallel=True, cache=True)
 def near_forward(
-    F, H, W, R, rays, selfw, lev0, levf, amp, stab, la0, dla, kcn, rc, cell_y, cell_x, rho
+    F, H, W, R, rays, selfw, lev0, levf, amp, stab, la0, dla, kcn, rc, cell_y, cell_x, rho, gscale
 ):  # type: ignore[no-untyped-def]
     """Near-field blur (N, C) of source flux F (N, C)."""
     n, nc = F.shape
@@ -114,7 +114,9 @@ def near_forward(
                     continue
                 if j == i:
                     for ch in range(nc):
-                        kc = (1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox]
+                        kc = gscale[i] * (
+                            (1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox]
+                        )
                         acc[ch] += (selfw[i, ch] - kc) * F[j, ch]
                     continue
                 xk, xf = _alpha_index(rays, i, j, la0, dla, na)
@@ -123,7 +125,7 @@ def near_forward(
                     if fj == 0.0:
                         continue
                     sv = _tap_weight(rho, stab, k0, f, ch, xk, xf, dy + R, dx + R)
-                    kc = (1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox]
+                    kc = gscale[i] * ((1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox])
                     acc[ch] += (sv - kc) * fj
         for ch in range(nc):
             acc[ch] *= amp[i, ch]
@@ -132,7 +134,7 @@ def near_forward(
 
 @nb.njit(parallel=True, cache=True)
 def near_adjoint(
-    Y, H, W, R, rays, selfw, lev0, levf, amp, stab, la0, dla, kcn, rc, cell_y, cell_x, rho
+    Y, H, W, R, rays, selfw, lev0, levf, amp, stab, la0, dla, kcn, rc, cell_y, cell_x, rho, gscale
 ):  # type: ignore[no-untyped-def]
     """Adjoint of :func:`near_forward` (gather over the receivers i of each source j)."""
     n, nc = Y.shape
@@ -161,12 +163,14 @@ def near_adjoint(
                 f = levf[i]
                 if j == i:
                     for ch in range(nc):
-                        kc = (1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox]
+                        kc = gscale[i] * (
+                            (1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox]
+                        )
                         acc[ch] += (selfw[i, ch] - kc) * amp[i, ch] * Y[i, ch]
                     continue
                 xk, xf = _alpha_index(rays, i, j, la0, dla, na)
                 for ch in range(nc):
                     sv = _tap_weight(rho, stab, k0, f, ch, xk, xf, dy + R, dx + R)
-                    kc = (1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox]
+                    kc = gscale[i] * ((1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox])
                     acc[ch] += (sv - kc) * amp[i, ch] * Y[i, ch]
     return out
