@@ -74,7 +74,7 @@ GAMMA_EDGES = np.array(
 def direct_gain(geom: Geometry, water: Water) -> NDArray[np.float64]:
     """Diagonal of Gamma_dir (N, C): E / pi * exp(-c D); 0 where no surface."""
     c = water.extinction
-    e = geom.light_geom.irradiance(geom.lights.intensity, c)
+    e = geom.irradiance(c)
     d = np.where(geom.valid, geom.range, 0.0)
     g = e / np.pi * np.exp(-d[:, None] * c[None, :])
     g[~geom.valid] = 0.0
@@ -207,27 +207,26 @@ def interpolate_smooth(
     xx = np.interp(np.arange(w), gxs, np.arange(gxs.size))
     y0 = np.minimum(np.floor(yy).astype(int), max(gy.size - 2, 0))
     x0 = np.minimum(np.floor(xx).astype(int), max(gxs.size - 2, 0))
-    fy = (yy - y0)[:, None, None]
-    fx = (xx - x0)[None, :, None]
     y1 = np.minimum(y0 + 1, gy.size - 1)
     x1 = np.minimum(x0 + 1, gxs.size - 1)
-    Y0, X0 = np.meshgrid(y0, x0, indexing="ij")
-    Y1, X1 = np.meshgrid(y1, x1, indexing="ij")
-    interp = (
-        gvals[Y0, X0] * (1 - fy) * (1 - fx)
-        + gvals[Y0, X1] * (1 - fy) * fx
-        + gvals[Y1, X0] * fy * (1 - fx)
-        + gvals[Y1, X1] * fy * fx
-    )
-    out[:] = interp.reshape(-1, n_out)
-    corners_inf = [ginf[Y0, X0], ginf[Y0, X1], ginf[Y1, X0], ginf[Y1, X1]]
-    corners_r = [grange[Y0, X0], grange[Y0, X1], grange[Y1, X0], grange[Y1, X1]]
+    fy = (yy - y0)[:, None, None]
+    fx = (xx - x0)[None, :, None]
+    # separable bilinear interpolation: along x on the grid rows, then along y
+    rows = gvals[:, x0] * (1 - fx) + gvals[:, x1] * fx  # (gy, W, C)
+    out[:] = (rows[y0] * (1 - fy) + rows[y1] * fy).reshape(-1, n_out)
+
+    # a pixel is smooth when its four grid neighbours see what it sees, at similar range
+    def corners(a: NDArray) -> list[NDArray]:  # type: ignore[type-arg]
+        r0, r1 = a[y0], a[y1]
+        return [r0[:, x0], r0[:, x1], r1[:, x0], r1[:, x1]]
+
     pix_inf = ~valid.reshape(h, w)
     same = np.ones((h, w), dtype=bool)
-    for ci in corners_inf:
+    for ci in corners(ginf):
         same &= ci == pix_inf
-    rmax = np.maximum.reduce(corners_r)
-    rmin = np.minimum.reduce(corners_r)
+    cr = corners(grange)
+    rmax = np.maximum.reduce(cr)
+    rmin = np.minimum.reduce(cr)
     rpix = np.where(pix_inf, 1.0, geom.range.reshape(h, w))
     smooth = same & ((rmax - rmin) <= range_tol * rpix)
     need = ~smooth.reshape(-1)

@@ -70,6 +70,17 @@ class Geometry:
     lights: LightTable
     light_geom: LightGeometry
 
+    def __post_init__(self) -> None:
+        self._irradiance_cache: dict[tuple[float, ...], NDArray[np.float64]] = {}
+
+    def irradiance(self, c: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Direct irradiance E (N, C) in water of extinction ``c`` (memoised per c)."""
+        key = tuple(float(x) for x in c)
+        if key not in self._irradiance_cache:
+            self._irradiance_cache.clear()
+            self._irradiance_cache[key] = self.light_geom.irradiance(self.lights.intensity, c)
+        return self._irradiance_cache[key]
+
     @property
     def n_pixels(self) -> int:
         return self.rays.shape[0]
@@ -91,6 +102,9 @@ class Geometry:
 def intersect_all(scene: Scene, dirs: NDArray[np.float64], *, pixel_rays: bool) -> SurfaceHit:
     """Nearest hit over all surfaces for rays from the pinhole (N, 3)."""
     nc = scene.n_channels
+    surfaces = [s for s in scene.surfaces if pixel_rays or not isinstance(s, DepthMap)]
+    if len(surfaces) == 1:
+        return surfaces[0].intersect(dirs, nc)
     hit = SurfaceHit.empty(dirs.shape[0], nc)
     for surf in scene.surfaces:
         if isinstance(surf, DepthMap) and not pixel_rays:

@@ -89,7 +89,7 @@ def build_operator(scene: Scene, *, quality: str = "fast") -> AffineOperator:
     bs = comp.backscatter(geom, water, quad=quad)
     emis = comp.emission_direct(geom, water)
     blur = make_blur_operator(scene, geom)
-    e = geom.light_geom.irradiance(geom.lights.intensity, water.extinction)
+    e = geom.irradiance(water.extinction)
     gain = e / np.pi * geom.solid_angle[:, None]
     gain[~geom.valid] = 0.0
     offset = bs + emis

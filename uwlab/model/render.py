@@ -125,7 +125,7 @@ def make_blur_operator(scene: Scene, geom: Geometry) -> BlurOperator:
 
 def outgoing_radiance(geom: Geometry, scene: Scene) -> NDArray[np.float64]:
     """L_out (N, C) leaving each pixel's surface point: albedo E / pi + emission."""
-    e = geom.light_geom.irradiance(geom.lights.intensity, scene.water.extinction)
+    e = geom.irradiance(scene.water.extinction)
     out = geom.hit.albedo * e / np.pi + geom.hit.emission
     out[~geom.valid] = 0.0
     return out
