@@ -172,13 +172,29 @@ def preset_row(kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.array(vals[0:3]), np.array(vals[3:6]), np.array(vals[6:9])
 
 
-def test_tutorial_paths_and_links_exist():
-    text = TUTORIAL.read_text()
+MODEL_DOCS = [
+    "tutorials/first-simulation.md",
+    "reference/simulate-command.md",
+    "explanation/model.md",
+    "decisions/0001-numba-quadrature-kernels.md",
+    "decisions/0002-blur-operator.md",
+    "decisions/0003-smooth-fields-on-coarse-grids.md",
+    "decisions/0004-what-exact-means.md",
+    "decisions/0005-operator-offset-and-out-of-view-surfaces.md",
+]
+
+
+@pytest.mark.parametrize("doc", MODEL_DOCS)
+def test_model_doc_links_and_paths_exist(doc):
+    path = ROOT / "docs" / doc
+    text = path.read_text()
     for rel in re.findall(r"\]\(([^)#]+)", text):
         if "://" not in rel:
-            assert (TUTORIAL.parent / rel).resolve().is_file(), rel
-    for path in re.findall(r"calib/examples/tank/[\w.]+", text):
-        assert (ROOT / path).is_file(), path
+            assert (path.parent / rel).resolve().is_file(), rel
+    for repo_path in re.findall(r"`((?:uwlab|tests|calib)/[\w/.-]+\.(?:py|toml|png))`", text):
+        assert (ROOT / repo_path).is_file(), repo_path
+    for repo_path in re.findall(r"calib/examples/tank/[\w.]+", text):
+        assert (ROOT / repo_path).is_file(), repo_path
 
 
 def test_docs_index_links_every_doc():
