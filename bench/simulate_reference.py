@@ -44,10 +44,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args(argv)
 
+    uw_render: Any = None
     try:
         from uwlab.model import render as uw_render
     except ImportError:
-        uw_render = None
+        pass
     height = args.width * 3 // 4
     results: dict[str, Any] = {"spp": args.spp, "width": args.width, "height": height}
     for name, kw in validation_cases().items():
