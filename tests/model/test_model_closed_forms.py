@@ -227,3 +227,29 @@ def test_spot_light_backscatter_is_confined_to_its_beam():
     out = backscatter_rays(rays, np.array([5.0, 5.0, 5.0]), water, spot)[:, 0]
     assert out[0] == 0.0 and out[1] == 0.0
     assert out[2] > 0.0
+
+
+def test_uniform_plane_blur_off_axis():
+    """Off-axis pixels see the plane obliquely: compare with the oblique-incidence closed
+    form (a 3-D quadrature of model.md's integral for an infinite uniform plane)."""
+    from uwlab.model.blur import oblique_plane_blur
+
+    cam = Camera(320, 240, 300.0, 300.0, 159.5, 119.5)
+    water = Water([0.2], [0.4], HenyeyGreenstein(0.9), ("G",))
+    plane = Plane([0, 0, 1.5], [1, 0, 0], [0, 1, 0], (400.0, 400.0), radiance=[1.0])
+    blur = render(Scene(Rig(cam, []), water, [plane]), components=["blur"])["blur"][..., 0]
+    rays = cam.rays()
+    for u in (224, 272, 300):
+        d = rays[120, u]
+        want = oblique_plane_blur(water, np.array([1.5 / d[2]]), np.array([np.arccos(d[2])]))[
+            0, 0, 0
+        ]
+        assert blur[120, u] == pytest.approx(want, rel=0.02)
+
+
+def test_oblique_plane_oracle_reduces_to_the_closed_form():
+    from uwlab.model.blur import oblique_plane_blur
+
+    water = Water([0.2], [0.4], HenyeyGreenstein(0.9), ("G",))
+    got = oblique_plane_blur(water, np.array([1.5]), np.array([0.0]))[0, 0, 0]
+    assert got == pytest.approx(uniform_plane_closed_form(0.4, 0.6, water.phase, 1.5), rel=1e-4)

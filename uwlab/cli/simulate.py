@@ -103,6 +103,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"scene file not found: {scene_path}")
     scene = load_scene(scene_path)  # validated before anything is written
     out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out} exists and is not a directory")
     targets = [out / f"{c}.npy" for c in wanted] + [
         out / "total.npy",
         out / "image.png",

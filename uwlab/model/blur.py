@@ -329,7 +329,6 @@ class BlurOperator:
         *,
         extend: str = "none",
         n_levels: int = 4,
-        normals: NDArray[np.float64] | None = None,
     ):
         h, w = shape
         self.shape = shape
@@ -421,28 +420,6 @@ class BlurOperator:
         self._outside = [self._outside_cells(g, project, focal) for g in (self.fine, self.coarse)]
 
     # -- kernels ---------------------------------------------------------------------
-    def _tilt_factor(
-        self, normals: NDArray[np.float64], valid: NDArray[np.bool_]
-    ) -> NDArray[np.float64]:
-        """Per-pixel (N, C) ratio of the blur of a uniform plane seen at the pixel's incidence
-        angle to the perpendicular view the kernel assumes (ADR 0002)."""
-        cos_tau = np.clip(-np.einsum("ij,ij->i", normals, self.rays), 0.0, 1.0)
-        tau = np.where(valid, np.arccos(cos_tau), 0.0)
-        taus = np.linspace(0.0, min(float(tau.max()), 1.45) + 1e-6, 12)
-        tab = oblique_plane_blur(self.water, self.levels, taus)
-        ratio = tab / tab[..., :1]
-        out = np.empty((self.rays.shape[0], ratio.shape[0]))
-        idx = np.arange(self.rays.shape[0])
-        for ch in range(ratio.shape[0]):
-            per_level = np.stack(
-                [np.interp(tau, taus, ratio[ch, k]) for k in range(self.levels.size)]
-            )
-            out[:, ch] = (
-                per_level[self.lev0, idx] * (1 - self.levf)
-                + per_level[self.lev0 + 1, idx] * self.levf
-            )
-        return out
-
     def _self_weights(self) -> NDArray[np.float64]:
         """Kernel mean over each pixel's own cone (N, C), interpolated in solid angle and range."""
         lo, hi = float(self.omega.min()), float(self.omega.max())

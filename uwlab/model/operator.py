@@ -95,13 +95,13 @@ def build_operator(scene: Scene, *, quality: str = "fast") -> AffineOperator:
     offset = bs + emis
     if blur.enabled:
         src_emis = geom.hit.emission * geom.solid_angle[:, None]
-        outside = None
         if blur.extend == "none":
+            # surfaces beyond the field of view (with their scene albedo) and emission
             outside = [_outside_radiance(scene, r) for r in blur.outside_rays()]
-        if outside is not None or np.any(src_emis):
-            if outside is None:
-                outside = [np.zeros((len(r), nc)) for r in blur.outside_rays()]
             offset = offset + blur.forward(src_emis, outside)
+        elif np.any(src_emis):
+            # depth maps: the emission extends beyond the image like the albedo does
+            offset = offset + blur.forward(src_emis, None)
     return AffineOperator(
         (h, w, nc),
         diag.reshape(h, w, nc),

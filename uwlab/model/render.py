@@ -119,7 +119,6 @@ def make_blur_operator(scene: Scene, geom: Geometry) -> BlurOperator:
         float(np.sqrt(cam.fx * cam.fy)),
         cam.project,
         extend=extend,
-        normals=geom.hit.normal,
     )
 
 
