@@ -577,12 +577,21 @@ class BlurOperator:
         out += self._near(Y, blur_kernels.near_adjoint)
         return out
 
-    def _near(self, X: NDArray[np.float64], fn) -> NDArray[np.float64]:  # type: ignore[no-untyped-def]
+    def precompute_near(self, *, max_elements: int = 400_000_000) -> bool:
+        """Store the near-field weights (N, (2R+1)^2, C) float32 for repeated application
+        (restoration, fitting); skipped (False) above ``max_elements`` entries."""
+        if not self.enabled:
+            return False
+        n, nc = self.amp.shape
+        side = 2 * self.RADIUS + 1
+        if n * side * side * nc > max_elements:
+            return False
         h, w = self.shape
-        return fn(
-            X,
-            h,
-            w,
+        self._near_w = blur_kernels.near_weights(h, w, *self._near_args())
+        return True
+
+    def _near_args(self) -> tuple:  # type: ignore[type-arg]
+        return (
             self.RADIUS,
             self.rays,
             self.selfw,
@@ -599,6 +608,18 @@ class BlurOperator:
             self.rho,
             self.grid_scale,
         )
+
+    def _near(self, X: NDArray[np.float64], fn) -> NDArray[np.float64]:  # type: ignore[no-untyped-def]
+        h, w = self.shape
+        wt = getattr(self, "_near_w", None)
+        if wt is not None:
+            apply = (
+                blur_kernels.apply_weights
+                if fn is blur_kernels.near_forward
+                else blur_kernels.apply_weights_adjoint
+            )
+            return apply(wt, X, h, w, self.RADIUS)
+        return fn(X, h, w, *self._near_args())  # type: ignore[no-any-return]
 
 
 _GL8 = np.polynomial.legendre.leggauss(8)

@@ -174,3 +174,97 @@ def near_adjoint(
                     kc = gscale[i] * ((1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox])
                     acc[ch] += (sv - kc) * amp[i, ch] * Y[i, ch]
     return out
+
+
+@nb.njit(parallel=True, cache=True)
+def near_weights(
+    H, W, R, rays, selfw, lev0, levf, amp, stab, la0, dla, kcn, rc, cell_y, cell_x, rho, gscale
+):  # type: ignore[no-untyped-def]  # noqa: E501
+    """The weights of :func:`near_forward` as an array (N, (2R+1)^2, C) float32 (0 off-image)."""
+    n = lev0.size
+    nc = stab.shape[0]
+    na = stab.shape[2]
+    side = 2 * R + 1
+    out = np.zeros((n, side * side, nc), dtype=np.float32)
+    for i in nb.prange(n):
+        if amp[i, 0] == 0.0 and amp[i, nc - 1] == 0.0:
+            continue
+        yi = i // W
+        xi = i - yi * W
+        k0 = lev0[i]
+        f = levf[i]
+        for dy in range(-R, R + 1):
+            yj = yi + dy
+            if yj < 0 or yj >= H:
+                continue
+            for dx in range(-R, R + 1):
+                xj = xi + dx
+                if xj < 0 or xj >= W:
+                    continue
+                j = yj * W + xj
+                oy = cell_y[j] - cell_y[i] + rc
+                ox = cell_x[j] - cell_x[i] + rc
+                if oy < 0 or ox < 0 or oy > 2 * rc or ox > 2 * rc:
+                    continue
+                t = (dy + R) * side + (dx + R)
+                if j == i:
+                    for ch in range(nc):
+                        kc = gscale[i] * (
+                            (1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox]
+                        )
+                        out[i, t, ch] = (selfw[i, ch] - kc) * amp[i, ch]
+                    continue
+                xk, xf = _alpha_index(rays, i, j, la0, dla, na)
+                for ch in range(nc):
+                    sv = _tap_weight(rho, stab, k0, f, ch, xk, xf, dy + R, dx + R)
+                    kc = gscale[i] * ((1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox])
+                    out[i, t, ch] = (sv - kc) * amp[i, ch]
+    return out
+
+
+@nb.njit(parallel=True, cache=True)
+def apply_weights(Wt, F, H, W, R):  # type: ignore[no-untyped-def]
+    """out_i = sum_t Wt[i, t] F[j(i, t)] for precomputed near-field weights."""
+    n, nc = F.shape
+    side = 2 * R + 1
+    out = np.zeros((n, nc))
+    for i in nb.prange(n):
+        yi = i // W
+        xi = i - yi * W
+        for dy in range(-R, R + 1):
+            yj = yi + dy
+            if yj < 0 or yj >= H:
+                continue
+            for dx in range(-R, R + 1):
+                xj = xi + dx
+                if xj < 0 or xj >= W:
+                    continue
+                j = yj * W + xj
+                t = (dy + R) * side + (dx + R)
+                for ch in range(nc):
+                    out[i, ch] += Wt[i, t, ch] * F[j, ch]
+    return out
+
+
+@nb.njit(parallel=True, cache=True)
+def apply_weights_adjoint(Wt, Y, H, W, R):  # type: ignore[no-untyped-def]
+    """Adjoint of :func:`apply_weights` (gather over receivers)."""
+    n, nc = Y.shape
+    side = 2 * R + 1
+    out = np.zeros((n, nc))
+    for j in nb.prange(n):
+        yj = j // W
+        xj = j - yj * W
+        for dy in range(-R, R + 1):
+            yi = yj - dy
+            if yi < 0 or yi >= H:
+                continue
+            for dx in range(-R, R + 1):
+                xi = xj - dx
+                if xi < 0 or xi >= W:
+                    continue
+                i = yi * W + xi
+                t = (dy + R) * side + (dx + R)
+                for ch in range(nc):
+                    out[j, ch] += Wt[i, t, ch] * Y[i, ch]
+    return out

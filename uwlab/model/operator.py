@@ -89,6 +89,7 @@ def build_operator(scene: Scene, *, quality: str = "fast") -> AffineOperator:
     bs = comp.backscatter(geom, water, quad=quad)
     emis = comp.emission_direct(geom, water)
     blur = make_blur_operator(scene, geom)
+    blur.precompute_near()  # the operator is applied many times: store the near-field taps
     e = geom.irradiance(water.extinction)
     gain = e / np.pi * geom.solid_angle[:, None]
     gain[~geom.valid] = 0.0
