@@ -221,7 +221,7 @@ class UniformGrid:
 
     @property
     def nodes(self) -> NDArray[np.float64]:
-        return self.x0 + self.dx * np.arange(self.n)
+        return np.asarray(self.x0 + self.dx * np.arange(self.n), np.float64)
 
     @property
     def lo(self) -> float:
@@ -258,7 +258,7 @@ class Surrogate:
         return len(self.c_direct)
 
     def inside(self, c: NDArray[np.float64], x: NDArray[np.float64]) -> NDArray[np.bool_]:
-        """(W,) whether every channel's c (W, C) and the phase coordinate x (W,) lie in the table."""
+        """(W,) whether every channel's c (W, C) and phase coordinate x (W,) are tabulated."""
         ok = (x >= self.x.lo) & (x <= self.x.hi)
         lc = np.log(c)
         for ch in range(self.n_channels):

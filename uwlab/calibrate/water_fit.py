@@ -118,7 +118,7 @@ def bin_mask_any(mask: NDArray[np.bool_], factor: int) -> NDArray[np.bool_]:
         return mask
     h, w = mask.shape[0] // factor, mask.shape[1] // factor
     m = mask[: h * factor, : w * factor]
-    return m.reshape(h, factor, w, factor).any(axis=(1, 3))
+    return np.asarray(m.reshape(h, factor, w, factor).any(axis=(1, 3)), np.bool_)
 
 
 @dataclass
@@ -436,8 +436,8 @@ def contrast_estimate(
     the scatter's share -- enough to place the surrogate's window.
     """
     from uwlab.calibrate.surrogate import (
-        _block_mean,
         _basis_plane,
+        _block_mean,
         _frame_geometry,
         _grid_water,
         _unit_lights,
@@ -500,8 +500,8 @@ def contrast_estimate(
         good = o[:, ch] > 0
         y = np.log(o[good, ch] / (a[good, ch] * sc[good]))
         best = (np.inf, 0.0, 0.0)
-        for j, cv in enumerate(c_nodes):
-            z = np.log(np.maximum(d[good, j, ch], 1e-300))
+        for jn, cv in enumerate(c_nodes):
+            z = np.log(np.maximum(d[good, jn, ch], 1e-300))
             logk = float(np.median(y - z))
             res = float(np.median(np.abs(y - z - logk)))
             if res < best[0]:
@@ -571,7 +571,14 @@ class WaterFit:
         return int(self.chain.shape[0])
 
 
-def _optimize(lik: Likelihood, x0: NDArray[np.float64], *, h: float = 1e-5, lo: NDArray[np.float64] | None = None, hi: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+def _optimize(
+    lik: Likelihood,
+    x0: NDArray[np.float64],
+    *,
+    h: float = 1e-5,
+    lo: NDArray[np.float64] | None = None,
+    hi: NDArray[np.float64] | None = None,
+) -> NDArray[np.float64]:
     """Maximum a posteriori by L-BFGS-B; the finite-difference gradient is one vectorised
     call of the likelihood (all coordinates perturbed at once)."""
     from scipy.optimize import minimize
@@ -592,7 +599,14 @@ def _optimize(lik: Likelihood, x0: NDArray[np.float64], *, h: float = 1e-5, lo: 
     bounds = list(zip(lo + 1e-9, hi - 1e-9, strict=True))
     x = np.clip(x0, lo + 1e-9, hi - 1e-9)
     for _ in range(3):
-        r = minimize(fg, x, jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": 500, "ftol": 1e-12, "gtol": 1e-6})
+        r = minimize(
+            fg,
+            x,
+            jac=True,
+            method="L-BFGS-B",
+            bounds=bounds,
+            options={"maxiter": 500, "ftol": 1e-12, "gtol": 1e-6},
+        )
         if np.allclose(r.x, x, atol=1e-7):
             break
         x = np.asarray(r.x)
@@ -619,6 +633,7 @@ def fit_water(
     progress: Callable[[int, int], None] | None = None,
     n_x: int = 8,
     n_c_scatter: int = 7,
+    free_light_scale: bool = False,
 ) -> WaterFit:
     """Fit the water to registered frames by MCMC (emcee).
 
@@ -634,9 +649,10 @@ def fit_water(
     phase : {"hg", "ff"}
         Henyey-Greenstein (parameter g) or Fournier-Forand (backscatter fraction B).
     fixed : mapping, optional
-        Parameter values to hold fixed (see :func:`parse_fix`). ``light_scale`` is fixed
-        to 1 unless it is given here as free by ``fixed={"k_R": ..., ...}``: k and the
-        light scale are degenerate, so at most one of them may be free per channel.
+        Parameter values to hold fixed (see :func:`parse_fix`).
+    free_light_scale : bool
+        Fit the light-intensity scale (default: fixed, 1 unless ``fixed`` says otherwise).
+        k and the light scale are degenerate: this needs every ``k_<ch>`` fixed.
     k_ref : (C,) array, optional
         Reference k (the rig's) centring the k prior (+/- a factor 100); default from the
         contrast estimate.
@@ -708,10 +724,11 @@ def fit_water(
     x0 = None
     window_log: list[Any] = []
     for attempt in range(3):
-        windows = [
-            (max(lo * 0.9, cc / c_window_factor), min(hi * 1.1, cc * c_window_factor))
-            for cc in centre
-        ]
+        # the contrast estimate is low (it ignores the albedo-proportional scatter, up to
+        # a factor ~2.5 in clear-ish forward-scattering water): the first window reaches
+        # further up
+        up, down = (3.5, 1.25) if attempt == 0 else (c_window_factor, c_window_factor)
+        windows = [(max(lo * 0.9, cc / down), min(hi * 1.1, cc * up)) for cc in centre]
         t1 = time.perf_counter()
         sur = build_surrogate(
             frames,
@@ -722,7 +739,7 @@ def fit_water(
             c_windows=windows,
             x_window=x_window,
             n_x=n_x,
-            n_c_scatter=n_c_scatter,
+            n_c_scatter=n_c_scatter + (2 if attempt == 0 else 0),
         )
         secs[f"surrogate_{attempt}"] = time.perf_counter() - t1
         lik = Likelihood(space, sur, obs, frames, model_error=model_error)
@@ -786,6 +803,7 @@ def fit_water(
             "the MAP extinction is near the edge of the surrogate window after 3 builds"
         )
     # emcee
+    assert x0 is not None
     ndim = len(space.free)
     rng = np.random.default_rng(seed)
     scale = np.full(ndim, 1e-3)

@@ -1,0 +1,119 @@
+"""Benchmark: a full water fit (6 frames, 32 walkers, >= 50 autocorrelation times).
+
+    python bench/calibrate.py [--steps N] [--frames 6]
+
+Simulates 6 board frames at 0.6 .. 1.5 m (fixtures/calib_sessions rig, board and water,
+rendered by uwlab.model.render through the sensor model), then times the fit
+(registration, first estimate, surrogate tabulation, MAP, emcee). Prints the time of each
+stage and ratios to a baseline measured in the same process: one direct render of one
+frame (the model's own cost) and one vectorised likelihood call of 32 walkers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from uwlab.calibrate.board import load_board
+from uwlab.calibrate.fit_sim import centred_tvec, pose_from_rt, simulate_frames
+from uwlab.calibrate.registration import board_plane
+from uwlab.calibrate.water_fit import fit_water, prepare_frames
+from uwlab.model import render
+from uwlab.scene.config import load_rig, load_water
+from uwlab.scene.scene import Scene
+
+HERE = Path(__file__).resolve().parents[1] / "fixtures" / "calib_sessions"
+POSES = [
+    (0.6, (0.2, 0.1, 0.0)),
+    (0.75, (-0.2, 0.2, 0.0)),
+    (0.9, (0.1, -0.3, 0.0)),
+    (1.1, (0.0, 0.25, 0.1)),
+    (1.3, (-0.15, 0.0, 0.0)),
+    (1.5, (0.0, 0.0, 0.1)),
+]
+EXPOSURES = [0.002, 0.003, 0.003, 0.004, 0.005, 0.006]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--walkers", type=int, default=32)
+    ap.add_argument("--frames", type=int, default=6)
+    args = ap.parse_args()
+    rig = load_rig(HERE / "rig.toml")
+    water = load_water(HERE / "water.toml")
+    board = load_board(HERE / "board.toml")
+    poses = [pose_from_rt(rv, centred_tvec(board, d, rv)) for d, rv in POSES[: args.frames]]
+    t0 = time.perf_counter()
+    frames_in, _ = simulate_frames(
+        rig, water, board, poses, exposures_s=EXPOSURES[: args.frames], rng=1
+    )
+    t_sim = time.perf_counter() - t0
+    # baseline 1: one direct render of one frame
+    t0 = time.perf_counter()
+    render(Scene(rig, water, [board_plane(board, poses[0].R, poses[0].t)]))
+    t_render = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    frames, _, cam = prepare_frames(
+        frames_in, board, rig.camera, dataclasses.replace(rig.sensor), bin_factor=1
+    )
+    t_prep = time.perf_counter() - t0
+    with warnings.catch_warnings(record=True) as wl:
+        warnings.simplefilter("always")
+        t0 = time.perf_counter()
+        fit = fit_water(
+            frames,
+            board,
+            cam,
+            steps=args.steps,
+            walkers=args.walkers,
+            seed=1,
+            k_ref=np.asarray(rig.sensor.k),
+        )
+        t_fit = time.perf_counter() - t0
+    # baseline 2: one vectorised likelihood call of all walkers
+    lik = fit.likelihood
+    pts = fit.chain[-1]
+    t0 = time.perf_counter()
+    for _ in range(20):
+        lik.log_prob(pts)
+    t_like = (time.perf_counter() - t0) / 20
+    total = t_prep + t_fit
+    t_sur = sum(v for k, v in fit.seconds.items() if k.startswith("surrogate"))
+    tau = float(np.nanmax(fit.tau))
+    print(
+        f"frames {len(frames)}, observations {lik.obs.n_obs}, walkers {args.walkers}, "
+        f"steps {args.steps} (burn-in {fit.burn_in})"
+    )
+    print(f"simulation of the session (not timed as fit): {t_sim:.1f} s")
+    print(f"full water fit: {total:.1f} s  (target < 180 s on the 2-core machine)")
+    for k, v in fit.seconds.items():
+        print(f"  {k:16s} {v:7.1f} s")
+    print(
+        f"max autocorrelation time {tau:.1f} steps -> "
+        f"{(fit.n_steps - fit.burn_in) / tau:.0f} tau after burn-in"
+    )
+    print(f"acceptance fraction {np.mean(fit.acceptance):.3f}")
+    print(
+        f"baseline: one render of one frame {t_render:.2f} s; "
+        f"one likelihood call ({args.walkers} walkers) {t_like * 1e3:.2f} ms"
+    )
+    print(
+        f"ratios: fit / render = {total / t_render:.1f}; "
+        f"fit / likelihood call = {total / t_like:.0f}; "
+        f"surrogate build / (frames x render) = {t_sur / (len(frames) * t_render):.2f}"
+    )
+    s = fit.summary()
+    for name in ("c_R", "c_G", "c_B", "b_R", "b_G", "b_B", "g"):
+        print(f"  {name} = {s[name]['median']:.4f} [{s[name]['p2_5']:.4f}, {s[name]['p97_5']:.4f}]")
+    for w in wl:
+        print(f"warning: {w.message}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,236 @@
+"""Water fit: parameter recovery on sessions simulated by uwlab, surrogate accuracy, units.
+
+The sessions are the noise-free radiances of fixtures/calib_sessions (rendered by
+uwlab.model.render, see make_fixtures.py) through the sensor model with a per-test seed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uwlab.calibrate.board import load_board
+from uwlab.calibrate.registration import Pose, board_plane
+from uwlab.calibrate.surrogate import build_observations, build_surrogate, lagrange4, phase_to_x
+from uwlab.calibrate.water_fit import (
+    FrameInput,
+    ParameterSpace,
+    bin_camera,
+    fit_water,
+    parse_fix,
+    prepare_frames,
+)
+from uwlab.errors import CalibrationError, InputError
+from uwlab.model import render
+from uwlab.optics.phase import HenyeyGreenstein
+from uwlab.optics.water import Water
+from uwlab.scene.config import load_rig, load_water
+from uwlab.scene.scene import Scene
+from uwlab.sensor.model import radiance_to_dn
+
+HERE = Path(__file__).resolve().parents[2] / "fixtures" / "calib_sessions"
+#: judging criteria of issue 5 at moderate water
+C_REL_TOL = 0.03
+B_REL_TOL = 0.10
+G_ABS_TOL = 0.05
+#: the surrogate must reproduce direct renders (block means) to this relative error
+SURROGATE_REL_TOL = 0.01  # = the likelihood's model-error term (MODEL_ERROR)
+SURROGATE_P95_TOL = 5e-3
+
+
+@pytest.fixture(scope="module")
+def session():
+    rig = load_rig(HERE / "rig.toml")
+    water = load_water(HERE / "water.toml")
+    board = load_board(HERE / "board.toml")
+    with np.load(HERE / "frames.npz") as z:
+        data = {k: z[k] for k in z.files}
+    return rig, water, board, data
+
+
+def noisy_frames(session, seed, n=None):
+    rig, _, _, data = session
+    gen = np.random.default_rng(seed)
+    out = []
+    for i in range(data["radiance"].shape[0] if n is None else n):
+        t = float(data["exposure_s"][i])
+        dn = radiance_to_dn(
+            data["radiance"][i], dataclasses.replace(rig.sensor, exposure_s=t), rng=gen
+        )
+        out.append(
+            FrameInput(
+                f"f{i}",
+                dn,
+                t,
+                rig.sensor.gain_e,
+                list(rig.lights),
+                pose=Pose(data["R"][i], data["t"][i], 0.0, 0),
+            )
+        )
+    return out
+
+
+def truth_of(session):
+    rig, water, _, _ = session
+    ch = ("R", "G", "B")
+    t = {f"c_{c}": float(water.extinction[i]) for i, c in enumerate(ch)}
+    t |= {f"w_{c}": float(water.albedo[i]) for i, c in enumerate(ch)}
+    t |= {f"b_{c}": float(water.scattering[i]) for i, c in enumerate(ch)}
+    t |= {f"k_{c}": float(rig.sensor.k[i]) for i, c in enumerate(ch)}
+    t["g"] = 0.9
+    return t
+
+
+def run_fit(session, seed, steps):
+    rig, _, board, _ = session
+    frames, skipped, cam = prepare_frames(
+        noisy_frames(session, seed), board, rig.camera, rig.sensor, bin_factor=1
+    )
+    assert not skipped
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return fit_water(
+            frames, board, cam, steps=steps, walkers=32, seed=seed, k_ref=np.asarray(rig.sensor.k)
+        )
+
+
+def check_recovery(fit, truth):
+    s = fit.summary()
+    failures = []
+    for name in [*fit.space.free, "b_R", "b_G", "b_B"]:
+        lo, hi = s[name]["p2_5"], s[name]["p97_5"]
+        if not lo <= truth[name] <= hi:
+            failures.append(f"{name}: truth {truth[name]:.5g} outside 95 % [{lo:.5g}, {hi:.5g}]")
+    for ch in "RGB":
+        c = s[f"c_{ch}"]["median"]
+        assert abs(c / truth[f"c_{ch}"] - 1) < C_REL_TOL, (ch, c)
+        b = s[f"b_{ch}"]["median"]
+        assert abs(b / truth[f"b_{ch}"] - 1) < B_REL_TOL, (ch, b)
+    assert abs(s["g"]["median"] - truth["g"]) < G_ABS_TOL
+    assert not failures, failures
+
+
+def test_recovery_single_seed(session):
+    fit = run_fit(session, seed=11, steps=500)
+    print("windows", fit.windows)
+    print("fit seconds", {k: round(v, 1) for k, v in fit.seconds.items()}, "tau", fit.tau.round(1))
+    check_recovery(fit, truth_of(session))
+    assert 0.1 < float(np.mean(fit.acceptance)) < 0.9
+    assert np.all(np.isfinite(fit.tau))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [21, 22, 23])
+def test_recovery_several_seeds(session, seed):
+    fit = run_fit(session, seed=seed, steps=1500)
+    check_recovery(fit, truth_of(session))
+
+
+def test_surrogate_matches_direct_renders(session):
+    """Block means of render() at random parameter points vs the surrogate."""
+    rig, _, board, data = session
+    frames, _, cam = prepare_frames(
+        noisy_frames(session, 3, n=1), board, rig.camera, rig.sensor, bin_factor=1
+    )
+    obs = build_observations(frames, block=6)
+    windows = [(0.3, 0.8), (0.2, 0.6), (0.2, 0.6)]
+    sur = build_surrogate(
+        frames,
+        obs,
+        board,
+        cam,
+        phase="hg",
+        c_windows=windows,
+        x_window=(float(phase_to_x("hg", 0.6)), float(phase_to_x("hg", 0.96))),
+        n_x=8,
+        n_c_scatter=7,
+    )
+    gen = np.random.default_rng(7)
+    errs = []
+    for _ in range(2):
+        c = np.array([gen.uniform(lo * 1.1, hi * 0.9) for lo, hi in windows])
+        w = gen.uniform(0.2, 0.8, 3)
+        g = float(gen.uniform(0.65, 0.95))
+        water = Water(c * (1 - w), c * w, HenyeyGreenstein(g))
+        plane = board_plane(board, frames[0].registration.R, frames[0].registration.t)
+        ref = render(Scene(rig, water, [plane]))["total"].reshape(-1, 3).astype(np.float64)
+        ref_obs = np.array([ref[m].mean(axis=0) for m in obs.members])
+        got = sur.radiance(c[None], (c * w)[None], np.array([phase_to_x("hg", g)]))[0]
+        rel = np.abs(got - ref_obs) / np.maximum(ref_obs, 1e-12)
+        errs.append(rel[ref_obs > 1e-3 * ref_obs.max()])
+    e = np.concatenate(errs)
+    kinds = np.concatenate([np.repeat(obs.kind, 3)] * 2)
+    print(
+        f"surrogate vs render: max {e.max():.2e}, p95 {np.percentile(e, 95):.2e}, "
+        f"median {np.median(e):.2e}"
+    )
+    assert e.max() < SURROGATE_REL_TOL, e.max()
+    assert np.percentile(e, 95) < SURROGATE_P95_TOL
+    del kinds
+
+
+def test_lagrange4_is_exact_for_cubics():
+    x0, dx, n = -1.0, 0.25, 12
+    nodes = x0 + dx * np.arange(n)
+    f = lambda x: 0.3 * x**3 - x**2 + 2 * x - 5  # noqa: E731
+    xs = np.array([-1.0, -0.9, 0.13, 1.2, nodes[-1]])
+    i, w, inside = lagrange4(x0, dx, n, xs)
+    vals = np.sum(f(nodes[i[:, None] + np.arange(4)]) * w, axis=1)
+    np.testing.assert_allclose(vals, f(xs), rtol=1e-12, atol=1e-12)
+    assert inside.all()
+    assert not lagrange4(x0, dx, n, np.array([nodes[-1] + 0.01]))[2][0]
+
+
+def test_bin_camera_pixel_centres():
+    rig = load_rig(HERE / "rig.toml")
+    cam = rig.camera
+    small = bin_camera(cam, 4)
+    assert small.shape == (cam.height // 4, cam.width // 4)
+    # the centre of binned pixel (0, 0) is the mean of full-res pixel centres 0..3
+    full = cam.rays_at(np.array([1.5]), np.array([1.5])).reshape(3)
+    np.testing.assert_allclose(
+        small.rays_at(np.array([0.0]), np.array([0.0])).reshape(3), full, atol=1e-12
+    )
+
+
+def test_parse_fix_and_degeneracy(session):
+    k = np.array([1.0, 2.0, 3.0])
+    fx = parse_fix(["k=rig", "g=0.9", "c=0.5,0.4,0.3"], ("R", "G", "B"), "hg", k)
+    assert fx["k_G"] == 2.0 and fx["g"] == 0.9 and fx["c_B"] == 0.3
+    with pytest.raises(InputError, match="unknown parameter"):
+        parse_fix(["q=1"], ("R", "G", "B"), "hg", k)
+    with pytest.raises(InputError, match=r"\[0.3, 0.98\]"):
+        parse_fix(["g=0.995"], ("R", "G", "B"), "hg", k)
+    rig, _, board, _ = session
+    frames, _, cam = prepare_frames(
+        noisy_frames(session, 1, n=2), board, rig.camera, rig.sensor, bin_factor=1
+    )
+    with pytest.raises(CalibrationError, match="degenerate"):
+        fit_water(frames, board, cam, fixed={"k_R": 1e6}, free_light_scale=True, steps=20)
+    with pytest.raises(CalibrationError, match="at least 3"):
+        fit_water(frames, board, cam, steps=20, min_frames=3)
+
+
+def test_parameter_space_round_trip():
+    sp = ParameterSpace(("R", "G", "B"), "ff", np.ones(3) * 1e6, {"light_scale": 1.0})
+    vals = {
+        "c_R": 0.5,
+        "c_G": 0.4,
+        "c_B": 0.3,
+        "w_R": 0.2,
+        "w_G": 0.5,
+        "w_B": 0.7,
+        "B": 0.02,
+        "k_R": 1e6,
+        "k_G": 2e6,
+        "k_B": 3e6,
+    }
+    theta = np.array([sp.to_coord(n, vals[n]) for n in sp.free])
+    back = sp.unpack(theta[None])
+    for n, v in vals.items():
+        assert back[n][0] == pytest.approx(v, rel=1e-12)
+    assert back["light_scale"][0] == 1.0

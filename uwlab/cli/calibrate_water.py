@@ -1,0 +1,282 @@
+"""`uwlab calibrate water`: Bayesian fit of the water from board frames.
+
+See docs/how-to/calibrate-water.md.
+
+``uwlab calibrate water SESSION_DIR_or_IMAGES --rig rig.toml --board board.toml --out water.toml``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from uwlab.errors import CalibrationError, InputError
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser(
+        "water",
+        help="fit water a, b, phase function and k to board frames (emcee)",
+        description="Fit the water (a, b per channel, phase parameter), the radiometric "
+        "constant k and optionally the light scale to frames of a ChArUco board of known "
+        "reflectance, with emcee. Writes water.toml with a [posterior] table, the chain "
+        "(.npy) and optionally a report folder.",
+    )
+    p.add_argument(
+        "inputs",
+        nargs="+",
+        metavar="SESSION_DIR_or_IMAGES",
+        help="a capture session directory, or image files / folders",
+    )
+    p.add_argument("--rig", required=True, help="rig.toml (uwlab.rig/1) with [sensor]")
+    p.add_argument("--board", required=True, help="board.toml (uwlab.board/1)")
+    p.add_argument("--out", required=True, help="water.toml to write")
+    p.add_argument("--report", help="folder for the report figures (PNG)")
+    p.add_argument(
+        "--fix",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="hold a parameter fixed: c_R=0.4, w=0.5, g=0.9, k=rig, k=1e6,1.2e6,1e6, "
+        "light_scale=1 (repeatable)",
+    )
+    p.add_argument(
+        "--free-light-scale",
+        action="store_true",
+        help="fit the light-intensity scale (needs k fixed)",
+    )
+    p.add_argument(
+        "--phase",
+        choices=("hg", "ff"),
+        default="hg",
+        help="phase function: Henyey-Greenstein g or Fournier-Forand backscatter "
+        "fraction B (default hg)",
+    )
+    p.add_argument("--steps", type=int, default=2000, help="MCMC steps (default 2000)")
+    p.add_argument("--walkers", type=int, default=32, help="walkers (default 32)")
+    p.add_argument("--burn-in", type=int, default=None, help="steps discarded (default steps/4)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument(
+        "--pose",
+        choices=("detect", "sidecar"),
+        default="detect",
+        help="board pose: ChArUco detection (default) or the session sidecar's target "
+        "(simulated sessions)",
+    )
+    p.add_argument(
+        "--bin",
+        type=int,
+        default=None,
+        help="binning factor to the fit resolution (default: width/160)",
+    )
+    p.add_argument(
+        "--block", type=int, default=None, help="pixel block averaged into one observation (fit px)"
+    )
+    p.add_argument("--min-frames", type=int, default=2, help="fewest registered frames (default 2)")
+    p.add_argument(
+        "--model-error",
+        type=float,
+        default=None,
+        help="relative model error added to the noise (default 0.01)",
+    )
+    p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.set_defaults(func=run, calibrate_func=run)
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
+
+
+def _load_inputs(args: argparse.Namespace, rig: Any) -> tuple[list[Any], list[tuple[str, str]]]:
+    """FrameInputs from a session directory or image files; plus frames skipped early."""
+    from uwlab.calibrate.fit_sim import pose_from_rt
+    from uwlab.calibrate.water_fit import FrameInput
+    from uwlab.cli.calibrate import _expand_images
+    from uwlab.sensor.io import read_image
+
+    sensor = rig.sensor
+    frames: list[Any] = []
+    skipped: list[tuple[str, str]] = []
+    if (
+        len(args.inputs) == 1
+        and Path(args.inputs[0]).is_dir()
+        and (Path(args.inputs[0]) / "manifest.json").exists()
+    ):
+        from uwlab.capture.session import iter_frames
+
+        by_name = {lt.name: lt for lt in rig.lights}
+        for img_path, side in iter_frames(args.inputs[0]):
+            name = str(side.get("id", img_path.stem))
+            img, _ = read_image(img_path)
+            lights = []
+            for lname, rec in (side.get("lights") or {}).items():
+                if lname not in by_name:
+                    raise InputError(f"{img_path}: sidecar light {lname!r} is not in --rig")
+                out = float(rec.get("output", 0.0))
+                if out > 0:
+                    lights.append(by_name[lname].scaled(out))
+            s = side.get("sensor") or {}
+            gain = float(s.get("gain_e", sensor.gain_e))
+            expo = float(side.get("exposure_s", sensor.exposure_s))
+            pose = None
+            if args.pose == "sidecar":
+                tgt = side.get("target")
+                if tgt is None:
+                    skipped.append((name, "no board in this frame (sidecar target is null)"))
+                    continue
+                pose = pose_from_rt(tgt["rvec"], tgt["tvec"])
+            frames.append(FrameInput(name, img, expo, gain, lights, pose=pose))
+        return frames, skipped
+    if args.pose == "sidecar":
+        raise InputError("--pose sidecar needs a capture session directory")
+    for path in _expand_images(args.inputs):
+        img, _ = read_image(path)
+        frames.append(
+            FrameInput(
+                path.name, img, float(sensor.exposure_s), float(sensor.gain_e), list(rig.lights)
+            )
+        )
+    return frames, skipped
+
+
+def run(args: argparse.Namespace) -> int:
+    from uwlab.calibrate.board import load_board
+    from uwlab.calibrate.report import save_chain, water_table, write_report
+    from uwlab.calibrate.water_fit import MODEL_ERROR, fit_water, parse_fix, prepare_frames
+    from uwlab.scene.config import dumps_toml, load_rig
+
+    for opt, val, lo in (
+        ("--steps", args.steps, 10),
+        ("--walkers", args.walkers, 4),
+        ("--min-frames", args.min_frames, 1),
+    ):
+        if val < lo:
+            raise InputError(f"{opt} must be >= {lo}, got {val}")
+    if args.walkers % 2:
+        raise InputError(f"--walkers must be even, got {args.walkers}")
+    model_error = MODEL_ERROR if args.model_error is None else float(args.model_error)
+    if not (math.isfinite(model_error) and model_error >= 0):
+        raise InputError(f"--model-error must be >= 0, got {args.model_error}")
+    rig = load_rig(args.rig)
+    if rig.sensor is None:
+        raise InputError(
+            f"--rig {args.rig}: needs a [sensor] table (black level, gain, read noise)"
+        )
+    board = load_board(args.board)
+    out = Path(args.out)
+    chain_path = out.with_suffix(".chain.npy")
+    report = Path(args.report) if args.report else None
+    for path, opt in ((out, "--out"), (chain_path, "chain")):
+        if path.exists() and not args.overwrite:
+            raise InputError(f"{opt} {path} exists (use --overwrite to replace it)")
+        if not path.parent.exists():
+            raise InputError(f"{opt} {path}: folder {path.parent} does not exist")
+    if report is not None and report.exists() and any(report.iterdir()) and not args.overwrite:
+        raise InputError(f"--report {report} exists and is not empty (use --overwrite)")
+    channels = (
+        ("R", "G", "B")
+        if board.n_channels == 3
+        else tuple(f"c{i}" for i in range(board.n_channels))
+    )
+    k_rig = None if rig.sensor.k is None else np.atleast_1d(np.asarray(rig.sensor.k, np.float64))
+    fixed = parse_fix(args.fix, channels, args.phase, k_rig)
+    if args.free_light_scale and not all(f"k_{c}" in fixed for c in channels):
+        raise InputError("--free-light-scale needs k fixed (--fix k=rig or values)")
+    progress = not args.quiet and sys.stderr.isatty()
+    t0 = time.perf_counter()
+    inputs, early_skipped = _load_inputs(args, rig)
+    if not inputs and not early_skipped:
+        raise InputError("no frames given")
+    frames, skipped, cam_fit = prepare_frames(
+        inputs, board, rig.camera, rig.sensor, bin_factor=args.bin
+    )
+    all_skipped = [(n, r) for n, r in early_skipped] + [(s.name, s.reason) for s in skipped]
+    for name, reason in all_skipped:
+        print(f"skipped {name}: {reason}", file=sys.stderr)
+    if len(frames) < args.min_frames:
+        raise CalibrationError(
+            f"board registered in {len(frames)} of {len(frames) + len(all_skipped)} frames, "
+            f"need at least {args.min_frames}"
+        )
+
+    def say(i: int, n: int) -> None:
+        print(f"\rsampling {i}/{n}", end="", file=sys.stderr, flush=True)
+
+    fit = fit_water(
+        frames,
+        board,
+        cam_fit,
+        channels=channels,
+        phase=args.phase,
+        fixed=fixed,
+        k_ref=k_rig,
+        walkers=args.walkers,
+        steps=args.steps,
+        burn_in=args.burn_in,
+        seed=args.seed,
+        block=args.block,
+        model_error=model_error,
+        min_frames=args.min_frames,
+        progress=say if progress else None,
+        free_light_scale=args.free_light_scale,
+    )
+    fixed = dict(fit.space.fixed)
+    if progress:
+        print(file=sys.stderr)
+    save_chain(fit, chain_path)
+    names = ", ".join(f.name for f in frames)
+    desc = f"fitted by uwlab calibrate water from {len(frames)} frames ({names})"
+    table = water_table(fit, chain_path=chain_path.name, description=desc)
+    table["posterior"]["frames_used"] = [f.name for f in frames]
+    table["posterior"]["frames_skipped"] = [f"{n}: {r}" for n, r in all_skipped]
+    _write_atomic(out, dumps_toml(table))
+    figures: list[Path] = []
+    if report is not None:
+        figures = write_report(fit, report, frame_names=[f.name for f in frames])
+    elapsed = time.perf_counter() - t0
+    summ = fit.summary()
+    if args.json:
+        doc = {
+            "out": str(out),
+            "chain": str(chain_path),
+            "report": [str(p) for p in figures],
+            "parameters": {k: summ[k] for k in sorted(summ)},
+            "fixed": fixed,
+            "frames_used": [f.name for f in frames],
+            "frames_skipped": [{"name": n, "reason": r} for n, r in all_skipped],
+            "acceptance_fraction": float(np.mean(fit.acceptance)),
+            "autocorrelation_time": dict(zip(fit.space.free, map(float, fit.tau), strict=True)),
+            "warnings": fit.warnings,
+            "seconds": elapsed,
+        }
+        print(json.dumps(doc, indent=2))
+    else:
+        for name in fit.space.all_names + [f"{p}_{c}" for p in ("a", "b") for c in channels]:
+            if name in fixed:
+                print(f"{name:12s} = {fixed[name]:.6g} (fixed)")
+            else:
+                q = summ[name]
+                print(f"{name:12s} = {q['median']:.6g}  [{q['p16']:.6g}, {q['p84']:.6g}]")
+        print(
+            f"acceptance {np.mean(fit.acceptance):.3f}; max tau {np.nanmax(fit.tau):.1f} "
+            f"steps; chain {fit.n_steps} steps x {fit.chain.shape[1]} walkers"
+        )
+        for w in fit.warnings:
+            print(f"warning: {w}", file=sys.stderr)
+        print(
+            f"wrote {out} and {chain_path}"
+            + (f" and {len(figures)} figures in {report}" if report else "")
+        )
+    return 0
