@@ -234,3 +234,17 @@ def test_parameter_space_round_trip():
     for n, v in vals.items():
         assert back[n][0] == pytest.approx(v, rel=1e-12)
     assert back["light_scale"][0] == 1.0
+
+
+def test_howto_python_blocks_run(capsys):
+    import re
+
+    root = Path(__file__).resolve().parents[2]
+    text = (root / "docs" / "how-to" / "calibrate-water.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    assert blocks
+    ns: dict[str, object] = {}
+    for code in blocks:
+        exec(compile(code, "calibrate-water.md", "exec"), ns)
+    out = capsys.readouterr().out
+    assert "(0.02, 6.0)" in out and "'k_G': 1200000.0" in out

@@ -822,13 +822,11 @@ def fit_water(
         vectorize=True,
         moves=[(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)],
     )
-    sampler.random_state = np.random.RandomState(
-        None if seed is None else int(seed) % (2**32)
-    ).get_state()
+    rstate = np.random.RandomState(None if seed is None else int(seed) % (2**32)).get_state()
+    sampler.random_state = rstate
+    state = emcee.State(p0, log_prob=lp0, random_state=rstate)
     t1 = time.perf_counter()
-    for i, _ in enumerate(
-        sampler.sample(p0, log_prob0=lp0, iterations=steps, skip_initial_state_check=True)
-    ):
+    for i, _ in enumerate(sampler.sample(state, iterations=steps, skip_initial_state_check=True)):
         if progress is not None and (i % 50 == 0 or i == steps - 1):
             progress(i + 1, steps)
     secs["mcmc"] = time.perf_counter() - t1

@@ -13,12 +13,13 @@ import math
 import os
 import sys
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from uwlab.errors import CalibrationError, InputError
+from uwlab.errors import InputError
 
 
 def add_parser(sub: Any) -> None:
@@ -154,7 +155,13 @@ def _load_inputs(args: argparse.Namespace, rig: Any) -> tuple[list[Any], list[tu
 def run(args: argparse.Namespace) -> int:
     from uwlab.calibrate.board import load_board
     from uwlab.calibrate.report import save_chain, water_table, write_report
-    from uwlab.calibrate.water_fit import MODEL_ERROR, fit_water, parse_fix, prepare_frames
+    from uwlab.calibrate.water_fit import (
+        MODEL_ERROR,
+        ShortChainWarning,
+        fit_water,
+        parse_fix,
+        prepare_frames,
+    )
     from uwlab.scene.config import dumps_toml, load_rig
 
     for opt, val, lo in (
@@ -206,7 +213,7 @@ def run(args: argparse.Namespace) -> int:
     for name, reason in all_skipped:
         print(f"skipped {name}: {reason}", file=sys.stderr)
     if len(frames) < args.min_frames:
-        raise CalibrationError(
+        raise InputError(
             f"board registered in {len(frames)} of {len(frames) + len(all_skipped)} frames, "
             f"need at least {args.min_frames}"
         )
@@ -214,25 +221,27 @@ def run(args: argparse.Namespace) -> int:
     def say(i: int, n: int) -> None:
         print(f"\rsampling {i}/{n}", end="", file=sys.stderr, flush=True)
 
-    fit = fit_water(
-        frames,
-        board,
-        cam_fit,
-        channels=channels,
-        phase=args.phase,
-        fixed=fixed,
-        k_ref=k_rig,
-        walkers=args.walkers,
-        steps=args.steps,
-        burn_in=args.burn_in,
-        seed=args.seed,
-        block=args.block,
-        model_error=model_error,
-        min_frames=args.min_frames,
-        progress=say if progress else None,
-        free_light_scale=args.free_light_scale,
-    )
-    fixed = dict(fit.space.fixed)
+    with warnings.catch_warnings():  # the CLI reports fit.warnings itself
+        warnings.simplefilter("ignore", ShortChainWarning)
+        fit = fit_water(
+            frames,
+            board,
+            cam_fit,
+            channels=channels,
+            phase=args.phase,
+            fixed=fixed,
+            k_ref=k_rig,
+            walkers=args.walkers,
+            steps=args.steps,
+            burn_in=args.burn_in,
+            seed=args.seed,
+            block=args.block,
+            model_error=model_error,
+            min_frames=args.min_frames,
+            progress=say if progress else None,
+            free_light_scale=args.free_light_scale,
+        )
+        fixed = dict(fit.space.fixed)
     if progress:
         print(file=sys.stderr)
     save_chain(fit, chain_path)
