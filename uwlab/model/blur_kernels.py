@@ -68,13 +68,14 @@ def _tap_weight(rho, stab, k0, f, ch, x_idx, x_frac, py, px):  # type: ignore[no
 
 @nb.njit(inline="always", cache=True)
 def _alpha_index(rays, i, j, la0, dla, n):  # type: ignore[no-untyped-def]
-    ax, ay, az = rays[i, 0], rays[i, 1], rays[i, 2]
-    bx, by, bz = rays[j, 0], rays[j, 1], rays[j, 2]
-    cx = ay * bz - az * by
-    cy = az * bx - ax * bz
-    cz = ax * by - ay * bx
-    a = math.atan2(math.sqrt(cx * cx + cy * cy + cz * cz), ax * bx + ay * by + az * bz)
-    x = (math.log(max(a, 1e-300)) - la0) / dla
+    """Table index and fraction of log(alpha_ij), alpha the angle between two pixel rays.
+
+    For the few-pixel separations of the near field alpha = |d_i - d_j| to O(alpha^3)."""
+    ex = rays[i, 0] - rays[j, 0]
+    ey = rays[i, 1] - rays[j, 1]
+    ez = rays[i, 2] - rays[j, 2]
+    a2 = ex * ex + ey * ey + ez * ez
+    x = (0.5 * math.log(max(a2, 1e-300)) - la0) / dla
     if x <= 0.0:
         return 0, 0.0
     if x >= n - 1.000001:

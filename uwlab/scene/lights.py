@@ -83,7 +83,10 @@ class SpotProfile(Profile):
         return np.where(c > np.cos(self.cutoff), inside, 0.0)
 
     def params(self) -> dict[str, object]:
-        return {"beam_deg": float(np.degrees(self.beam)), "cutoff_deg": float(np.degrees(self.cutoff))}
+        return {
+            "beam_deg": float(np.degrees(self.beam)),
+            "cutoff_deg": float(np.degrees(self.cutoff)),
+        }
 
 
 @dataclass(frozen=True)
@@ -98,9 +101,14 @@ class TabulatedProfile(Profile):
         a = np.asarray(self.angles, dtype=np.float64)
         v = np.asarray(self.values, dtype=np.float64)
         if a.ndim != 1 or a.shape != v.shape or a.size < 2:
-            raise ConfigError("angles_deg and relative must be equal-length lists (>= 2)", key="profile")
+            raise ConfigError(
+                "angles_deg and relative must be equal-length lists (>= 2)", key="profile"
+            )
         if np.any(np.diff(a) <= 0) or a[0] < 0 or a[-1] > np.pi:
-            raise ConfigError(f"angles_deg must increase within [0, 180], got {np.degrees(a).tolist()}", key="profile.angles_deg")
+            raise ConfigError(
+                f"angles_deg must increase within [0, 180], got {np.degrees(a).tolist()}",
+                key="profile.angles_deg",
+            )
         if np.any(v < 0) or not np.all(np.isfinite(v)):
             raise ConfigError(f"relative must be >= 0, got {v.tolist()}", key="profile.relative")
 
@@ -136,10 +144,15 @@ class Light:
         d = np.asarray(self.direction, dtype=np.float64).reshape(3)
         n = np.linalg.norm(d)
         if not np.isfinite(n) or n == 0:
-            raise ConfigError(f"direction must be a non-zero vector, got {d.tolist()}", key=f"lights.{self.name}.direction")
+            raise ConfigError(
+                f"direction must be a non-zero vector, got {d.tolist()}",
+                key=f"lights.{self.name}.direction",
+            )
         i = np.atleast_1d(np.asarray(self.intensity, dtype=np.float64))
         if np.any(i < 0) or not np.all(np.isfinite(i)):
-            raise ConfigError(f"must be >= 0, got {i.tolist()}", key=f"lights.{self.name}.intensity")
+            raise ConfigError(
+                f"must be >= 0, got {i.tolist()}", key=f"lights.{self.name}.intensity"
+            )
         object.__setattr__(self, "position", p)
         object.__setattr__(self, "direction", d / n)
         object.__setattr__(self, "intensity", i)
@@ -153,4 +166,10 @@ class Light:
 
     def scaled(self, factor: ArrayLike) -> Light:
         """A copy with intensity multiplied by ``factor`` (scalar or per channel)."""
-        return Light(self.position, self.direction, self.intensity * np.asarray(factor), self.profile, self.name)
+        return Light(
+            self.position,
+            self.direction,
+            self.intensity * np.asarray(factor),
+            self.profile,
+            self.name,
+        )

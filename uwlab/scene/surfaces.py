@@ -43,7 +43,9 @@ class SurfaceHit:
         self.emission[closer] = other.emission[closer]
 
 
-def sample_bilinear(image: NDArray[np.float64], x: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64]:
+def sample_bilinear(
+    image: NDArray[np.float64], x: NDArray[np.float64], y: NDArray[np.float64]
+) -> NDArray[np.float64]:
     """Bilinear lookup of ``image`` (H, W, C) at continuous texel coordinates.
 
     Texel (i, j) has its centre at x = i, y = j; coordinates are clamped to the edge.
@@ -113,7 +115,9 @@ class Plane(Surface):
         self.u_axis, self.v_axis = u, v
         w, h = (float(s) for s in self.size)
         if not (w > 0 and h > 0):
-            raise ConfigError(f"must be > 0, got {list(self.size)}", key=f"surfaces.{self.name}.size_m")
+            raise ConfigError(
+                f"must be > 0, got {list(self.size)}", key=f"surfaces.{self.name}.size_m"
+            )
         self.size = (w, h)
         offset = float(n @ self.center)
         if abs(offset) < 1e-9:
@@ -121,13 +125,18 @@ class Plane(Surface):
         # front normal faces the pinhole (origin)
         self.normal = n if offset < 0 else -n
         if (self.albedo is None) == (self.radiance is None):
-            raise ConfigError("give exactly one of albedo(_map) or radiance(_map)", key=f"surfaces.{self.name}")
+            raise ConfigError(
+                "give exactly one of albedo(_map) or radiance(_map)", key=f"surfaces.{self.name}"
+            )
         for attr in ("albedo", "radiance"):
             val = getattr(self, attr)
             if val is not None:
                 val = np.asarray(val, dtype=np.float64)
                 if val.ndim not in (1, 3):
-                    raise ConfigError(f"must be (C,) or (H, W, C), got {val.shape}", key=f"surfaces.{self.name}.{attr}")
+                    raise ConfigError(
+                        f"must be (C,) or (H, W, C), got {val.shape}",
+                        key=f"surfaces.{self.name}.{attr}",
+                    )
                 setattr(self, attr, val)
         if self.albedo is not None and (np.any(self.albedo < 0) or np.any(self.albedo > 1)):
             raise ConfigError("albedo must lie in [0, 1]", key=f"surfaces.{self.name}.albedo")
@@ -140,7 +149,9 @@ class Plane(Surface):
     def corner(self) -> NDArray[np.float64]:
         return self.center - self.u_axis * self.size[0] / 2 - self.v_axis * self.size[1] / 2
 
-    def _lookup(self, tex: NDArray[np.float64], s: NDArray[np.float64], t: NDArray[np.float64]) -> NDArray[np.float64]:
+    def _lookup(
+        self, tex: NDArray[np.float64], s: NDArray[np.float64], t: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
         if tex.ndim == 1:
             return np.broadcast_to(tex, (s.size, tex.size)).copy()
         h, w = tex.shape[:2]
@@ -196,7 +207,9 @@ class DepthMap(Surface):
         z = np.where(np.isfinite(z) & (z > 0), z, np.nan)
         self.depth = z
         if (self.albedo is None) == (self.radiance is None):
-            raise ConfigError("give exactly one of albedo(_map) or radiance(_map)", key=f"surfaces.{self.name}")
+            raise ConfigError(
+                "give exactly one of albedo(_map) or radiance(_map)", key=f"surfaces.{self.name}"
+            )
         for attr in ("albedo", "radiance"):
             val = getattr(self, attr)
             if val is not None:
