@@ -41,7 +41,7 @@ EXPOSURES = [0.002, 0.003, 0.003, 0.004, 0.005, 0.006]
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--walkers", type=int, default=32)
     ap.add_argument("--frames", type=int, default=6)
     args = ap.parse_args()

@@ -452,6 +452,24 @@ def _block_mean(
     return out / np.array([m.size for m in members], np.float64)[:, None]
 
 
+def _sigma_points(members: Sequence[NDArray[np.intp]], width: int) -> NDArray[np.float64]:
+    """(M, 4, 2) pixel positions (u, v): centroid +/- sqrt(2 lambda_i) e_i of each member
+    set's covariance -- equal-weight points whose mean of a quadratic field is its exact
+    mean over the set."""
+    out = np.empty((len(members), 4, 2))
+    for i, m in enumerate(members):
+        v, u = np.divmod(m, width)
+        pts = np.stack([u, v], axis=1).astype(np.float64)
+        c = pts.mean(axis=0)
+        cov = np.cov(pts.T, bias=True) if m.size > 1 else np.zeros((2, 2))
+        lam, vec = np.linalg.eigh(np.atleast_2d(cov))
+        lam = np.maximum(lam, 0.0)
+        d0 = np.sqrt(2 * lam[0]) * vec[:, 0]
+        d1 = np.sqrt(2 * lam[1]) * vec[:, 1]
+        out[i] = [c + d0, c - d0, c + d1, c - d1]
+    return out
+
+
 def _board_grid_points(
     board: Board, reg: Registration, spacing: float
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
@@ -533,11 +551,14 @@ def build_surrogate(
             raise CalibrationError(f"{f.name}: light spectra differ from the first frame's")
         plane = _basis_plane(board, f.registration)
         flat = None if f.flat is None else f.flat.reshape(-1, f.flat.shape[-1])
-        # centroid rays and their ranges on the board plane
-        uv = obs.centroid_uv[sel]
+        # 4 sigma points per observation (exact block mean of a quadratic field) and
+        # their ranges on the board plane
+        h_img, w_img = f.registration.image_shape
+        uv = _sigma_points(members, w_img).reshape(-1, 2)  # (Ms * 4, 2)
         dirs = camera.rays_at(uv[:, 0], uv[:, 1]).reshape(-1, 3)
         chit = plane.intersect(dirs, 2)
-        tmax = np.where(is_board & np.isfinite(chit.t), chit.t, np.inf)
+        board4 = np.repeat(is_board, 4)
+        tmax = np.where(board4 & np.isfinite(chit.t), chit.t, np.inf)
         # board coordinates of the centroids, for the illumination-scatter interpolation
         reg = f.registration
         cpts = dirs * np.where(np.isfinite(tmax), tmax, 0.0)[:, None]
@@ -568,15 +589,17 @@ def build_surrogate(
                 ph = phase_of(phase, float(x_to_phase(phase, xv)))
                 water_s = _grid_water(cs_all, ph)
                 bvec = water_s.scattering
-                bs = comp.backscatter_rays(dirs, tmax, water_s, lt_s)  # (Ms, n_all)
+                bs4 = comp.backscatter_rays(dirs, tmax, water_s, lt_s)  # (Ms * 4, n_all)
+                bs = bs4.reshape(sel.size, 4, -1).mean(axis=1)
                 esc = comp.scatter_irradiance_points(bpts, bnorm, water_s, lt_s)  # (P, n_all)
-                esc_c = np.empty((sel.size, cs_all.size))
+                esc_c = np.empty((sel.size * 4, cs_all.size))
                 for j in range(cs_all.size):
                     spl = RectBivariateSpline(
                         bx, by, esc[:, j].reshape(bx.size, by.size), kx=3, ky=3
                     )
                     esc_c[:, j] = spl.ev(cboard[:, 0], cboard[:, 1])
-                esc_c[~is_board] = 0.0
+                esc_c[~board4] = 0.0
+                esc_c = esc_c.reshape(sel.size, 4, -1).mean(axis=1)
                 b1s, bts = _blur_basis(camera, plane, geom_s, _grid_water(cb_all, ph), lt_b)
                 b1 = _expand_blur(b1s, blur_w)
                 bt = _expand_blur(bts, blur_w)

@@ -629,7 +629,7 @@ def fit_water(
     block: int | None = None,
     model_error: float = MODEL_ERROR,
     min_frames: int = 2,
-    c_window_factor: float = 1.5,
+    c_window_factor: float = 1.3,
     progress: Callable[[int, int], None] | None = None,
     n_x: int = 8,
     n_c_scatter: int = 7,
@@ -720,6 +720,8 @@ def fit_water(
         x_window = (max(x_window[0], xv - 0.2), min(x_window[1], xv + 0.2))
         if x_window[1] - x_window[0] < 0.4:
             x_window = (xv - 0.2, xv + 0.2)
+    x_prior = x_window
+    x_half = 0.25  # half-width of the refined phase window (atanh g | log B)
     centre = c_est.copy()
     x0 = None
     window_log: list[Any] = []
@@ -737,8 +739,8 @@ def fit_water(
             camera,
             phase=phase,
             c_windows=windows,
-            x_window=x_window,
-            n_x=n_x,
+            x_window=x_window if attempt > 0 else x_prior,
+            n_x=n_x if attempt > 0 else 5,
             n_c_scatter=n_c_scatter + (2 if attempt == 0 else 0),
         )
         secs[f"surrogate_{attempt}"] = time.perf_counter() - t1
@@ -794,10 +796,16 @@ def fit_water(
         lw = np.array([np.log(w[0]) for w in windows])
         hw = np.array([np.log(w[1]) for w in windows])
         pos = (np.log(c_map) - lw) / (hw - lw)
-        window_log.append((windows, c_map.tolist(), pos.tolist()))
-        if np.all((pos > 0.05) & (pos < 0.95)):
+        xm_ = float(phase_to_x(phase, p[space.phase_name][0]))
+        xpos = (xm_ - sur.x.lo) / (sur.x.hi - sur.x.lo)
+        window_log.append((windows, c_map.tolist(), pos.tolist(), float(xpos)))
+        # the first table is coarse (it only locates the MAP); later ones must hold the
+        # MAP well inside
+        if attempt > 0 and np.all((pos > 0.05) & (pos < 0.95)) and 0.05 < xpos < 0.95:
             break
         centre = c_map
+        if space.phase_name not in fixed_d:
+            x_window = (max(x_prior[0], xm_ - x_half), min(x_prior[1], xm_ + x_half))
     else:
         warn_list.append(
             "the MAP extinction is near the edge of the surrogate window after 3 builds"
@@ -870,5 +878,12 @@ def fit_water(
             or np.mean(np.log(cs) > g.hi - 0.5 * g.dx) > 0.01
         ):
             fit.warnings.append(f"c_{ch}: posterior reaches the edge of the tabulated window")
+    if space.phase_name in space.free:
+        xs = phase_to_x(phase, ps[space.phase_name])
+        edge = (xs < sur.x.lo + 0.5 * sur.x.dx) | (xs > sur.x.hi - 0.5 * sur.x.dx)
+        if np.mean(edge) > 0.01:
+            fit.warnings.append(
+                f"{space.phase_name}: posterior reaches the edge of the tabulated window"
+            )
     secs["total"] = time.perf_counter() - t0
     return fit
