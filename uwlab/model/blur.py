@@ -255,18 +255,35 @@ class GridConvolution:
             sfft.irfft2(acc, s=self.fft_shape, workers=-1)[:gy, :gx].reshape(-1).astype(np.float64)
         )
 
+    @property
+    def _read_matrix(self):  # type: ignore[no-untyped-def]
+        """Sparse (N, n_cells) matrix of the bilinear read, and its transpose (CSR both)."""
+        if not hasattr(self, "_rm"):
+            import scipy.sparse as sp
+
+            n = self.cell_flat.size
+            rows = np.tile(np.arange(n), 4)
+            cols = np.concatenate([idx for idx, _ in self._corners])
+            vals = np.concatenate([w for _, w in self._corners])
+            m = sp.csr_matrix((vals, (rows, cols)), shape=(n, self.n_cells))
+            self._rm = (m, m.T.tocsr())
+        return self._rm
+
     def read(self, cells: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Receiver values (N, ...) of cell values (n_cells, ...)."""
         if not self.bilinear:
             return cells[self.cell_flat]
-        return sum(cells[idx] * w for idx, w in self._corners)  # type: ignore[return-value]
+        return np.asarray(self._read_matrix[0] @ cells)
 
     def read_adjoint(self, y: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Adjoint of :meth:`read`: (N, ...) -> (n_cells, ...)."""
         if not self.bilinear:
-            return np.bincount(self.cell_flat, weights=y, minlength=self.n_cells).astype(np.float64)
-        out = np.zeros(self.n_cells)
-        for idx, w in self._corners:
-            out += np.bincount(idx, weights=w * y, minlength=self.n_cells)
-        return out
+            if y.ndim == 1:
+                return np.bincount(self.cell_flat, weights=y, minlength=self.n_cells).astype(
+                    np.float64
+                )
+            return np.stack([self.read_adjoint(y[:, k]) for k in range(y.shape[1])], axis=1)
+        return np.asarray(self._read_matrix[1] @ y)
 
 
 def grid_reference(
@@ -366,6 +383,7 @@ class BlurOperator:
             + np.where(self.lev0 + 1 == k, self.levf, 0.0)
             for k in range(self.levels.size)
         ]
+        self._level_weight_stack = np.ascontiguousarray(np.stack(self._level_weights))  # (L, N)
         xy = equidistant_coords(self.rays)
         # the equidistant grid stretches tangential distances by theta / sin(theta): a
         # shift-invariant kernel on it underestimates the local integral by that factor
@@ -546,10 +564,8 @@ class BlurOperator:
                     src[cells] += unc * outside[gi][:, ch]
                 elif self.extend == "replicate":
                     src[cells] += unc * F[nearest, ch] / self.omega[nearest]
-                convs = grid.convolve(src, ch)
-                acc = np.zeros(n)
-                for k, conv in enumerate(convs):
-                    acc += self._level_weights[k] * grid.read(conv)
+                vals = grid.read(np.stack(grid.convolve(src, ch), axis=1))  # (N, L)
+                acc = np.einsum("nl,ln->n", vals, self._level_weight_stack)
                 out[:, ch] += acc * self.amp[:, ch] * self.grid_scale
         out += self._near(F, blur_kernels.near_forward)
         return out
@@ -565,10 +581,8 @@ class BlurOperator:
             cells, unc, nearest = self._outside[gi]
             for ch in range(nc):
                 ya = Y[:, ch] * self.amp[:, ch] * self.grid_scale
-                rec = [
-                    grid.read_adjoint(self._level_weights[k] * ya) for k in range(self.levels.size)
-                ]
-                back = grid.correlate(rec, ch)
+                rec_all = grid.read_adjoint((self._level_weight_stack * ya).T)  # (cells, L)
+                back = grid.correlate([rec_all[:, k] for k in range(rec_all.shape[1])], ch)
                 out[:, ch] += back[grid.cell_flat]
                 if self.extend == "replicate":
                     out[:, ch] += (
