@@ -92,7 +92,7 @@ def test_operator_reproduces_render_inside_the_image():
     np.testing.assert_allclose(model[inner], out["total"][inner], rtol=2e-4)
 
 
-@pytest.mark.parametrize("tilt,median_tol,p90_tol", [(0.0, 0.025, 0.045), (0.5, 0.03, 0.07)])
+@pytest.mark.parametrize("tilt,median_tol,p90_tol", [(0.0, 0.025, 0.045), (0.5, 0.025, 0.045)])
 def test_fast_blur_deviation_from_the_exact_path(tilt, median_tol, p90_tol):
     """Measured deviation of the fast blur operator from brute-force quadrature (ADR 0002)."""
     scene = _plane_scene(96, 72, tilt)

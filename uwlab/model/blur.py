@@ -64,6 +64,62 @@ def shape_table(
     return out
 
 
+def range_derivative(
+    water: Water,
+    levels: NDArray[np.float64],
+    alphas: NDArray[np.float64],
+    stab: NDArray[np.float64],
+    *,
+    onset: tuple[float, float] = (0.01, 0.03),
+    h: float = 0.05,
+    n_alpha: int = 48,
+    n_z: int = 1200,
+) -> NDArray[np.float64]:
+    """dK/drho (C, L, A), in the units of S, for a source at range rho * D / cos(alpha).
+
+    The kernel S assumes the source on the plane perpendicular to the receiving ray
+    (rho = 1). For a source at another range the exact pairwise integral of model.md,
+
+        K(D, rho, alpha) = D_j^3 / D^2 int_0^D exp(c z) p(psi) exp(-c r) z / r^3 dz,
+        D_j = rho D / cos(alpha),
+
+    (normalised like S; equal to S at rho = 1) is linearised in rho. The derivative is
+    switched on smoothly between ``onset`` angles: closer to the ray the kernel's ridge
+    moves with rho and no linearisation holds (there the ranges of neighbours agree).
+    """
+    pt = PhaseTable.of(water.phase)
+    a_c = np.geomspace(onset[0] * 0.5, ALPHA_MAX, n_alpha)
+    out = np.zeros((water.n_channels, levels.size, alphas.size))
+    u = np.concatenate([np.geomspace(1e-9, 1.0, n_z // 2), np.linspace(0.0, 1.0, n_z // 2)[1:]])
+    u = np.unique(u)
+    ramp = np.clip(
+        (np.log(alphas) - np.log(onset[0])) / (np.log(onset[1]) - np.log(onset[0])), 0, 1
+    )
+    ramp = 0.5 - 0.5 * np.cos(np.pi * ramp)
+    for k, d in enumerate(levels):
+        z = u * d
+        t = d - z
+        vals = []
+        for rho in (1.0 - h, 1.0 + h):
+            dj = rho * d / np.cos(a_c)
+            dx = dj * np.sin(a_c)
+            dz = t[None, :] - (dj * np.cos(a_c))[:, None]
+            r = np.sqrt(dx[:, None] ** 2 + dz**2)
+            psi = np.arccos(np.clip(-dz / r, -1.0, 1.0))
+            geo = pt(psi) * z[None, :] / r**3
+            per_ch = []
+            for c in water.extinction:
+                f = np.exp(c * z)[None, :] * geo * np.exp(-c * r)
+                per_ch.append((dj**3 / d**2) * np.trapezoid(f, z, axis=1))
+            vals.append(np.array(per_ch))
+        deriv = (vals[1] - vals[0]) / (2 * h)  # (C, n_alpha)
+        for ch in range(water.n_channels):
+            s_c = np.interp(np.log(a_c), np.log(alphas), stab[ch, k])
+            beta = np.interp(np.log(alphas), np.log(a_c), deriv[ch] / s_c)
+            out[ch, k] = beta * stab[ch, k] * ramp
+    return out
+
+
 def oblique_plane_blur(
     water: Water,
     levels: NDArray[np.float64],
@@ -215,45 +271,51 @@ class GridConvolution:
         s = np.divide(np.sin(th), th, out=np.ones_like(th), where=th > 1e-15)
         return s * self.delta**2
 
-    def set_kernels(self, values: NDArray[np.float64]) -> None:
-        """``values`` (C, L, len(oy), len(ox)) on :attr:`offsets`; stored as FFTs."""
+    def set_kernels(self, values: NDArray[np.float64], values_b: NDArray[np.float64]) -> None:
+        """Kernels ``values`` (for F) and ``values_b`` (for range-weighted sources), each
+        (C, L, len(oy), len(ox)) on :attr:`offsets`; stored as FFTs."""
         ny, nx = self.fft_shape
         oy, ox = self.offsets
         nc, nl = values.shape[:2]
         self.k_hat = np.empty((nc, nl, ny, nx // 2 + 1), dtype=np.complex64)
-        for ch in range(nc):
-            for k in range(nl):
-                kw = np.zeros((ny, nx), dtype=np.float32)
-                kw[oy % ny, ox % nx] = values[ch, k]
-                self.k_hat[ch, k] = sfft.rfft2(kw, workers=-1)
+        self.k_hat_b = np.empty_like(self.k_hat)
+        for target, vals in ((self.k_hat, values), (self.k_hat_b, values_b)):
+            for ch in range(nc):
+                for k in range(nl):
+                    kw = np.zeros((ny, nx), dtype=np.float32)
+                    kw[oy % ny, ox % nx] = vals[ch, k]
+                    target[ch, k] = sfft.rfft2(kw, workers=-1)
 
     def bin_sources(self, f: NDArray[np.float64]) -> NDArray[np.float64]:
         return np.bincount(self.cell_flat, weights=f, minlength=self.n_cells).astype(np.float64)
 
-    def convolve(self, src: NDArray[np.float64], ch: int) -> list[NDArray[np.float64]]:
-        """Convolution of cell sources (n_cells,) with each range level's kernel."""
+    def _fft(self, a: NDArray[np.float64]) -> NDArray[np.complex64]:
         gy, gx = self.shape
-        s_hat = sfft.rfft2(src.reshape(gy, gx).astype(np.float32), s=self.fft_shape, workers=-1)
-        return [
-            sfft.irfft2(s_hat * self.k_hat[ch, k], s=self.fft_shape, workers=-1)[:gy, :gx].reshape(
-                -1
-            )
-            for k in range(self.k_hat.shape[1])
-        ]
+        return sfft.rfft2(a.reshape(gy, gx).astype(np.float32), s=self.fft_shape, workers=-1)
 
-    def correlate(self, rec: list[NDArray[np.float64]], ch: int) -> NDArray[np.float64]:
-        """Adjoint of :meth:`convolve`: sum_k K_k^T rec_k (n_cells,)."""
+    def _ifft(self, a: NDArray[np.complex64]) -> NDArray[np.float64]:
         gy, gx = self.shape
-        acc = None
-        for k, r in enumerate(rec):
-            term = sfft.rfft2(
-                r.reshape(gy, gx).astype(np.float32), s=self.fft_shape, workers=-1
-            ) * np.conj(self.k_hat[ch, k])
-            acc = term if acc is None else acc + term
-        assert acc is not None
-        return (
-            sfft.irfft2(acc, s=self.fft_shape, workers=-1)[:gy, :gx].reshape(-1).astype(np.float64)
-        )
+        out = sfft.irfft2(a, s=self.fft_shape, workers=-1)[:gy, :gx]
+        return np.asarray(out.reshape(-1), dtype=np.float64)
+
+    def convolve(
+        self, src: NDArray[np.float64], src_b: NDArray[np.float64], ch: int
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Per range level, K_a * src and K_b * src_b as (n_cells, L) arrays."""
+        s_hat, b_hat = self._fft(src), self._fft(src_b)
+        nl = self.k_hat.shape[1]
+        a = np.stack([self._ifft(s_hat * self.k_hat[ch, k]) for k in range(nl)], axis=1)
+        b = np.stack([self._ifft(b_hat * self.k_hat_b[ch, k]) for k in range(nl)], axis=1)
+        return a, b
+
+    def correlate(
+        self, rec: NDArray[np.float64], rec_b: NDArray[np.float64], ch: int
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Adjoint of :meth:`convolve`: (sum_k K_a,k^T rec_k, sum_k K_b,k^T rec_b_k)."""
+        nl = self.k_hat.shape[1]
+        acc = sum(self._fft(rec[:, k]) * np.conj(self.k_hat[ch, k]) for k in range(nl))
+        acc_b = sum(self._fft(rec_b[:, k]) * np.conj(self.k_hat_b[ch, k]) for k in range(nl))
+        return self._ifft(acc), self._ifft(acc_b)  # type: ignore[arg-type]
 
     @property
     def _read_matrix(self):  # type: ignore[no-untyped-def]
@@ -346,6 +408,7 @@ class BlurOperator:
         *,
         extend: str = "none",
         n_levels: int = 4,
+        normals: NDArray[np.float64] | None = None,
     ):
         h, w = shape
         self.shape = shape
@@ -364,6 +427,7 @@ class BlurOperator:
             d_img = d_img[iy, ix]
         d_eff = d_img.reshape(-1)
         self.levels = range_levels(d_eff, n_levels)
+        self.d_eff = np.where(d_eff > 0, d_eff, 1.0)
         self.alphas = np.geomspace(ALPHA_MIN, ALPHA_MAX, N_ALPHA)
         self.la0 = float(np.log(self.alphas[0]))
         self.dla = float(np.log(self.alphas[1]) - self.la0)
@@ -400,12 +464,18 @@ class BlurOperator:
         self.coarse = GridConvolution(
             xy, fc * delta, grid_reference(shape, xy, fc), self.MARGIN, support=None, bilinear=True
         )
-        self.fine.set_kernels(
-            self._cell_kernel(self.fine.offsets, delta, 1.0, lambda r: taper(r, r1, r2))
-        )
-        self.coarse.set_kernels(
-            self._cell_kernel(self.coarse.offsets, fc * delta, fc, lambda r: 1.0 - taper(r, r1, r2))
-        )
+        # sources off the receiver's perpendicular plane: K = S + dK/drho (rho - 1) with
+        # rho_ij = D_j cos(alpha_ij) / D_i, i.e. (S - K1) * F + (K1 cos alpha) * (D F) / D_i
+        self.k1tab = range_derivative(water, self.levels, self.alphas, self.stab)
+        self.k1cos = self.k1tab * np.cos(self.alphas)
+        for grid, cpx, win in (
+            (self.fine, 1.0, lambda r: taper(r, r1, r2)),
+            (self.coarse, float(fc), lambda r: 1.0 - taper(r, r1, r2)),
+        ):
+            k_s = self._cell_kernel(grid.offsets, cpx * delta, cpx, win)
+            k_1 = self._cell_kernel(grid.offsets, cpx * delta, cpx, win, table=self.k1tab)
+            k_b = self._cell_kernel(grid.offsets, cpx * delta, cpx, win, table=self.k1cos)
+            grid.set_kernels(k_s - k_1, k_b)
         # fine-grid kernel on the near window, for the near-field correction
         rc = self.RADIUS + 2
         self.rc = rc
@@ -436,6 +506,19 @@ class BlurOperator:
         self.rho = np.ascontiguousarray(mean / centre)
         # cells beyond the image: solid angle not covered by pixels, and nearest pixel
         self._outside = [self._outside_cells(g, project, focal) for g in (self.fine, self.coarse)]
+        # range of the surface beyond the image, continued from the nearest pixel's plane
+        self._outside_d = []
+        for g, (cells, _, nearest) in zip((self.fine, self.coarse), self._outside, strict=True):
+            d_near = self.d_eff[nearest]
+            if normals is None or cells.size == 0:
+                self._outside_d.append(d_near)
+                continue
+            rays_c = equidistant_rays(g.cell_xy()[cells])
+            nrm = normals[nearest]
+            num = np.einsum("ij,ij->i", nrm, self.rays[nearest])
+            den = np.einsum("ij,ij->i", nrm, rays_c)
+            ok = (den < -0.05) & (num < 0)
+            self._outside_d.append(np.where(ok, d_near * num / np.where(ok, den, 1.0), d_near))
 
     # -- kernels ---------------------------------------------------------------------
     def _self_weights(self) -> NDArray[np.float64]:
@@ -469,7 +552,7 @@ class BlurOperator:
         return out
 
     def _cell_kernel(
-        self, offsets, cell_angle: float, cell_px: float, window
+        self, offsets, cell_angle: float, cell_px: float, window, table=None
     ) -> NDArray[np.float64]:  # type: ignore[no-untyped-def]
         """Cell mean of S * window at integer cell offsets, (C, L, *offsets.shape).
 
@@ -480,6 +563,7 @@ class BlurOperator:
         oy, ox = (np.asarray(o, dtype=np.float64) for o in offsets)
         r = np.hypot(oy, ox)
         la = np.log(self.alphas)
+        tab = self.stab if table is None else table
         nc, nl = self.stab.shape[:2]
         out = np.empty((nc, nl) + oy.shape)
         lr = np.log(np.maximum(r * cell_angle, ALPHA_MIN))
@@ -490,16 +574,16 @@ class BlurOperator:
         w0 = float(window(np.array(0.0)))
         for ch in range(nc):
             for k in range(nl):
-                vals = np.interp(lr, la, self.stab[ch, k]) * win
+                vals = np.interp(lr, la, tab[ch, k]) * win
                 for idx in zip(*near, strict=True):
-                    if oy[idx] == 0 and ox[idx] == 0:
+                    if oy[idx] == 0 and ox[idx] == 0 and table is None:
                         vals[idx] = w0 * blur_kernels._self_average(
                             self.mtab[ch, k], self.la0, self.dla, cell_angle**2, *_GL8
                         )
                         continue
                     rr = np.hypot(oy[idx] + sv, ox[idx] + su)
                     vals[idx] = np.mean(
-                        np.interp(np.log(rr * cell_angle), la, self.stab[ch, k])
+                        np.interp(np.log(np.maximum(rr * cell_angle, ALPHA_MIN)), la, tab[ch, k])
                         * window(rr * cell_px)
                     )
                 out[ch, k] = vals
@@ -543,13 +627,17 @@ class BlurOperator:
 
     # -- application -------------------------------------------------------------------
     def forward(
-        self, F: NDArray[np.float64], outside: list[NDArray[np.float64]] | None = None
+        self,
+        F: NDArray[np.float64],
+        outside: list[NDArray[np.float64]] | None = None,
+        outside_range: list[NDArray[np.float64]] | None = None,
     ) -> NDArray[np.float64]:
         """Blur radiance (N, C) of pixel source flux F (N, C).
 
         ``outside``: per grid, the outgoing radiance (M, C) seen along :meth:`outside_rays`
-        (surfaces beyond the field of view); with ``extend="replicate"`` the nearest
-        pixel's radiance F/Omega is used instead.
+        (surfaces beyond the field of view) and ``outside_range`` their range (M,) [m];
+        with ``extend="replicate"`` the nearest pixel's radiance F/Omega is used instead,
+        at the range of the nearest pixel's plane continued.
         """
         n, nc = F.shape
         if not self.enabled:
@@ -560,11 +648,18 @@ class BlurOperator:
             cells, unc, nearest = self._outside[gi]
             for ch in range(nc):
                 src = grid.bin_sources(F[:, ch])
+                src_b = grid.bin_sources(F[:, ch] * self.d_eff)
+                extra = None
                 if outside is not None:
-                    src[cells] += unc * outside[gi][:, ch]
+                    extra = unc * outside[gi][:, ch]
                 elif self.extend == "replicate":
-                    src[cells] += unc * F[nearest, ch] / self.omega[nearest]
-                vals = grid.read(np.stack(grid.convolve(src, ch), axis=1))  # (N, L)
+                    extra = unc * F[nearest, ch] / self.omega[nearest]
+                if extra is not None:
+                    d_out = self._outside_d[gi] if outside_range is None else outside_range[gi]
+                    src[cells] += extra
+                    src_b[cells] += extra * d_out
+                conv_a, conv_b = grid.convolve(src, src_b, ch)
+                vals = grid.read(conv_a) + grid.read(conv_b) / self.d_eff[:, None]  # (N, L)
                 acc = np.einsum("nl,ln->n", vals, self._level_weight_stack)
                 out[:, ch] += acc * self.amp[:, ch] * self.grid_scale
         out += self._near(F, blur_kernels.near_forward)
@@ -581,13 +676,14 @@ class BlurOperator:
             cells, unc, nearest = self._outside[gi]
             for ch in range(nc):
                 ya = Y[:, ch] * self.amp[:, ch] * self.grid_scale
-                rec_all = grid.read_adjoint((self._level_weight_stack * ya).T)  # (cells, L)
-                back = grid.correlate([rec_all[:, k] for k in range(rec_all.shape[1])], ch)
-                out[:, ch] += back[grid.cell_flat]
+                wy = (self._level_weight_stack * ya).T  # (N, L)
+                rec = grid.read_adjoint(wy)
+                rec_b = grid.read_adjoint(wy / self.d_eff[:, None])
+                back, back_b = grid.correlate(rec, rec_b, ch)
+                out[:, ch] += back[grid.cell_flat] + back_b[grid.cell_flat] * self.d_eff
                 if self.extend == "replicate":
-                    out[:, ch] += (
-                        np.bincount(nearest, weights=back[cells] * unc, minlength=n) / self.omega
-                    )
+                    both = back[cells] + back_b[cells] * self._outside_d[gi]
+                    out[:, ch] += np.bincount(nearest, weights=both * unc, minlength=n) / self.omega
         out += self._near(Y, blur_kernels.near_adjoint)
         return out
 

@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 from uwlab.model import components as comp
 from uwlab.model.blur import BlurOperator
 from uwlab.model.geometry import Geometry, trace
-from uwlab.model.render import _outside_radiance, make_blur_operator
+from uwlab.model.render import _outside_hits, make_blur_operator
 from uwlab.scene.scene import Scene
 
 
@@ -98,8 +98,8 @@ def build_operator(scene: Scene, *, quality: str = "fast") -> AffineOperator:
         src_emis = geom.hit.emission * geom.solid_angle[:, None]
         if blur.extend == "none":
             # surfaces beyond the field of view (with their scene albedo) and emission
-            outside = [_outside_radiance(scene, r) for r in blur.outside_rays()]
-            offset = offset + blur.forward(src_emis, outside)
+            hits = [_outside_hits(scene, r) for r in blur.outside_rays()]
+            offset = offset + blur.forward(src_emis, [h[0] for h in hits], [h[1] for h in hits])
         elif np.any(src_emis):
             # depth maps: the emission extends beyond the image like the albedo does
             offset = offset + blur.forward(src_emis, None)

@@ -93,6 +93,13 @@ def _supersampled(
 
 def _outside_radiance(scene: Scene, rays: NDArray[np.float64]) -> NDArray[np.float64]:
     """Outgoing radiance (albedo E / pi + emission) of plane surfaces seen along ``rays``."""
+    return _outside_hits(scene, rays)[0]
+
+
+def _outside_hits(
+    scene: Scene, rays: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Outgoing radiance (M, C) and range (M,) (1 where nothing is hit) along ``rays``."""
     from uwlab.model.tables import LightTable
 
     hit = intersect_all(scene, rays, pixel_rays=False)
@@ -104,7 +111,7 @@ def _outside_radiance(scene: Scene, rays: NDArray[np.float64]) -> NDArray[np.flo
     e = lg.irradiance(lights.intensity, scene.water.extinction)
     out = hit.albedo * e / np.pi + hit.emission
     out[~valid] = 0.0
-    return out
+    return out, np.where(valid, hit.t, 1.0)
 
 
 def make_blur_operator(scene: Scene, geom: Geometry) -> BlurOperator:
@@ -119,6 +126,7 @@ def make_blur_operator(scene: Scene, geom: Geometry) -> BlurOperator:
         float(np.sqrt(cam.fx * cam.fy)),
         cam.project,
         extend=extend,
+        normals=geom.hit.normal,
     )
 
 
@@ -221,10 +229,12 @@ def render(
         else:
             op = make_blur_operator(scene, geom)
             lout = outgoing_radiance(geom, scene)
-            outside = None
+            outside = outside_range = None
             if op.enabled and op.extend == "none":
-                outside = [_outside_radiance(scene, r) for r in op.outside_rays()]
-            out["blur"] = op.forward(lout * geom.solid_angle[:, None], outside)
+                hits = [_outside_hits(scene, r) for r in op.outside_rays()]
+                outside = [h[0] for h in hits]
+                outside_range = [h[1] for h in hits]
+            out["blur"] = op.forward(lout * geom.solid_angle[:, None], outside, outside_range)
         lap("blur")
     result = {k: v.reshape(h, w, nc).astype(np.float32) for k, v in out.items()}
     total = np.zeros((h, w, nc), dtype=np.float32)
