@@ -38,8 +38,8 @@ C_REL_TOL = 0.03
 B_REL_TOL = 0.10
 G_ABS_TOL = 0.05
 #: the surrogate must reproduce direct renders (block means) to this relative error
-SURROGATE_REL_TOL = 0.01  # = the likelihood's model-error term (MODEL_ERROR)
-SURROGATE_P95_TOL = 5e-3
+SURROGATE_REL_TOL = 2e-3  # well below the likelihood's 1 % model-error term
+SURROGATE_P95_TOL = 1e-3
 
 
 @pytest.fixture(scope="module")
@@ -137,24 +137,19 @@ def test_surrogate_matches_direct_renders(session):
         noisy_frames(session, 3, n=1), board, rig.camera, rig.sensor, bin_factor=1
     )
     obs = build_observations(frames, block=6)
-    windows = [(0.3, 0.8), (0.2, 0.6), (0.2, 0.6)]
+    # the layout of the fit's second (sampling) table: c0 /1.3 .. x1.3, x0 +/- 0.25
+    c0 = np.array([0.5, 0.4, 0.45])
+    windows = [(c / 1.3, c * 1.3) for c in c0]
+    xc = float(phase_to_x("hg", 0.85))
     sur = build_surrogate(
-        frames,
-        obs,
-        board,
-        cam,
-        phase="hg",
-        c_windows=windows,
-        x_window=(float(phase_to_x("hg", 0.6)), float(phase_to_x("hg", 0.96))),
-        n_x=8,
-        n_c_scatter=7,
+        frames, obs, board, cam, phase="hg", c_windows=windows, x_window=(xc - 0.25, xc + 0.25)
     )
     gen = np.random.default_rng(7)
     errs = []
     for _ in range(2):
         c = np.array([gen.uniform(lo * 1.1, hi * 0.9) for lo, hi in windows])
         w = gen.uniform(0.2, 0.8, 3)
-        g = float(gen.uniform(0.65, 0.95))
+        g = float(gen.uniform(0.78, 0.9))
         water = Water(c * (1 - w), c * w, HenyeyGreenstein(g))
         plane = board_plane(board, frames[0].registration.R, frames[0].registration.t)
         ref = render(Scene(rig, water, [plane]))["total"].reshape(-1, 3).astype(np.float64)
