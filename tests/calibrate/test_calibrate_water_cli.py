@@ -49,6 +49,8 @@ def test_cli_fit_writes_water_chain_report(sim_session, capsys):
         "24",
         "--seed",
         "3",
+        "--bin",
+        "1",
         "--json",
     ]
     capsys.readouterr()
