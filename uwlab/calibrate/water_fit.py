@@ -704,7 +704,21 @@ def fit_water(
         )
     # first estimate of c and k
     t1 = time.perf_counter()
-    c_est, k_est = contrast_estimate(frames, obs, board, camera, k_ref)
+    first_window = (3.5, 1.25)
+    first_extra = 2
+    warn_early: list[str] = []
+    try:
+        c_est, k_est = contrast_estimate(frames, obs, board, camera, k_ref)
+    except CalibrationError as exc:
+        # no usable white/black pairs: start from the middle of the prior with a wide
+        # first table (coarser, more nodes) and k from the rig
+        if k_ref is None:
+            raise
+        warn_early.append(f"first estimate from the prior ({exc})")
+        c_est = np.full(nch, 0.3)
+        k_est = np.asarray(k_ref, np.float64).copy()
+        first_window = (8.0, 8.0)
+        first_extra = 8
     secs["first_estimate"] = time.perf_counter() - t1
     for i, ch in enumerate(chans):
         if f"c_{ch}" in fixed_d:
@@ -712,7 +726,7 @@ def fit_water(
     kref = np.asarray(k_ref, np.float64) if k_ref is not None else k_est
     space = ParameterSpace(chans, phase, kref, fixed_d)
     lo, hi = PRIOR_BOUNDS["c"]
-    warn_list: list[str] = []
+    warn_list: list[str] = list(warn_early)
     plo, phi = PHASE_RANGES[phase]
     x_window = (float(phase_to_x(phase, plo)), float(phase_to_x(phase, phi)))
     if space.phase_name in fixed_d:
@@ -729,7 +743,7 @@ def fit_water(
         # the contrast estimate is low (it ignores the albedo-proportional scatter, up to
         # a factor ~2.5 in clear-ish forward-scattering water): the first window reaches
         # further up
-        up, down = (3.5, 1.25) if attempt == 0 else (c_window_factor, c_window_factor)
+        up, down = first_window if attempt == 0 else (c_window_factor, c_window_factor)
         windows = [(max(lo * 0.9, cc / down), min(hi * 1.1, cc * up)) for cc in centre]
         t1 = time.perf_counter()
         sur = build_surrogate(
@@ -741,7 +755,7 @@ def fit_water(
             c_windows=windows,
             x_window=x_window if attempt > 0 else x_prior,
             n_x=n_x if attempt > 0 else 5,
-            n_c_scatter=n_c_scatter + (2 if attempt == 0 else 0),
+            n_c_scatter=n_c_scatter + (first_extra if attempt == 0 else 0),
         )
         secs[f"surrogate_{attempt}"] = time.perf_counter() - t1
         lik = Likelihood(space, sur, obs, frames, model_error=model_error)
