@@ -395,6 +395,8 @@ class BlurOperator:
     RADIUS = 2
     #: angular extent covered beyond the image [rad]
     MARGIN = 1.2
+    #: angles [rad] between which the range-derivative correction is switched on
+    K1_ONSET = (0.01, 0.03)
 
     def __init__(
         self,
@@ -466,7 +468,9 @@ class BlurOperator:
         )
         # sources off the receiver's perpendicular plane: K = S + dK/drho (rho - 1) with
         # rho_ij = D_j cos(alpha_ij) / D_i, i.e. (S - K1) * F + (K1 cos alpha) * (D F) / D_i
-        self.k1tab = range_derivative(water, self.levels, self.alphas, self.stab)
+        self.k1tab = range_derivative(
+            water, self.levels, self.alphas, self.stab, onset=self.K1_ONSET
+        )
         self.k1cos = self.k1tab * np.cos(self.alphas)
         for grid, cpx, win in (
             (self.fine, 1.0, lambda r: taper(r, r1, r2)),
