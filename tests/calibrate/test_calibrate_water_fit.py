@@ -1,7 +1,8 @@
 """Water fit: parameter recovery on sessions simulated by uwlab, surrogate accuracy, units.
 
-The sessions are the noise-free radiances of fixtures/calib_sessions (rendered by
-uwlab.model.render, see make_fixtures.py) through the sensor model with a per-test seed.
+The sessions: the board of fixtures/calib_sessions at 4 poses rendered once per test
+module by the current uwlab.model.render (so the tests follow the model as it evolves),
+through the sensor model with a per-test seed.
 """
 
 from __future__ import annotations
@@ -47,8 +48,21 @@ def session():
     rig = load_rig(HERE / "rig.toml")
     water = load_water(HERE / "water.toml")
     board = load_board(HERE / "board.toml")
-    with np.load(HERE / "frames.npz") as z:
-        data = {k: z[k] for k in z.files}
+    import sys
+
+    sys.path.insert(0, str(HERE))
+    from make_fixtures import EXPOSURES, POSES
+
+    from uwlab.calibrate.fit_sim import centred_tvec, pose_from_rt, simulate_frames
+
+    poses = [pose_from_rt(rv, centred_tvec(board, d, rv)) for d, rv in POSES]
+    _, rads = simulate_frames(rig, water, board, poses, exposures_s=EXPOSURES, rng=0)
+    data = {
+        "radiance": np.stack(rads),
+        "R": np.stack([p.R for p in poses]),
+        "t": np.stack([p.t for p in poses]),
+        "exposure_s": np.array(EXPOSURES),
+    }
     return rig, water, board, data
 
 
@@ -116,7 +130,7 @@ def check_recovery(fit, truth):
 
 def test_recovery_single_seed(session):
     fit = run_fit(session, seed=11, steps=500)
-    print("windows", fit.windows)
+    print("windows", fit.windows, "warnings", fit.warnings)
     print("fit seconds", {k: round(v, 1) for k, v in fit.seconds.items()}, "tau", fit.tau.round(1))
     check_recovery(fit, truth_of(session))
     assert 0.1 < float(np.mean(fit.acceptance)) < 0.9

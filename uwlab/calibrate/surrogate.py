@@ -386,6 +386,7 @@ def _blur_basis(
         float(np.sqrt(camera.fx * camera.fy)),
         camera.project,
         extend="none",
+        normals=geom.hit.normal,
     )
     n = water.n_channels
     e = geom.light_geom.irradiance(lights.intensity, water.extinction)  # (N, n)
@@ -399,19 +400,20 @@ def _blur_basis(
             lg = light_geometry(pts, hit.normal, lights)
             lg.g[:, ~valid] = 0.0
             eo = lg.irradiance(lights.intensity, water.extinction)
-            outside_hits.append((hit.albedo, eo, valid))
+            outside_hits.append((hit.albedo, eo, valid, np.where(valid, hit.t, 1.0)))
     for j in range(2):
         lout = geom.hit.albedo[:, j : j + 1] * e / np.pi
         lout[~geom.valid] = 0.0
-        outside = None
+        outside = outside_range = None
         if op.enabled:
-            outside = []
-            for alb, eo, valid in outside_hits:
+            outside, outside_range = [], []
+            for alb, eo, valid, rng in outside_hits:
                 o = alb[:, j : j + 1] * eo / np.pi
                 o[~valid] = 0.0
                 outside.append(o)
+                outside_range.append(rng)
         outs.append(
-            op.forward(lout * geom.solid_angle[:, None], outside)
+            op.forward(lout * geom.solid_angle[:, None], outside, outside_range)
             if op.enabled
             else np.zeros((geom.n_pixels, n))
         )

@@ -696,12 +696,14 @@ def fit_water(
     secs["observations"] = time.perf_counter() - t0
     fixed_d = dict(fixed or {})
     k_fixed = all(f"k_{c}" in fixed_d for c in chans)
-    if "light_scale" not in fixed_d and not k_fixed:
-        fixed_d["light_scale"] = 1.0
-    if "light_scale" not in fixed_d and any(f"k_{c}" not in fixed_d for c in chans):
-        raise CalibrationError(
-            "k and light_scale are degenerate: fix k (all channels) to free light_scale"
-        )
+    if free_light_scale:
+        if not k_fixed:
+            raise CalibrationError(
+                "k and light_scale are degenerate: fix k (all channels) to free light_scale"
+            )
+        fixed_d.pop("light_scale", None)
+    else:
+        fixed_d.setdefault("light_scale", 1.0)
     # first estimate of c and k
     t1 = time.perf_counter()
     first_window = (3.5, 1.25)
