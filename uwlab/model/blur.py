@@ -666,7 +666,7 @@ class BlurOperator:
                 vals = grid.read(conv_a) + grid.read(conv_b) / self.d_eff[:, None]  # (N, L)
                 acc = np.einsum("nl,ln->n", vals, self._level_weight_stack)
                 out[:, ch] += acc * self.amp[:, ch] * self.grid_scale
-        out += self._near(F, blur_kernels.near_forward)
+        out += self._near(F, adjoint=False)
         return out
 
     def adjoint(self, Y: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -688,8 +688,15 @@ class BlurOperator:
                 if self.extend == "replicate":
                     both = back[cells] + back_b[cells] * self._outside_d[gi]
                     out[:, ch] += np.bincount(nearest, weights=both * unc, minlength=n) / self.omega
-        out += self._near(Y, blur_kernels.near_adjoint)
+        out += self._near(Y, adjoint=True)
         return out
+
+    #: near-field weights held at once (entries); larger images are done in row chunks
+    NEAR_CHUNK = 60_000_000
+
+    def _near_rows(self, row0: int, row1: int) -> NDArray[np.float32]:
+        h, w = self.shape
+        return blur_kernels.near_weights(row0, row1, h, w, *self._near_args())  # type: ignore[no-any-return]
 
     def precompute_near(self, *, max_elements: int = 400_000_000) -> bool:
         """Store the near-field weights (N, (2R+1)^2, C) float32 for repeated application
@@ -700,8 +707,7 @@ class BlurOperator:
         side = 2 * self.RADIUS + 1
         if n * side * side * nc > max_elements:
             return False
-        h, w = self.shape
-        self._near_w = blur_kernels.near_weights(h, w, *self._near_args())
+        self._near_w = self._near_rows(0, self.shape[0])
         return True
 
     def _near_args(self) -> tuple:  # type: ignore[type-arg]
@@ -723,17 +729,21 @@ class BlurOperator:
             self.grid_scale,
         )
 
-    def _near(self, X: NDArray[np.float64], fn) -> NDArray[np.float64]:  # type: ignore[no-untyped-def]
+    def _near(self, X: NDArray[np.float64], *, adjoint: bool) -> NDArray[np.float64]:
+        """Near-field part (N, C): stored weights, or weights built a few rows at a time."""
         h, w = self.shape
-        wt = getattr(self, "_near_w", None)
-        if wt is not None:
-            apply = (
-                blur_kernels.apply_weights
-                if fn is blur_kernels.near_forward
-                else blur_kernels.apply_weights_adjoint
-            )
-            return apply(wt, X, h, w, self.RADIUS)
-        return fn(X, h, w, *self._near_args())  # type: ignore[no-any-return]
+        apply = blur_kernels.apply_weights_adjoint if adjoint else blur_kernels.apply_weights
+        out = np.zeros_like(X)
+        stored = getattr(self, "_near_w", None)
+        if stored is not None:
+            apply(stored, X, h, w, self.RADIUS, 0, out)
+            return out
+        side = 2 * self.RADIUS + 1
+        rows = max(1, self.NEAR_CHUNK // (w * side * side * X.shape[1]))
+        for row0 in range(0, h, rows):
+            row1 = min(h, row0 + rows)
+            apply(self._near_rows(row0, row1), X, h, w, self.RADIUS, row0, out)
+        return out
 
 
 _GL8 = np.polynomial.legendre.leggauss(8)

@@ -85,109 +85,40 @@ def _alpha_index(rays, i, j, la0, dla, n):  # type: ignore[no-untyped-def]
 
 
 @nb.njit(parallel=True, cache=True)
-def near_forward(
-    F, H, W, R, rays, selfw, lev0, levf, amp, stab, la0, dla, kcn, rc, cell_y, cell_x, rho, gscale
-):  # type: ignore[no-untyped-def]
-    """Near-field blur (N, C) of source flux F (N, C)."""
-    n, nc = F.shape
-    na = stab.shape[2]
-    out = np.zeros((n, nc))
-    for i in nb.prange(n):
-        if amp[i, 0] == 0.0 and amp[i, nc - 1] == 0.0:
-            continue
-        yi = i // W
-        xi = i - yi * W
-        k0 = lev0[i]
-        f = levf[i]
-        acc = out[i]
-        for dy in range(-R, R + 1):
-            yj = yi + dy
-            if yj < 0 or yj >= H:
-                continue
-            for dx in range(-R, R + 1):
-                xj = xi + dx
-                if xj < 0 or xj >= W:
-                    continue
-                j = yj * W + xj
-                oy = cell_y[j] - cell_y[i] + rc
-                ox = cell_x[j] - cell_x[i] + rc
-                if oy < 0 or ox < 0 or oy > 2 * rc or ox > 2 * rc:
-                    continue
-                if j == i:
-                    for ch in range(nc):
-                        kc = gscale[i] * (
-                            (1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox]
-                        )
-                        acc[ch] += (selfw[i, ch] - kc) * F[j, ch]
-                    continue
-                xk, xf = _alpha_index(rays, i, j, la0, dla, na)
-                for ch in range(nc):
-                    fj = F[j, ch]
-                    if fj == 0.0:
-                        continue
-                    sv = _tap_weight(rho, stab, k0, f, ch, xk, xf, dy + R, dx + R)
-                    kc = gscale[i] * ((1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox])
-                    acc[ch] += (sv - kc) * fj
-        for ch in range(nc):
-            acc[ch] *= amp[i, ch]
-    return out
+def near_weights(  # type: ignore[no-untyped-def]
+    row0,
+    row1,
+    H,
+    W,
+    R,
+    rays,
+    selfw,
+    lev0,
+    levf,
+    amp,
+    stab,
+    la0,
+    dla,
+    kcn,
+    rc,
+    cell_y,
+    cell_x,
+    rho,
+    gscale,
+):
+    """Near-field weights of the receivers in image rows [row0, row1).
 
-
-@nb.njit(parallel=True, cache=True)
-def near_adjoint(
-    Y, H, W, R, rays, selfw, lev0, levf, amp, stab, la0, dla, kcn, rc, cell_y, cell_x, rho, gscale
-):  # type: ignore[no-untyped-def]
-    """Adjoint of :func:`near_forward` (gather over the receivers i of each source j)."""
-    n, nc = Y.shape
-    na = stab.shape[2]
-    out = np.zeros((n, nc))
-    for j in nb.prange(n):
-        yj = j // W
-        xj = j - yj * W
-        acc = out[j]
-        for dy in range(-R, R + 1):
-            yi = yj - dy
-            if yi < 0 or yi >= H:
-                continue
-            for dx in range(-R, R + 1):
-                xi = xj - dx
-                if xi < 0 or xi >= W:
-                    continue
-                i = yi * W + xi
-                if amp[i, 0] == 0.0 and amp[i, nc - 1] == 0.0:
-                    continue
-                oy = cell_y[j] - cell_y[i] + rc
-                ox = cell_x[j] - cell_x[i] + rc
-                if oy < 0 or ox < 0 or oy > 2 * rc or ox > 2 * rc:
-                    continue
-                k0 = lev0[i]
-                f = levf[i]
-                if j == i:
-                    for ch in range(nc):
-                        kc = gscale[i] * (
-                            (1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox]
-                        )
-                        acc[ch] += (selfw[i, ch] - kc) * amp[i, ch] * Y[i, ch]
-                    continue
-                xk, xf = _alpha_index(rays, i, j, la0, dla, na)
-                for ch in range(nc):
-                    sv = _tap_weight(rho, stab, k0, f, ch, xk, xf, dy + R, dx + R)
-                    kc = gscale[i] * ((1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox])
-                    acc[ch] += (sv - kc) * amp[i, ch] * Y[i, ch]
-    return out
-
-
-@nb.njit(parallel=True, cache=True)
-def near_weights(
-    H, W, R, rays, selfw, lev0, levf, amp, stab, la0, dla, kcn, rc, cell_y, cell_x, rho, gscale
-):  # type: ignore[no-untyped-def]  # noqa: E501
-    """The weights of :func:`near_forward` as an array (N, (2R+1)^2, C) float32 (0 off-image)."""
-    n = lev0.size
+    Returns ((row1 - row0) * W, (2R+1)^2, C) float32: for receiver i and the source at
+    offset (dy, dx), amp_i * (S(D_i, alpha_ij) rho - g_i Kc(cell_j - cell_i)), with the
+    pixel's own cone mean ``selfw`` for j = i; 0 where the source is off the image.
+    """
     nc = stab.shape[0]
     na = stab.shape[2]
     side = 2 * R + 1
-    out = np.zeros((n, side * side, nc), dtype=np.float32)
-    for i in nb.prange(n):
+    i0 = row0 * W
+    out = np.zeros(((row1 - row0) * W, side * side, nc), dtype=np.float32)
+    for ii in nb.prange((row1 - row0) * W):
+        i = i0 + ii
         if amp[i, 0] == 0.0 and amp[i, nc - 1] == 0.0:
             continue
         yi = i // W
@@ -208,28 +139,25 @@ def near_weights(
                 if oy < 0 or ox < 0 or oy > 2 * rc or ox > 2 * rc:
                     continue
                 t = (dy + R) * side + (dx + R)
-                if j == i:
-                    for ch in range(nc):
-                        kc = gscale[i] * (
-                            (1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox]
-                        )
-                        out[i, t, ch] = (selfw[i, ch] - kc) * amp[i, ch]
-                    continue
-                xk, xf = _alpha_index(rays, i, j, la0, dla, na)
+                xk, xf = _alpha_index(rays, i, j, la0, dla, na)  # unused for j = i
                 for ch in range(nc):
-                    sv = _tap_weight(rho, stab, k0, f, ch, xk, xf, dy + R, dx + R)
                     kc = gscale[i] * ((1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox])
-                    out[i, t, ch] = (sv - kc) * amp[i, ch]
+                    if j == i:
+                        sv = selfw[i, ch]
+                    else:
+                        sv = _tap_weight(rho, stab, k0, f, ch, xk, xf, dy + R, dx + R)
+                    out[ii, t, ch] = (sv - kc) * amp[i, ch]
     return out
 
 
 @nb.njit(parallel=True, cache=True)
-def apply_weights(Wt, F, H, W, R):  # type: ignore[no-untyped-def]
-    """out_i = sum_t Wt[i, t] F[j(i, t)] for precomputed near-field weights."""
-    n, nc = F.shape
+def apply_weights(Wt, F, H, W, R, row0, out):  # type: ignore[no-untyped-def]
+    """out_i += sum_t Wt[i, t] F[j(i, t)] for the receivers of ``Wt`` (rows from row0)."""
+    nc = F.shape[1]
     side = 2 * R + 1
-    out = np.zeros((n, nc))
-    for i in nb.prange(n):
+    i0 = row0 * W
+    for ii in nb.prange(Wt.shape[0]):
+        i = i0 + ii
         yi = i // W
         xi = i - yi * W
         for dy in range(-R, R + 1):
@@ -243,29 +171,31 @@ def apply_weights(Wt, F, H, W, R):  # type: ignore[no-untyped-def]
                 j = yj * W + xj
                 t = (dy + R) * side + (dx + R)
                 for ch in range(nc):
-                    out[i, ch] += Wt[i, t, ch] * F[j, ch]
-    return out
+                    out[i, ch] += Wt[ii, t, ch] * F[j, ch]
 
 
 @nb.njit(parallel=True, cache=True)
-def apply_weights_adjoint(Wt, Y, H, W, R):  # type: ignore[no-untyped-def]
-    """Adjoint of :func:`apply_weights` (gather over receivers)."""
-    n, nc = Y.shape
+def apply_weights_adjoint(Wt, Y, H, W, R, row0, out):  # type: ignore[no-untyped-def]
+    """Adjoint of :func:`apply_weights`: out_j += sum over the receivers i of ``Wt`` of
+    Wt[i, t(j - i)] Y_i (a gather, race-free in parallel)."""
+    nc = Y.shape[1]
     side = 2 * R + 1
-    out = np.zeros((n, nc))
-    for j in nb.prange(n):
+    n_rec = Wt.shape[0] // W
+    row1 = row0 + n_rec
+    j0 = max(0, row0 - R) * W
+    j1 = min(H, row1 + R) * W
+    for j in nb.prange(j0, j1):
         yj = j // W
         xj = j - yj * W
         for dy in range(-R, R + 1):
             yi = yj - dy
-            if yi < 0 or yi >= H:
+            if yi < row0 or yi >= row1:
                 continue
             for dx in range(-R, R + 1):
                 xi = xj - dx
                 if xi < 0 or xi >= W:
                     continue
-                i = yi * W + xi
+                ii = (yi - row0) * W + xi
                 t = (dy + R) * side + (dx + R)
                 for ch in range(nc):
-                    out[j, ch] += Wt[i, t, ch] * Y[i, ch]
-    return out
+                    out[j, ch] += Wt[ii, t, ch] * Y[yi * W + xi, ch]
