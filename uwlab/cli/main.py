@@ -21,6 +21,8 @@ COMMANDS: dict[str, str] = {
     "restore": "uwlab.cli.restore",
     "capture": "uwlab.cli.capture",
     "calibrate": "uwlab.cli.calibrate",
+    "visibility": "uwlab.cli.visibility",
+    "lights": "uwlab.cli.lights",
 }
 
 

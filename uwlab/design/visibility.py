@@ -185,13 +185,13 @@ def blur_mtf(water: Water, distance: float, k: ArrayLike, *, n_h: int = 48, n_th
     h = 0.5 * distance * (xg + 1.0)
     wh = 0.5 * distance * wg
     # theta nodes: geometric near the forward peak, trapezoid weights
-    theta = np.concatenate([[0.0], np.geomspace(1e-5, np.pi / 2 - 1e-6, n_theta)])
+    theta = np.geomspace(1e-6, np.pi / 2 - 1e-6, n_theta)
     wt = np.zeros_like(theta)
     dt = np.diff(theta)
     wt[:-1] += dt / 2
     wt[1:] += dt / 2
     mu = np.cos(theta)
-    p = water.phase(mu)
+    p = np.nan_to_num(water.phase(mu), nan=0.0, posinf=0.0)  # FF: finite for theta > 0
     x = 2 * np.pi * kk[:, None, None] * h[None, :, None] * np.tan(theta)[None, None, :]
     bess = j0(x)  # (K, Nh, Nt)
     out = np.zeros((kk.size, water.n_channels))
@@ -276,12 +276,15 @@ def sensor_at_pixel(sensor: SensorParams, pixel: tuple[float, float]) -> SensorP
     return dataclasses.replace(sensor, bayer=None, flat=flat)
 
 
-def snr_of(l_t: NDArray[np.float64], l_b: NDArray[np.float64], sensor: SensorParams):
+def snr_of(
+    l_t: NDArray[np.float64], l_b: NDArray[np.float64], sensor: SensorParams
+) -> NDArray[np.float64]:
     """(E[DN_t] - E[DN_b]) / sigma_b per row, DN clipped at the white level; (N, C)."""
     dn_t = expected_dn(l_t[None], sensor, clip=True)[0].astype(np.float64)
     dn_b = expected_dn(l_b[None], sensor, clip=True)[0].astype(np.float64)
     var_b = dn_variance(l_b[None], sensor)[0].astype(np.float64)
-    return np.abs(dn_t - dn_b) / np.sqrt(np.maximum(var_b, 1e-30))
+    out: NDArray[np.float64] = np.abs(dn_t - dn_b) / np.sqrt(np.maximum(var_b, 1e-30))
+    return out
 
 
 def detail_of(
@@ -394,15 +397,15 @@ def visibility(
     # one whose name says it is backscatter
     gain = comp["direct"] + comp["illumination_scatter"] + comp["blur"]
     back = comp["backscatter"].copy()
-    for key, arr in extra.items():
+    for key, part in extra.items():
         if "backscatter" in key:
-            back += arr
+            back += part
         else:
-            gain += arr
+            gain += part
     l_t = rho_t * gain + back
     l_b = rho_b * gain + back
     contrast = (l_t - l_b) / np.maximum(l_b, 1e-300)
-    snr = None
+    snr: NDArray[np.float64] | None = None
     notes = []
     if rig.sensor is not None:
         snr = snr_of(l_t, l_b, sensor_at_pixel(rig.sensor, px))

@@ -1,0 +1,119 @@
+"""Image-quality objectives of a rig over the field of view (higher is better).
+
+Each objective takes the albedo-carrying signal of every pixel and channel and the
+backscatter, in radiance [W m^-2 sr^-1], and the sensor model. The model is affine in
+the albedo, L = S + B with S = Gamma rho (model.md), so for a small albedo change the
+Weber contrast is dL/L = (S/L) d rho/rho: S/L is the contrast transmittance.
+
+==============  ================================================================
+contrast        mean over the field of S / (S + B), the contrast transmittance
+snr             10th percentile over the field of S_DN / sigma_DN (sensor model:
+                shot, read, quantisation noise); saturated pixels count 0
+uniformity      1 - std / mean of the gain S / rho over the field (1 = even light)
+restorability   10th percentile of the unblurred signal (direct + illumination
+                scatter: what carries detail a restoration can recover) over the
+                noise; saturated pixels count 0
+==============  ================================================================
+
+The percentiles make the SNR objectives care about the worst-lit tenth of the view, not
+just its centre.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uwlab.errors import InputError
+from uwlab.sensor import SensorParams, dn_variance, expected_dn
+
+#: percentile of the field the SNR objectives report
+FIELD_PERCENTILE = 10.0
+
+
+@dataclass
+class Signals:
+    """Per-pixel signals over the field of view, (M, C) for the M pixels that see a surface.
+
+    ``signal``: albedo-carrying radiance S = Gamma rho; ``detail``: its unblurred part
+    (direct + illumination scatter); ``backscatter``: B; ``albedo``: rho.
+    """
+
+    signal: NDArray[np.float64]
+    detail: NDArray[np.float64]
+    backscatter: NDArray[np.float64]
+    albedo: NDArray[np.float64]
+
+
+def _sensor(sensor: SensorParams | None, name: str) -> SensorParams:
+    if sensor is None:
+        raise InputError(f"objective {name!r} needs the rig's [sensor] (its noise model)")
+    return dataclasses.replace(sensor, bayer=None, flat=None)
+
+
+def _snr(s: NDArray[np.float64], total: NDArray[np.float64], sensor: SensorParams):
+    lt = total[None]
+    dn = expected_dn(lt, sensor).astype(np.float64)[0]
+    dn_b = expected_dn((total - s)[None], sensor).astype(np.float64)[0]
+    var = dn_variance(lt, sensor).astype(np.float64)[0]
+    snr = (dn - dn_b) / np.sqrt(np.maximum(var, 1e-30))
+    return np.where(dn >= sensor.white_level, 0.0, snr)
+
+
+def contrast(sig: Signals, sensor: SensorParams | None = None) -> float:
+    total = sig.signal + sig.backscatter
+    return float(np.mean(np.divide(sig.signal, total, out=np.zeros_like(total), where=total > 0)))
+
+
+def snr(sig: Signals, sensor: SensorParams | None = None) -> float:
+    sp = _sensor(sensor, "snr")
+    s = _snr(sig.signal, sig.signal + sig.backscatter, sp)
+    return float(np.percentile(s.mean(axis=1), FIELD_PERCENTILE))
+
+
+def uniformity(sig: Signals, sensor: SensorParams | None = None) -> float:
+    gain = np.divide(sig.signal, sig.albedo, out=np.zeros_like(sig.signal), where=sig.albedo > 0)
+    mean = gain.mean(axis=0)
+    cv = np.divide(gain.std(axis=0), mean, out=np.ones_like(mean), where=mean > 0)
+    return float(1.0 - np.mean(cv))
+
+
+def restorability(sig: Signals, sensor: SensorParams | None = None) -> float:
+    sp = _sensor(sensor, "restorability")
+    s = _snr(sig.detail, sig.signal + sig.backscatter, sp)
+    return float(np.percentile(s.mean(axis=1), FIELD_PERCENTILE))
+
+
+#: objective name -> function(Signals, sensor) -> float (higher is better)
+OBJECTIVES: dict[str, Callable[[Signals, SensorParams | None], float]] = {
+    "contrast": contrast,
+    "snr": snr,
+    "uniformity": uniformity,
+    "restorability": restorability,
+}
+
+
+def signals_from(
+    components: dict[str, NDArray[np.float32]], albedo: NDArray[np.float64], valid
+) -> Signals:
+    """:class:`Signals` of a full render (components (H, W, C)) on the ``valid`` pixels."""
+    total = np.asarray(components["total"], dtype=np.float64)[valid]
+    back = np.asarray(components["backscatter"], dtype=np.float64)[valid]
+    for key in components:
+        if key not in ("total", "backscatter") and "backscatter" in key:
+            back = back + np.asarray(components[key], dtype=np.float64)[valid]
+    detail = np.asarray(components["direct"], dtype=np.float64)[valid]
+    if "illumination_scatter" in components:
+        detail = detail + np.asarray(components["illumination_scatter"], dtype=np.float64)[valid]
+    return Signals(total - back, detail, back, albedo[valid])
+
+
+def evaluate(name: str, sig: Signals, sensor: SensorParams | None) -> float:
+    """The objective ``name`` (:data:`OBJECTIVES`) of ``sig``."""
+    if name not in OBJECTIVES:
+        raise InputError(f"unknown objective {name!r}; choose from {', '.join(OBJECTIVES)}")
+    return OBJECTIVES[name](sig, sensor)
