@@ -43,6 +43,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
         "--distances",
         help="MIN:MAX:N log-spaced ranges in m (default 0.1 m to 8 optical depths, 24)",
     )
+    p.add_argument(
+        "--refine", type=int, default=2, help="extra renders at each crossing, rounds (2)"
+    )
     p.add_argument("--contrast-threshold", type=float, default=None, help="default 0.02")
     p.add_argument("--snr-threshold", type=float, default=None, help="default 3")
     p.add_argument(
@@ -157,6 +160,8 @@ def run(args: argparse.Namespace) -> int:
     distances = parse_distances(args.distances)
     cth = CONTRAST_THRESHOLD if args.contrast_threshold is None else args.contrast_threshold
     sth = SNR_THRESHOLD if args.snr_threshold is None else args.snr_threshold
+    if args.refine < 0:
+        raise InputError(f"--refine must be >= 0, got {args.refine}")
     if not (cth > 0 and sth > 0):
         raise InputError("--contrast-threshold and --snr-threshold must be > 0")
     out = Path(args.out) if args.out else None
@@ -183,7 +188,8 @@ def run(args: argparse.Namespace) -> int:
 
         results[label] = visibility(
             rig, w, target=target, pixel=pixel, distances=distances,
-            contrast_threshold=cth, snr_threshold=sth, orders=args.orders, progress=progress,
+            contrast_threshold=cth, snr_threshold=sth, orders=args.orders, refine=args.refine,
+            progress=progress,
         )  # fmt: skip
     vis = results["median"]
     report = visibility_report(

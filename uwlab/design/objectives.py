@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uwlab.errors import InputError
-from uwlab.sensor import SensorParams, dn_variance, expected_dn
+from uwlab.sensor import SensorParams, dn_variance, expected_electrons
 
 #: percentile of the field the SNR objectives report
 FIELD_PERCENTILE = 10.0
@@ -55,13 +55,19 @@ def _sensor(sensor: SensorParams | None, name: str) -> SensorParams:
     return dataclasses.replace(sensor, bayer=None, flat=None)
 
 
-def _snr(s: NDArray[np.float64], total: NDArray[np.float64], sensor: SensorParams):
+def _snr(
+    s: NDArray[np.float64], total: NDArray[np.float64], sensor: SensorParams
+) -> NDArray[np.float64]:
+    """Mean DN of the signal ``s`` on top of ``total - s`` over the DN noise of ``total``;
+    0 where ``total`` saturates. Float64 means from the expected electrons."""
     lt = total[None]
-    dn = expected_dn(lt, sensor).astype(np.float64)[0]
-    dn_b = expected_dn((total - s)[None], sensor).astype(np.float64)[0]
+    e = expected_electrons(lt, sensor)[0]
+    e_b = expected_electrons((total - s)[None], sensor)[0]
     var = dn_variance(lt, sensor).astype(np.float64)[0]
-    snr = (dn - dn_b) / np.sqrt(np.maximum(var, 1e-30))
-    return np.where(dn >= sensor.white_level, 0.0, snr)
+    snr = sensor.gain_e * (e - e_b) / np.sqrt(np.maximum(var, 1e-30))
+    saturated = sensor.black_level + sensor.gain_e * e >= sensor.white_level
+    out: NDArray[np.float64] = np.where(saturated, 0.0, snr)
+    return out
 
 
 def contrast(sig: Signals, sensor: SensorParams | None = None) -> float:

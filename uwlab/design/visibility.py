@@ -36,7 +36,7 @@ from uwlab.design.models import check_orders, model_info, render_scene
 from uwlab.errors import InputError
 from uwlab.optics import Water
 from uwlab.scene import Camera, Plane, Rig, Scene
-from uwlab.sensor import SensorParams, dn_variance, expected_dn
+from uwlab.sensor import SensorParams, dn_variance, expected_electrons
 
 #: Weber contrast below which a target is lost: the liminal contrast 0.02 of Koschmieder's
 #: visibility theory (Koschmieder 1924; Middleton, *Vision through the Atmosphere*, 1952),
@@ -279,9 +279,17 @@ def sensor_at_pixel(sensor: SensorParams, pixel: tuple[float, float]) -> SensorP
 def snr_of(
     l_t: NDArray[np.float64], l_b: NDArray[np.float64], sensor: SensorParams
 ) -> NDArray[np.float64]:
-    """(E[DN_t] - E[DN_b]) / sigma_b per row, DN clipped at the white level; (N, C)."""
-    dn_t = expected_dn(l_t[None], sensor, clip=True)[0].astype(np.float64)
-    dn_b = expected_dn(l_b[None], sensor, clip=True)[0].astype(np.float64)
+    """(E[DN_t] - E[DN_b]) / sigma_b per row, DN clipped at the white level; (N, C).
+
+    The mean DN are formed in float64 from :func:`uwlab.sensor.expected_electrons`
+    (far ranges give differences far below one DN on top of the black level).
+    """
+
+    def dn(radiance: NDArray[np.float64]) -> NDArray[np.float64]:
+        e = expected_electrons(radiance[None], sensor)[0]
+        return np.minimum(sensor.black_level + sensor.gain_e * e, sensor.white_level)
+
+    dn_t, dn_b = dn(l_t), dn(l_b)
     var_b = dn_variance(l_b[None], sensor)[0].astype(np.float64)
     out: NDArray[np.float64] = np.abs(dn_t - dn_b) / np.sqrt(np.maximum(var_b, 1e-30))
     return out
@@ -330,6 +338,26 @@ def detail_of(
     return out
 
 
+def _assemble(
+    cache: dict[float, dict[str, NDArray[np.float64]]], grid: NDArray[np.float64]
+) -> tuple[dict[str, NDArray[np.float64]], NDArray[np.float64], NDArray[np.float64]]:
+    """Components (N, C) on ``grid`` from the probe cache; the gain G and backscatter B.
+
+    A component this module does not know (the multiple-scattering term of issue 10) is
+    albedo-carrying (in Gamma) unless its name says it is backscatter.
+    """
+    keys = list(cache[float(grid[0])])
+    comp = {k: np.stack([cache[float(x)][k] for x in grid]) for k in keys}
+    gain = np.zeros_like(comp["direct"])
+    back = np.zeros_like(comp["direct"])
+    for key, part in comp.items():
+        if "backscatter" in key:
+            back += part
+        else:
+            gain += part
+    return comp, gain, back
+
+
 def visibility(
     rig: Rig,
     water: Water,
@@ -340,6 +368,7 @@ def visibility(
     contrast_threshold: float = CONTRAST_THRESHOLD,
     snr_threshold: float = SNR_THRESHOLD,
     orders: str | None = "single",
+    refine: int = 2,
     progress: Progress | None = None,
 ) -> Visibility:
     """Contrast, SNR and resolvable detail of a target against range; visibility range.
@@ -359,6 +388,9 @@ def visibility(
         Defaults :data:`CONTRAST_THRESHOLD` (0.02) and :data:`SNR_THRESHOLD` (3).
     orders : {"single", "multiple"} or None
         Model order (:mod:`uwlab.design.models`); None picks the best available.
+    refine : int
+        Renders added at each channel's interpolated crossing, up to ``refine`` rounds
+        (the curves then hold those ranges too).
     progress : callable(done, total), optional
 
     Returns
@@ -378,47 +410,45 @@ def visibility(
         raise InputError("`distances` must increase")
     if not (contrast_threshold > 0 and snr_threshold > 0):
         raise InputError("thresholds must be > 0")
-    names = ("direct", "illumination_scatter", "blur", "backscatter")
-    comp = {k: np.zeros((d.size, nc)) for k in names}
-    extra: dict[str, NDArray[np.float64]] = {}
-    for i, dist in enumerate(d):
-        res = render_scene(probe_scene(rig, water, px, float(dist)), orders=orders)
-        for key, arr in res.items():
-            if key == "total":
-                continue
-            val = np.asarray(arr[PROBE_HALF, PROBE_HALF], dtype=np.float64)
-            if key in comp:
-                comp[key][i] = val
-            else:  # a component this module does not know (multiple scattering)
-                extra.setdefault(key, np.zeros((d.size, nc)))[i] = val
-        if progress is not None:
-            progress(i + 1, d.size)
-    # a further model component is taken as albedo-carrying (issue 10: Gamma), except
-    # one whose name says it is backscatter
-    gain = comp["direct"] + comp["illumination_scatter"] + comp["blur"]
-    back = comp["backscatter"].copy()
-    for key, part in extra.items():
-        if "backscatter" in key:
-            back += part
-        else:
-            gain += part
-    l_t = rho_t * gain + back
-    l_b = rho_b * gain + back
-    contrast = (l_t - l_b) / np.maximum(l_b, 1e-300)
-    snr: NDArray[np.float64] | None = None
+    cache: dict[float, dict[str, NDArray[np.float64]]] = {}
+    sensor = None if rig.sensor is None else sensor_at_pixel(rig.sensor, px)
+    grid = d
+    for step in range(refine + 1):
+        todo = [float(x) for x in grid if float(x) not in cache]
+        for j, dist in enumerate(todo):
+            res = render_scene(probe_scene(rig, water, px, dist), orders=orders)
+            cache[dist] = {
+                key: np.asarray(arr[PROBE_HALF, PROBE_HALF], dtype=np.float64)
+                for key, arr in res.items()
+                if key != "total"
+            }
+            if progress is not None:
+                progress(j + 1, len(todo))
+        comp, gain, back = _assemble(cache, grid)
+        l_t = rho_t * gain + back
+        l_b = rho_b * gain + back
+        contrast = (l_t - l_b) / np.maximum(l_b, 1e-300)
+        snr = None if sensor is None else snr_of(l_t, l_b, sensor)
+        rng, why = visibility_range(
+            grid, contrast, snr, contrast_threshold=contrast_threshold, snr_threshold=snr_threshold
+        )
+        new = [
+            float(r)
+            for r, w in zip(rng, why, strict=True)
+            if w in ("contrast", "snr") and np.min(np.abs(grid / r - 1.0)) > 1e-4
+        ]
+        if step == refine or not new:
+            break
+        grid = np.unique(np.concatenate([grid, new]))
+    d = grid
     notes = []
-    if rig.sensor is not None:
-        snr = snr_of(l_t, l_b, sensor_at_pixel(rig.sensor, px))
-    else:
+    if sensor is None:
         notes.append("the rig has no [sensor]: SNR not computed, range from contrast only")
     focal = float(np.sqrt(cam.fx * cam.fy))
-    parts = dict(comp)
+    parts = {k: comp[k] for k in ("direct", "illumination_scatter")}
+    parts["blur"] = gain - parts["direct"] - parts["illumination_scatter"]  # all spread light
     parts["backscatter"] = back
     detail = detail_of(d, parts, water, rho_t, rho_b, focal, contrast_threshold)
-    rng, why = visibility_range(
-        d, contrast, snr, contrast_threshold=contrast_threshold, snr_threshold=snr_threshold
-    )
-    comp.update(extra)
     return Visibility(
         distances=d,
         channels=tuple(water.channels),
