@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
 
@@ -36,15 +35,24 @@ SIMULATE_REL = 5e-3
 MTF_ABS = 2e-3
 
 SENSOR = SensorParams(
-    black_level=256, white_level=16383, gain_e=0.25, read_noise_dn=2.0,
-    k=np.array([1.2e6, 1.5e6, 1.0e6]), exposure_s=0.01,
-)  # fmt: skip
+    black_level=256,
+    white_level=16383,
+    gain_e=0.25,
+    read_noise_dn=2.0,
+    k=np.array([1.2e6, 1.5e6, 1.0e6]),
+    exposure_s=0.01,
+)
 
 
 def clear_rig(sensor: SensorParams | None = SENSOR) -> Rig:
     cam = Camera(64, 48, 60.0, 60.0, 31.5, 23.5)
-    light = Light(np.array([0.2, -0.1, 0.0]), np.array([0.0, 0.0, 1.0]),
-                  np.array([2.0, 3.0, 4.0]), IsotropicProfile(), "iso")  # fmt: skip
+    light = Light(
+        np.array([0.2, -0.1, 0.0]),
+        np.array([0.0, 0.0, 1.0]),
+        np.array([2.0, 3.0, 4.0]),
+        IsotropicProfile(),
+        "iso",
+    )
     return Rig(cam, [light], sensor)
 
 
@@ -97,8 +105,9 @@ def test_no_scattering_contrast_constant_snr_beer_lambert():
 def test_no_sensor_range_from_contrast_only():
     water = Water(np.zeros(1), np.zeros(1), HenyeyGreenstein(0.9), ("G",))
     cam = Camera(64, 48, 60.0, 60.0, 31.5, 23.5)
-    light = Light(np.array([0.2, 0.0, 0.0]), np.array([0.0, 0.0, 1.0]), np.array([2.0]),
-                  IsotropicProfile())  # fmt: skip
+    light = Light(
+        np.array([0.2, 0.0, 0.0]), np.array([0.0, 0.0, 1.0]), np.array([2.0]), IsotropicProfile()
+    )
     vis = visibility(Rig(cam, [light], None), water, distances=[1.0, 2.0])
     assert vis.snr is None and "no [sensor]" in vis.notes[0]
     assert vis.limited_by == ["beyond-grid"]
@@ -123,8 +132,16 @@ def test_blur_mtf_against_independent_quadrature():
 
     def blur(k: float) -> float:
         def inner(h: float) -> float:
-            f = lambda t: (2 * np.pi * hg(np.cos(t)) * j0(2 * np.pi * k * h * np.tan(t))  # noqa: E731
-                           * np.exp(-c * h / np.cos(t)) * np.sin(t))  # fmt: skip
+            def f(t):
+                return (
+                    2
+                    * np.pi
+                    * hg(np.cos(t))
+                    * j0(2 * np.pi * k * h * np.tan(t))  # noqa: E731
+                    * np.exp(-c * h / np.cos(t))
+                    * np.sin(t)
+                )
+
             return integrate.quad(f, 0, np.pi / 2, limit=400, points=[0.01, 0.1])[0]
 
         return integrate.quad(lambda h: np.exp(-c * (dist - h)) * inner(h), 0, dist)[0]
@@ -206,16 +223,23 @@ def test_against_uwlab_simulate_at_three_ranges(tmp_path: Path):
 
     rig = load_rig(tmp_path / "rig.toml")
     water = load_water(tmp_path / "water.toml")
-    vis = visibility(rig, water, target=Target(np.array([0.8]), np.array([0.2])),
-                     pixel=(20.0, 15.0), distances=ranges, refine=0)  # fmt: skip
+    vis = visibility(
+        rig,
+        water,
+        target=Target(np.array([0.8]), np.array([0.2])),
+        pixel=(20.0, 15.0),
+        distances=ranges,
+        refine=0,
+    )
     k = np.array([1.2e6, 1.5e6, 1.0e6]) * 0.01
     for i, vals in enumerate(rows):
         (lt, dn_t), (lb, dn_b) = vals["t"], vals["b"]
         np.testing.assert_allclose(vis.contrast[i], (lt - lb) / lb, rtol=SIMULATE_REL)
         sigma = np.sqrt(0.25**2 * k * lb + 4.0 + 1 / 12)
         # image.png is rounded to whole DN: allow 1 DN in the difference
-        np.testing.assert_allclose(vis.snr[i], (dn_t - dn_b) / sigma,
-                                   rtol=SIMULATE_REL, atol=1.0 / sigma.min())  # fmt: skip
+        np.testing.assert_allclose(
+            vis.snr[i], (dn_t - dn_b) / sigma, rtol=SIMULATE_REL, atol=1.0 / sigma.min()
+        )
 
 
 POSTERIOR = """
@@ -250,8 +274,20 @@ def test_cli_fitted_water_gives_interval(tmp_path: Path, capsys):
     (tmp_path / "rig.toml").write_text(RIG_TOML)
     (tmp_path / "water.toml").write_text(WATER_TOML + POSTERIOR)
     out = tmp_path / "vis"
-    argv = ["visibility", str(tmp_path / "rig.toml"), "--water", str(tmp_path / "water.toml"),
-            "--distances", "1:12:3", "--refine", "0", "--json", "--out", str(out), "--quiet"]  # fmt: skip
+    argv = [
+        "visibility",
+        str(tmp_path / "rig.toml"),
+        "--water",
+        str(tmp_path / "water.toml"),
+        "--distances",
+        "1:12:3",
+        "--refine",
+        "0",
+        "--json",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
     assert main(argv) == 0
     rep = json.loads(capsys.readouterr().out)
     lo, hi = rep["range_interval_m"]
