@@ -10,10 +10,10 @@ split the power budget (default: the starting rig's total), so narrowing a beam 
 fixed power raises its on-axis intensity. The channel ratios of each light are kept.
 
 The objective (:mod:`uwlab.design.objectives`) is evaluated with the fast model on a
-reduced camera: direct light and backscatter are rendered for each candidate, and the
-blur and illumination scatter enter through their ratio to the direct light per pixel,
-measured once with the full model on the starting rig (they are, to first order,
-proportional to the irradiance of the surface). The search is scipy's bounded Powell
+reduced camera: direct light and backscatter are rendered for each candidate; the blur
+and illumination scatter are rendered once with the full model on the starting rig and
+scaled with the direct flux on the surface (spread light follows the total light on the
+surface rather than the local irradiance). The search is scipy's bounded Powell
 method from the best of a few seeded random starts and the starting rig. The result is
 re-evaluated with the full model.
 """
@@ -322,27 +322,33 @@ def optimize_lights(
     direct0 = np.asarray(ref["direct"], dtype=np.float64)
     extra = np.asarray(ref["total"] - ref["backscatter"], dtype=np.float64) - direct0
     isc0 = np.asarray(ref.get("illumination_scatter", 0 * ref["direct"]), dtype=np.float64)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        kappa = np.where(direct0 > 0, extra / direct0, np.nan)
-        kappa_isc = np.where(direct0 > 0, isc0 / direct0, np.nan)
-    kappa = np.where(np.isfinite(kappa), kappa, np.nanmean(kappa) if np.any(direct0 > 0) else 0)
-    kappa_isc = np.where(np.isfinite(kappa_isc), kappa_isc,
-                         np.nanmean(kappa_isc) if np.any(direct0 > 0) else 0)  # fmt: skip
+    # spread light (blur, illumination scatter) scales with the flux on the surface
+    flux0 = max(float(direct0[valid].sum()), 1e-300)
     sensor = rig.sensor
     count: dict[str, int] = {"n": 0}
     best_seen = [-np.inf]
 
-    def fast(x: NDArray[np.float64]) -> float:
-        lights = place.to_lights(np.clip(x, 0, 1), x0)
+    free = np.array([not place.fixed(n) for n in PARAMS] * len(place.lights))
+    if not np.any(free):
+        raise InputError("nothing to vary")
+
+    def full_x(xf: NDArray[np.float64]) -> NDArray[np.float64]:
+        x = x0.copy()
+        x[free] = np.clip(xf, 0.0, 1.0)
+        return x
+
+    def fast(xf: NDArray[np.float64]) -> float:
+        lights = place.to_lights(full_x(xf), x0)
         try:
             sc = Scene(Rig(small.camera, lights, sensor), scene.water, scene.surfaces)
         except InputError:
             return np.inf  # a light on a surface
         r = render_scene(sc, orders="single", components=["direct", "backscatter"])
         d = np.asarray(r["direct"], dtype=np.float64)
+        ratio = float(d[valid].sum()) / flux0
         sig = Signals(
-            (d * (1 + kappa))[valid],
-            (d * (1 + kappa_isc))[valid],
+            (d + extra * ratio)[valid],
+            (d + isc0 * ratio)[valid],
             np.asarray(r["backscatter"], dtype=np.float64)[valid],
             albedo[valid],
         )
@@ -354,18 +360,18 @@ def optimize_lights(
         return -val
 
     gen = np.random.default_rng(rng)
-    f0 = fast(x0)
-    best_x, best_f = x0, f0
+    f0 = fast(x0[free])
+    best_x, best_f = x0[free], f0
     for _ in range(starts):
-        cand = gen.uniform(0, 1, x0.size)
+        cand = gen.uniform(0, 1, int(free.sum()))
         fc = fast(cand)
         if fc < best_f:
             best_x, best_f = cand, fc
-    res = minimize(fast, best_x, method="Powell", bounds=[(0.0, 1.0)] * x0.size,
+    res = minimize(fast, best_x, method="Powell", bounds=[(0.0, 1.0)] * int(free.sum()),
                    options={"maxfev": int(max_evals), "xtol": 1e-3, "ftol": 1e-4})  # fmt: skip
     xb = np.clip(res.x, 0, 1) if res.fun < best_f else best_x
     fb = min(float(res.fun), best_f)
-    new_lights = place.to_lights(xb, x0)
+    new_lights = place.to_lights(full_x(xb), x0)
     new_rig = dataclasses.replace(rig, lights=new_lights)
     width = image_width or min(rig.camera.width, 160)
     cam = scaled_camera(rig.camera, width)
