@@ -132,6 +132,7 @@ def run(args: argparse.Namespace) -> int:
         "bounds": {k: list(v) for k, v in bounds.items()},
         "vary": sorted(vary),
         "model": result.model,
+        "notes": result.notes,
         "images": {"before": targets[1].name, "after": targets[2].name, **img_meta},
         "inputs": {"rig": args.rig, "water": water_src, "scene": args.scene},
     }
@@ -141,6 +142,8 @@ def run(args: argparse.Namespace) -> int:
     write_png16(targets[1], before)
     write_png16(targets[2], after)
     write_text_atomic(targets[3], text + "\n")
+    for note in result.notes:
+        print(f"uwlab lights: note: {note}", file=sys.stderr)
     if args.json:
         print(text)
     else:

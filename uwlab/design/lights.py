@@ -12,10 +12,11 @@ fixed power raises its on-axis intensity. The channel ratios of each light are k
 The objective (:mod:`uwlab.design.objectives`) is evaluated with the fast model on a
 reduced camera: direct light and backscatter are rendered for each candidate; the blur
 and illumination scatter are rendered once with the full model on the starting rig and
-scaled with the direct flux on the surface (spread light follows the total light on the
-surface rather than the local irradiance). The search is scipy's bounded Powell
-method from the best of a few seeded random starts and the starting rig. The result is
-re-evaluated with the full model.
+scaled in proportion to the local direct light (their ratio to it per pixel, the median
+ratio where the starting rig left the surface unlit). The search is scipy's bounded
+Powell method from the best of a few seeded random starts and the starting rig. The
+result is re-evaluated with the full model; if the full model rates it below the
+starting rig, the starting lights are kept and a note says so.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from numpy.typing import NDArray
 from scipy.optimize import minimize
 
 from uwlab.design.models import check_orders, model_info, render_scene
-from uwlab.design.objectives import Signals, evaluate, signals_from
+from uwlab.design.objectives import USABLE_FRACTION, Signals, evaluate, signals_from
 from uwlab.errors import InputError
 from uwlab.scene import (
     Camera,
@@ -226,14 +227,29 @@ class Evaluation:
     components: dict[str, NDArray[np.float32]]
 
 
-def full_evaluation(scene: Scene, objective: str, orders: str) -> Evaluation:
-    """The objective with the full model (all components) on ``scene``'s camera."""
+def full_evaluation(scene: Scene, objective: str, orders: str, floor: float = 0.0) -> Evaluation:
+    """The objective with the full model (all components) on ``scene``'s camera;
+    ``floor``: usable-signal floor without a sensor model (:class:`Signals`)."""
     comps = render_scene(scene, orders=orders)
     valid, albedo = surface_hits(scene)
     if not np.any(valid):
         raise InputError("no pixel of the view sees a reflecting surface")
     sig = signals_from(comps, albedo, valid)
+    sig.floor = floor
     return Evaluation(evaluate(objective, sig, scene.rig.sensor), comps)
+
+
+def _ratio(
+    part: NDArray[np.float64], direct: NDArray[np.float64], valid: NDArray[np.bool_]
+) -> NDArray[np.float64]:
+    """part / direct per pixel and channel where the direct light is more than 1e-3 of
+    its mean; elsewhere the median of those ratios."""
+    lit = (direct > 1e-3 * max(float(direct[valid].mean()), 1e-300)) & valid[..., None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = np.where(lit, part / direct, np.nan)
+    fill = float(np.nanmedian(r)) if np.any(lit) else 0.0
+    out: NDArray[np.float64] = np.where(lit, r, fill)
+    return out
 
 
 @dataclass
@@ -250,6 +266,7 @@ class LightResult:
     power_w: float
     model: dict[str, Any]
     images: dict[str, Evaluation] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
 
 
 def optimize_lights(
@@ -322,8 +339,12 @@ def optimize_lights(
     direct0 = np.asarray(ref["direct"], dtype=np.float64)
     extra = np.asarray(ref["total"] - ref["backscatter"], dtype=np.float64) - direct0
     isc0 = np.asarray(ref.get("illumination_scatter", 0 * ref["direct"]), dtype=np.float64)
-    # spread light (blur, illumination scatter) scales with the flux on the surface
-    flux0 = max(float(direct0[valid].sum()), 1e-300)
+    # spread light (blur, illumination scatter) in proportion to the local direct light,
+    # its ratio to it measured on the starting rig (median ratio where that was unlit)
+    kappa = _ratio(extra, direct0, valid)
+    kappa_isc = _ratio(isc0, direct0, valid)
+    signal0 = np.asarray(ref["total"] - ref["backscatter"], dtype=np.float64)[valid]
+    floor = USABLE_FRACTION * float(signal0.mean())
     sensor = rig.sensor
     count: dict[str, int] = {"n": 0}
     best_seen = [-np.inf]
@@ -345,12 +366,12 @@ def optimize_lights(
             return np.inf  # a light on a surface
         r = render_scene(sc, orders="single", components=["direct", "backscatter"])
         d = np.asarray(r["direct"], dtype=np.float64)
-        ratio = float(d[valid].sum()) / flux0
         sig = Signals(
-            (d + extra * ratio)[valid],
-            (d + isc0 * ratio)[valid],
+            (d * (1.0 + kappa))[valid],
+            (d * (1.0 + kappa_isc))[valid],
             np.asarray(r["backscatter"], dtype=np.float64)[valid],
             albedo[valid],
+            floor,
         )
         val = evaluate(objective, sig, sensor)  # fmt: skip
         count["n"] += 1
@@ -376,9 +397,17 @@ def optimize_lights(
     width = image_width or min(rig.camera.width, 160)
     cam = scaled_camera(rig.camera, width)
     ev0 = full_evaluation(Scene(Rig(cam, rig.lights, sensor), scene.water, scene.surfaces),
-                          objective, orders)  # fmt: skip
+                          objective, orders, floor)  # fmt: skip
     ev1 = full_evaluation(Scene(Rig(cam, new_lights, sensor), scene.water, scene.surfaces),
-                          objective, orders)  # fmt: skip
+                          objective, orders, floor)  # fmt: skip
+    notes = []
+    if ev1.objective < ev0.objective:
+        # the fast model misjudged the candidate: never hand back a worse rig
+        notes.append(
+            f"the full model rates the searched lights lower ({ev1.objective:.5g}) than the "
+            f"starting ones ({ev0.objective:.5g}): kept the starting lights"
+        )
+        new_lights, new_rig, ev1, fb = list(rig.lights), rig, ev0, f0
     best_vals = []
     total_p = sum(float(np.mean(radiant_power(li))) for li in new_lights)
     for li in new_lights:
@@ -387,5 +416,5 @@ def optimize_lights(
         rig=new_rig, objective=objective, before=ev0.objective, after=ev1.objective,
         before_fast=-f0, after_fast=-fb, evaluations=count["n"], start=start_vals,
         best=best_vals, power_w=budget, model=model_info(orders),
-        images={"before": ev0, "after": ev1},
+        images={"before": ev0, "after": ev1}, notes=notes,
     )  # fmt: skip

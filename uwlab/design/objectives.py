@@ -6,17 +6,22 @@ the albedo, L = S + B with S = Gamma rho (model.md), so for a small albedo chang
 Weber contrast is dL/L = (S/L) d rho/rho: S/L is the contrast transmittance.
 
 ==============  ================================================================
-contrast        mean over the field of S / (S + B), the contrast transmittance
+contrast        mean over the field of S / (S + B), the contrast transmittance,
+                counted 0 where the signal is unusable
 snr             10th percentile over the field of S_DN / sigma_DN (sensor model:
                 shot, read, quantisation noise); saturated pixels count 0
-uniformity      1 - std / mean of the gain S / rho over the field (1 = even light)
+uniformity      1 - std / mean of the gain S / rho over the field (1 = even light),
+                the gain counted 0 where the signal is unusable
 restorability   10th percentile of the unblurred signal (direct + illumination
                 scatter: what carries detail a restoration can recover) over the
                 noise; saturated pixels count 0
 ==============  ================================================================
 
 The percentiles make the SNR objectives care about the worst-lit tenth of the view, not
-just its centre.
+just its centre. Contrast and uniformity are ratios that a dark image would maximise
+(lights aimed out of the view leave little signal but even less backscatter), so a pixel
+only counts where its signal is usable: SNR >= 3 with the rig's sensor model, else a
+signal of at least 1 % of the starting rig's mean (:data:`USABLE_FRACTION`).
 """
 
 from __future__ import annotations
@@ -33,6 +38,11 @@ from uwlab.sensor import SensorParams, dn_variance, expected_electrons
 
 #: percentile of the field the SNR objectives report
 FIELD_PERCENTILE = 10.0
+#: SNR below which a pixel's signal counts as unusable (Rose's criterion, as in
+#: :data:`uwlab.design.visibility.SNR_THRESHOLD`)
+USABLE_SNR = 3.0
+#: without a sensor model: the floor is this fraction of the starting rig's mean signal
+USABLE_FRACTION = 0.01
 
 
 @dataclass
@@ -47,6 +57,9 @@ class Signals:
     detail: NDArray[np.float64]
     backscatter: NDArray[np.float64]
     albedo: NDArray[np.float64]
+    #: radiance [W m^-2 sr^-1] below which a pixel's signal is unusable, for a rig
+    #: without a sensor model (with one, the SNR threshold decides)
+    floor: float = 0.0
 
 
 def _sensor(sensor: SensorParams | None, name: str) -> SensorParams:
@@ -70,9 +83,22 @@ def _snr(
     return out
 
 
+def usable(sig: Signals, sensor: SensorParams | None) -> NDArray[np.bool_]:
+    """(M,) pixels whose signal can be used: SNR >= :data:`USABLE_SNR` (channel mean) with
+    a sensor model, else a mean signal at or above ``sig.floor``."""
+    if sensor is not None:
+        sp = dataclasses.replace(sensor, bayer=None, flat=None)
+        ok: NDArray[np.bool_] = (
+            _snr(sig.signal, sig.signal + sig.backscatter, sp).mean(axis=1) >= USABLE_SNR
+        )
+        return ok
+    return np.asarray(sig.signal.mean(axis=1) >= sig.floor) & (sig.signal.mean(axis=1) > 0)
+
+
 def contrast(sig: Signals, sensor: SensorParams | None = None) -> float:
     total = sig.signal + sig.backscatter
-    return float(np.mean(np.divide(sig.signal, total, out=np.zeros_like(total), where=total > 0)))
+    ratio = np.divide(sig.signal, total, out=np.zeros_like(total), where=total > 0)
+    return float(np.mean(np.where(usable(sig, sensor), ratio.mean(axis=1), 0.0)))
 
 
 def snr(sig: Signals, sensor: SensorParams | None = None) -> float:
@@ -83,6 +109,7 @@ def snr(sig: Signals, sensor: SensorParams | None = None) -> float:
 
 def uniformity(sig: Signals, sensor: SensorParams | None = None) -> float:
     gain = np.divide(sig.signal, sig.albedo, out=np.zeros_like(sig.signal), where=sig.albedo > 0)
+    gain = np.where(usable(sig, sensor)[:, None], gain, 0.0)
     mean = gain.mean(axis=0)
     cv = np.divide(gain.std(axis=0), mean, out=np.ones_like(mean), where=mean > 0)
     return float(1.0 - np.mean(cv))

@@ -174,11 +174,12 @@ def blur_mtf(water: Water, distance: float, k: ArrayLike, *, n_h: int = 48, n_th
 
     Examples
     --------
+    >>> import numpy as np
     >>> from uwlab.optics import Water, HenyeyGreenstein
     >>> w = Water([0.2], [0.3], HenyeyGreenstein(0.9), ("G",))
-    >>> m = blur_mtf(w, 2.0, [0.0, 1.0, 100.0])
-    >>> bool(m[0, 0] == 1.0 and 1.0 > m[1, 0] > m[2, 0] > 0.0)
-    True
+    >>> m = blur_mtf(w, 2.0, [0.0, 1.0, 10.0])  # cycles per metre on the plane
+    >>> print(np.round(m[:, 0], 3))
+    [1.    0.615 0.084]
     """
     kk = np.atleast_1d(np.asarray(k, dtype=np.float64))
     xg, wg = np.polynomial.legendre.leggauss(n_h)
