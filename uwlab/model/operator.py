@@ -12,9 +12,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uwlab.model import components as comp
+from uwlab.model.assembly import ModelAssembly
 from uwlab.model.blur import BlurOperator
 from uwlab.model.geometry import Geometry, trace
-from uwlab.model.render import _outside_hits, make_blur_operator
 from uwlab.scene.scene import Scene
 
 
@@ -82,33 +82,22 @@ def build_operator(scene: Scene, *, quality: str = "fast") -> AffineOperator:
     """
     quad = comp.Quadrature.named(quality)
     geom = trace(scene)
-    water = scene.water
     h, w = geom.shape
     nc = scene.n_channels
-    diag = comp.direct_gain(geom, water) + comp.scatter_gain(geom, water, quad=quad)
-    bs = comp.backscatter(geom, water, quad=quad)
-    emis = comp.emission_direct(geom, water)
-    blur = make_blur_operator(scene, geom)
+    parts = ModelAssembly(scene, geom, quad)
+    diag = parts.direct_gain + parts.scatter_gain
+    blur = parts.blur
     blur.precompute_near()  # the operator is applied many times: store the near-field taps
-    e = geom.irradiance(water.extinction)
-    gain = e / np.pi * geom.solid_angle[:, None]
-    gain[~geom.valid] = 0.0
-    offset = bs + emis
-    if blur.enabled:
-        src_emis = geom.hit.emission * geom.solid_angle[:, None]
-        if blur.extend == "none":
-            # surfaces beyond the field of view (with their scene albedo) and emission
-            hits = [_outside_hits(scene, r) for r in blur.outside_rays()]
-            offset = offset + blur.forward(src_emis, [h[0] for h in hits], [h[1] for h in hits])
-        elif np.any(src_emis):
-            # depth maps: the emission extends beyond the image like the albedo does
-            offset = offset + blur.forward(src_emis, None)
+    offset = parts.backscatter + parts.emission_direct
+    blur_offset = parts.blur_offset()
+    if blur_offset is not None:
+        offset = offset + blur_offset
     return AffineOperator(
         (h, w, nc),
         diag.reshape(h, w, nc),
         offset.reshape(h, w, nc),
         geom.valid.reshape(h, w),
-        np.ascontiguousarray(gain),
+        parts.source_gain,
         blur,
         geom,
     )

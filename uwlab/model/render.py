@@ -10,10 +10,11 @@ from numpy.typing import NDArray
 
 from uwlab.errors import InputError
 from uwlab.model import components as comp
-from uwlab.model.blur import BlurOperator
-from uwlab.model.geometry import Geometry, intersect_all, light_geometry, trace
+from uwlab.model.assembly import ModelAssembly, has_depth_map, surface_radiance
+from uwlab.model.exact import exact_blur
+from uwlab.model.geometry import Geometry, trace
+from uwlab.model.tables import LightTable
 from uwlab.scene.scene import Scene
-from uwlab.scene.surfaces import DepthMap
 
 COMPONENTS = ("direct", "blur", "backscatter", "illumination_scatter")
 
@@ -60,82 +61,23 @@ def _supersampled(
     """Cone-mean direct and backscatter radiance (M, C) of ``pixels`` from n x n sub-rays."""
     cam = scene.camera
     water = scene.water
+    if has_depth_map(scene):  # depth maps are defined at pixel centres only
+        return np.zeros((0, water.n_channels)), None
     h, w = cam.shape
     v, u = np.divmod(pixels, w)
     offs = _subpixel_offsets(n)
     uu = (u[:, None] + offs[None, :, 0]).reshape(-1)
     vv = (v[:, None] + offs[None, :, 1]).reshape(-1)
     rays = cam.rays_at(uu, vv).reshape(-1, 3)
-    hit = intersect_all(scene, rays, pixel_rays=False)
-    has_depth_map = any(isinstance(s, DepthMap) for s in scene.surfaces)
-    if has_depth_map:  # depth maps are defined at pixel centres only
-        return np.zeros((0, water.n_channels)), None
-    valid = np.isfinite(hit.t)
-    pts = rays * np.where(valid, hit.t, 0.0)[:, None]
-    from uwlab.model.tables import LightTable
-
-    lights = LightTable.of(scene.lights)
-    lg = light_geometry(pts, hit.normal, lights)
-    lg.g[:, ~valid] = 0.0
-    c = water.extinction
-    e = lg.irradiance(lights.intensity, c)
-    dd = np.where(valid, hit.t, 0.0)[:, None]
-    att = np.exp(-dd * c[None, :])
-    direct = (hit.albedo * e / np.pi + hit.emission) * att
-    direct[~valid] = 0.0
-    direct = direct.reshape(pixels.size, n * n, -1).mean(axis=1)
+    lout, t, valid = surface_radiance(scene, rays)
+    dd = np.where(valid, t, 0.0)[:, None]
+    att = np.exp(-dd * water.extinction[None, :])
+    direct = (lout * att).reshape(pixels.size, n * n, -1).mean(axis=1)
     bs = None
     if want_bs:
-        bs = comp.backscatter_rays(rays, hit.t, water, lights, quad=quad)
+        bs = comp.backscatter_rays(rays, t, water, LightTable.of(scene.lights), quad=quad)
         bs = bs.reshape(pixels.size, n * n, -1).mean(axis=1)
     return direct, bs
-
-
-def _outside_radiance(scene: Scene, rays: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Outgoing radiance (albedo E / pi + emission) of plane surfaces seen along ``rays``."""
-    return _outside_hits(scene, rays)[0]
-
-
-def _outside_hits(
-    scene: Scene, rays: NDArray[np.float64]
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Outgoing radiance (M, C) and range (M,) (1 where nothing is hit) along ``rays``."""
-    from uwlab.model.tables import LightTable
-
-    hit = intersect_all(scene, rays, pixel_rays=False)
-    valid = np.isfinite(hit.t)
-    pts = rays * np.where(valid, hit.t, 0.0)[:, None]
-    lights = LightTable.of(scene.lights)
-    lg = light_geometry(pts, hit.normal, lights)
-    lg.g[:, ~valid] = 0.0
-    e = lg.irradiance(lights.intensity, scene.water.extinction)
-    out = hit.albedo * e / np.pi + hit.emission
-    out[~valid] = 0.0
-    return out, np.where(valid, hit.t, 1.0)
-
-
-def make_blur_operator(scene: Scene, geom: Geometry) -> BlurOperator:
-    cam = scene.camera
-    extend = "replicate" if any(isinstance(s, DepthMap) for s in scene.surfaces) else "none"
-    return BlurOperator(
-        geom.rays,
-        geom.solid_angle,
-        geom.shape,
-        geom.range,
-        scene.water,
-        float(np.sqrt(cam.fx * cam.fy)),
-        cam.project,
-        extend=extend,
-        normals=geom.hit.normal,
-    )
-
-
-def outgoing_radiance(geom: Geometry, scene: Scene) -> NDArray[np.float64]:
-    """L_out (N, C) leaving each pixel's surface point: albedo E / pi + emission."""
-    e = geom.irradiance(scene.water.extinction)
-    out = geom.hit.albedo * e / np.pi + geom.hit.emission
-    out[~geom.valid] = 0.0
-    return out
 
 
 def render(
@@ -192,7 +134,7 @@ def render(
     lap("trace")
     h, w = geom.shape
     nc = scene.n_channels
-    water = scene.water
+    parts = ModelAssembly(scene, geom, quad)
     albedo = geom.hit.albedo
     out: dict[str, NDArray[np.float64]] = {}
     need_bs = "backscatter" in wanted
@@ -200,7 +142,7 @@ def render(
     ss = 3 if quality == "fast" else 4
     if "direct" in wanted:
         say("direct")
-        direct = albedo * comp.direct_gain(geom, water) + comp.emission_direct(geom, water)
+        direct = albedo * parts.direct_gain + parts.emission_direct
         if edges.size:
             d_ss, _ = _supersampled(scene, edges, ss, False, quad)
             if d_ss.shape[0]:
@@ -209,8 +151,8 @@ def render(
         lap("direct")
     if need_bs:
         say("backscatter")
-        bs = comp.backscatter(geom, water, quad=quad)
-        if edges.size and not any(isinstance(s, DepthMap) for s in scene.surfaces):
+        bs = parts.backscatter.copy()
+        if edges.size and not has_depth_map(scene):
             _, bs_ss = _supersampled(scene, edges, ss, True, quad)
             assert bs_ss is not None
             bs[edges] = bs_ss
@@ -218,23 +160,14 @@ def render(
         lap("backscatter")
     if "illumination_scatter" in wanted:
         say("illumination_scatter")
-        out["illumination_scatter"] = albedo * comp.scatter_gain(geom, water, quad=quad)
+        out["illumination_scatter"] = albedo * parts.scatter_gain
         lap("illumination_scatter")
     if "blur" in wanted:
         say("blur")
         if quality == "exact":
-            from uwlab.model.exact import exact_blur
-
             out["blur"] = exact_blur(scene, geom)
         else:
-            op = make_blur_operator(scene, geom)
-            lout = outgoing_radiance(geom, scene)
-            outside = outside_range = None
-            if op.enabled and op.extend == "none":
-                hits = [_outside_hits(scene, r) for r in op.outside_rays()]
-                outside = [h[0] for h in hits]
-                outside_range = [h[1] for h in hits]
-            out["blur"] = op.forward(lout * geom.solid_angle[:, None], outside, outside_range)
+            out["blur"] = parts.blur_of_scene()
         lap("blur")
     result = {k: v.reshape(h, w, nc).astype(np.float32) for k, v in out.items()}
     total = np.zeros((h, w, nc), dtype=np.float32)
