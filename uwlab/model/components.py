@@ -13,7 +13,8 @@ from numpy.typing import NDArray
 
 from uwlab.model import kernels
 from uwlab.model.geometry import Geometry, light_geometry
-from uwlab.model.tables import LightTable, PhaseTable
+from uwlab.model.tables import LightTable
+from uwlab.optics.phase import PhaseTable
 from uwlab.optics.water import Water
 
 
@@ -99,7 +100,7 @@ def backscatter_rays(
     quad: Quadrature = Quadrature(),
 ) -> NDArray[np.float64]:
     """Backscatter radiance (N, C) along rays from the pinhole up to range ``tmax`` (inf ok)."""
-    pt = PhaseTable.of(water.phase)
+    pt = PhaseTable.log_uniform(water.phase)
     gx, gw = np.polynomial.legendre.leggauss(quad.bs_nodes)
     if lights.n_lights == 0 or not np.any(water.scattering > 0):
         return np.zeros((dirs.shape[0], water.n_channels))
@@ -153,7 +154,7 @@ def scatter_irradiance_points(
     """E_sc (N, C) [W/m^2]: irradiance at surface points from light scattered once in the water."""
     if lights.n_lights == 0 or points.shape[0] == 0 or not np.any(water.scattering > 0):
         return np.zeros((points.shape[0], water.n_channels))
-    pt = PhaseTable.of(water.phase)
+    pt = PhaseTable.log_uniform(water.phase)
     gx, gw = np.polynomial.legendre.leggauss(quad.isc_nodes)
     return kernels.illumination_scatter_points(
         np.ascontiguousarray(points, dtype=np.float64),

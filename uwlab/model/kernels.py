@@ -11,7 +11,9 @@ import math
 import numba as nb
 import numpy as np
 
-PSI_MIN = 1e-8
+from uwlab.optics.phase.table import KERNEL_PSI_MIN
+
+PSI_MIN = KERNEL_PSI_MIN  # the table of PhaseTable.log_uniform starts there
 HALF_PI = 0.5 * math.pi
 
 

@@ -1,7 +1,8 @@
-"""Plain-array tables of phase functions and light profiles for the compiled kernels.
+"""Plain-array tables of light profiles for the compiled kernels.
 
-Kernels never call Python objects: a phase function becomes log p on a grid uniform in
-log psi, a light profile becomes I(theta)/I0 on a grid uniform in theta.
+Kernels never call Python objects: a light profile becomes I(theta)/I0 on a grid uniform
+in theta, a phase function log p on a grid uniform in log psi
+(:meth:`uwlab.optics.PhaseTable.log_uniform`).
 """
 
 from __future__ import annotations
@@ -11,7 +12,6 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from uwlab.optics.phase import PhaseFunction
 from uwlab.scene.lights import (
     CosinePowerProfile,
     IsotropicProfile,
@@ -20,33 +20,7 @@ from uwlab.scene.lights import (
     TabulatedProfile,
 )
 
-PSI_MIN = 1e-8  # below this the phase function is held constant (negligible solid angle)
-N_PSI = 4096
 N_THETA = 4096
-
-
-@dataclass(frozen=True)
-class PhaseTable:
-    """log p(psi) on a grid uniform in log psi from PSI_MIN to pi."""
-
-    log_psi0: float
-    dlog: float
-    log_p: NDArray[np.float64]
-
-    @classmethod
-    def of(cls, phase: PhaseFunction, n: int = N_PSI) -> PhaseTable:
-        lpsi = np.linspace(np.log(PSI_MIN), np.log(np.pi), n)
-        p = np.asarray(phase.at_angle(np.exp(lpsi)), dtype=np.float64)
-        log_p = np.log(np.maximum(p, 1e-300))
-        return cls(float(lpsi[0]), float(lpsi[1] - lpsi[0]), log_p)
-
-    def __call__(self, psi: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Vectorised numpy lookup (the kernels use the same rule)."""
-        x = (np.log(np.maximum(psi, PSI_MIN)) - self.log_psi0) / self.dlog
-        x = np.clip(x, 0.0, self.log_p.size - 1.000001)
-        i = x.astype(np.intp)
-        f = x - i
-        return np.exp(self.log_p[i] * (1 - f) + self.log_p[i + 1] * f)
 
 
 @dataclass(frozen=True)
