@@ -24,353 +24,52 @@ so the operator is split (ADR 0002):
 from __future__ import annotations
 
 import numpy as np
-import scipy.fft as sfft
 from numpy.typing import NDArray
 from scipy.ndimage import distance_transform_edt
 
 from uwlab.model import blur_kernels
-from uwlab.model.tables import PhaseTable
+from uwlab.model.blur_grid import (
+    GridConvolution,
+    equidistant_coords,
+    equidistant_rays,
+    grid_reference,
+    range_levels,
+    taper,
+)
+from uwlab.model.blur_tables import (
+    ALPHA_MAX,
+    ALPHA_MIN,
+    N_ALPHA,
+    N_PSI_NODES,
+    cumulative_moment,
+    oblique_plane_blur,
+    range_derivative,
+    shape_table,
+    uniform_plane_blur,
+)
 from uwlab.optics.water import Water
 
-ALPHA_MIN = 1e-7
-ALPHA_MAX = 1.5
-N_ALPHA = 640
-N_PSI_NODES = 240
+__all__ = [
+    "ALPHA_MAX",
+    "ALPHA_MIN",
+    "N_ALPHA",
+    "N_PSI_NODES",
+    "BlurOperator",
+    "GridConvolution",
+    "cumulative_moment",
+    "equidistant_coords",
+    "equidistant_rays",
+    "grid_reference",
+    "oblique_plane_blur",
+    "range_derivative",
+    "range_levels",
+    "shape_table",
+    "taper",
+    "uniform_plane_blur",
+]
 
-
-def shape_table(
-    water: Water, levels: NDArray[np.float64], alphas: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """S(D_k, alpha) for every channel (C, L, A) [1/sr per unit b D exp(-c D)]."""
-    pt = PhaseTable.of(water.phase)
-    c = water.extinction
-    la = np.log(alphas)
-    # psi = exp(u), u uniform from log(alpha) to log(pi/2): Simpson rule
-    t = np.linspace(0.0, 1.0, N_PSI_NODES + 1)
-    u = la[:, None] + (np.log(np.pi / 2) - la[:, None]) * t[None, :]
-    psi = np.exp(u)
-    du = (np.log(np.pi / 2) - la)[:, None] / N_PSI_NODES
-    wts = np.ones(N_PSI_NODES + 1)
-    wts[1:-1:2] = 4.0
-    wts[2:-1:2] = 2.0
-    wts = wts / 3.0
-    base = np.cos(psi) * pt(psi) * psi * wts[None, :] * du
-    ta = np.tan(alphas)[:, None] * np.tan(psi / 2)
-    pref = 1.0 / (np.cos(alphas) ** 2 * np.sin(alphas))
-    out = np.empty((c.size, levels.size, alphas.size))
-    for ch in range(c.size):
-        for k, d in enumerate(levels):
-            out[ch, k] = pref * np.sum(base * np.exp(-c[ch] * d * ta), axis=1)
-    return out
-
-
-def range_derivative(
-    water: Water,
-    levels: NDArray[np.float64],
-    alphas: NDArray[np.float64],
-    stab: NDArray[np.float64],
-    *,
-    onset: tuple[float, float] = (0.01, 0.03),
-    h: float = 0.05,
-    n_alpha: int = 48,
-    n_z: int = 1200,
-) -> NDArray[np.float64]:
-    """dK/drho (C, L, A), in the units of S, for a source at range rho * D / cos(alpha).
-
-    The kernel S assumes the source on the plane perpendicular to the receiving ray
-    (rho = 1). For a source at another range the exact pairwise integral of model.md,
-
-        K(D, rho, alpha) = D_j^3 / D^2 int_0^D exp(c z) p(psi) exp(-c r) z / r^3 dz,
-        D_j = rho D / cos(alpha),
-
-    (normalised like S; equal to S at rho = 1) is linearised in rho. The derivative is
-    switched on smoothly between ``onset`` angles: closer to the ray the kernel's ridge
-    moves with rho and no linearisation holds (there the ranges of neighbours agree).
-    """
-    pt = PhaseTable.of(water.phase)
-    a_c = np.geomspace(onset[0] * 0.5, ALPHA_MAX, n_alpha)
-    out = np.zeros((water.n_channels, levels.size, alphas.size))
-    u = np.concatenate([np.geomspace(1e-9, 1.0, n_z // 2), np.linspace(0.0, 1.0, n_z // 2)[1:]])
-    u = np.unique(u)
-    ramp = np.clip(
-        (np.log(alphas) - np.log(onset[0])) / (np.log(onset[1]) - np.log(onset[0])), 0, 1
-    )
-    ramp = 0.5 - 0.5 * np.cos(np.pi * ramp)
-    for k, d in enumerate(levels):
-        z = u * d
-        t = d - z
-        vals = []
-        for rho in (1.0 - h, 1.0 + h):
-            dj = rho * d / np.cos(a_c)
-            dx = dj * np.sin(a_c)
-            dz = t[None, :] - (dj * np.cos(a_c))[:, None]
-            r = np.sqrt(dx[:, None] ** 2 + dz**2)
-            psi = np.arccos(np.clip(-dz / r, -1.0, 1.0))
-            geo = pt(psi) * z[None, :] / r**3
-            per_ch = []
-            for c in water.extinction:
-                f = np.exp(c * z)[None, :] * geo * np.exp(-c * r)
-                per_ch.append((dj**3 / d**2) * np.trapezoid(f, z, axis=1))
-            vals.append(np.array(per_ch))
-        deriv = (vals[1] - vals[0]) / (2 * h)  # (C, n_alpha)
-        for ch in range(water.n_channels):
-            s_c = np.interp(np.log(a_c), np.log(alphas), stab[ch, k])
-            beta = np.interp(np.log(alphas), np.log(a_c), deriv[ch] / s_c)
-            out[ch, k] = beta * stab[ch, k] * ramp
-    return out
-
-
-def oblique_plane_blur(
-    water: Water,
-    levels: NDArray[np.float64],
-    taus: NDArray[np.float64],
-    *,
-    n_t: int = 40,
-    n_psi: int = 96,
-    n_phi: int = 48,
-) -> NDArray[np.float64]:
-    """Blur of a uniform infinite plane of unit radiance seen along a ray at incidence tau.
-
-    L(D, tau) = int_0^D exp(-c t) b int_{omega.m > 0} p(omega.d) exp(-c h / omega.m) domega dt
-    with h = (D - t) cos(tau) the height above the plane and m the inward normal
-    (d . m = cos tau). Returns (C, L, T).
-    """
-    pt = PhaseTable.of(water.phase)
-    gx, gw = np.polynomial.legendre.leggauss(n_t)
-    # psi: log-graded near 0 then uniform
-    u = np.linspace(np.log(1e-5), np.log(np.pi), n_psi)
-    psi = np.exp(u)
-    wpsi = np.gradient(u) * psi * np.sin(psi)
-    phi = (np.arange(n_phi) + 0.5) * 2 * np.pi / n_phi
-    out = np.empty((water.n_channels, levels.size, taus.size))
-    p = pt(psi)
-    for it, tau in enumerate(taus):
-        om_m = (
-            np.cos(psi)[:, None] * np.cos(tau)
-            + np.sin(psi)[:, None] * np.sin(tau) * np.cos(phi)[None, :]
-        )
-        ok = om_m > 1e-9
-        inv = np.where(ok, 1.0 / np.where(ok, om_m, 1.0), 0.0)
-        wdir = (p * wpsi)[:, None] * (2 * np.pi / n_phi) * ok
-        for k, d in enumerate(levels):
-            # z = D - t, log-graded towards the surface
-            lz = 0.5 * (np.log(d) - np.log(d * 1e-6)) * gx + 0.5 * (np.log(d) + np.log(d * 1e-6))
-            z = np.exp(lz)
-            wz = 0.5 * (np.log(d) - np.log(d * 1e-6)) * gw * z
-            for ch, (b, c) in enumerate(zip(water.scattering, water.extinction, strict=True)):
-                h = z * np.cos(tau)
-                att = np.exp(-c * h[:, None, None] * inv[None])  # (n_t, psi, phi)
-                inner = np.sum(att * wdir[None], axis=(1, 2))
-                out[ch, k, it] = b * np.sum(wz * np.exp(-c * (d - z)) * inner)
-    return out
-
-
-def cumulative_moment(
-    stab: NDArray[np.float64], alphas: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """M(a) = int_0^a S(alpha) alpha dalpha on the alpha grid (same shape as stab)."""
-    la = np.log(alphas)
-    f = stab * alphas**2  # integrand in d log(alpha)
-    slope = -(np.log(stab[..., 1]) - np.log(stab[..., 0])) / (la[1] - la[0])
-    m0 = stab[..., 0] * alphas[0] ** 2 / np.maximum(2.0 - slope, 0.2)
-    inc = 0.5 * (f[..., 1:] + f[..., :-1]) * np.diff(la)
-    return np.concatenate([m0[..., None], m0[..., None] + np.cumsum(inc, axis=-1)], axis=-1)
-
-
-def equidistant_coords(rays: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Azimuthal-equidistant coordinates (theta cos phi, theta sin phi) of unit rays (N, 2)."""
-    rho = np.hypot(rays[:, 0], rays[:, 1])
-    theta = np.arctan2(rho, rays[:, 2])
-    scale = np.divide(theta, rho, out=np.ones_like(rho), where=rho > 1e-15)
-    return np.stack([rays[:, 0] * scale, rays[:, 1] * scale], axis=1)
-
-
-def equidistant_rays(xy: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Unit rays of equidistant coordinates (inverse of :func:`equidistant_coords`)."""
-    theta = np.hypot(xy[:, 0], xy[:, 1])
-    s = np.divide(np.sin(theta), theta, out=np.ones_like(theta), where=theta > 1e-15)
-    return np.stack([xy[:, 0] * s, xy[:, 1] * s, np.cos(theta)], axis=1)
-
-
-def taper(r: NDArray[np.float64], r1: float, r2: float) -> NDArray[np.float64]:
-    """Partition of unity: 1 below r1, raised-cosine to 0 at r2 (same units as r)."""
-    t = np.clip((r - r1) / (r2 - r1), 0.0, 1.0)
-    return 0.5 * (1.0 + np.cos(np.pi * t))
-
-
-class GridConvolution:
-    """Shift-invariant convolution on a grid uniform in equidistant-angle coordinates.
-
-    Sources (pixel flux) are binned into the nearest cell; receivers read their cell
-    (``bilinear=False``, exact counterpart of the binning) or interpolate bilinearly.
-    The kernel is given per channel and range level as a function of cell offsets.
-    """
-
-    def __init__(
-        self,
-        xy: NDArray[np.float64],
-        delta: float,
-        ref: NDArray[np.float64],
-        margin: float,
-        *,
-        support: float | None,
-        bilinear: bool,
-        theta_cap: float = 1.45,
-    ):
-        self.delta = delta
-        lo = np.maximum(xy.min(axis=0) - margin, -theta_cap)
-        hi = np.minimum(xy.max(axis=0) + margin, theta_cap)
-        i0 = np.floor((lo - ref) / delta).astype(int)
-        i1 = np.ceil((hi - ref) / delta).astype(int)
-        self.origin = ref + i0 * delta
-        gx = int(i1[0] - i0[0] + 1)
-        gy = int(i1[1] - i0[1] + 1)
-        self.shape = (gy, gx)
-        fx = (xy[:, 0] - self.origin[0]) / delta
-        fy = (xy[:, 1] - self.origin[1]) / delta
-        self.cell_x = np.rint(fx).astype(np.int64)
-        self.cell_y = np.rint(fy).astype(np.int64)
-        self.cell_flat = self.cell_y * gx + self.cell_x
-        self.bilinear = bilinear
-        if bilinear:
-            x0 = np.clip(np.floor(fx).astype(np.int64), 0, gx - 2)
-            y0 = np.clip(np.floor(fy).astype(np.int64), 0, gy - 2)
-            ax = fx - x0
-            ay = fy - y0
-            self._corners = [
-                (y0 * gx + x0, (1 - ax) * (1 - ay)),
-                (y0 * gx + x0 + 1, ax * (1 - ay)),
-                ((y0 + 1) * gx + x0, (1 - ax) * ay),
-                ((y0 + 1) * gx + x0 + 1, ax * ay),
-            ]
-        by0, by1 = int(self.cell_y.min()), int(self.cell_y.max())
-        bx0, bx1 = int(self.cell_x.min()), int(self.cell_x.max())
-        if support is None:
-            ny = gy + (by1 - by0) + 1
-            nx = gx + (bx1 - bx0) + 1
-            oy = np.arange(by0 - gy + 1, by1 + 1)
-            ox = np.arange(bx0 - gx + 1, bx1 + 1)
-        else:
-            r = int(np.ceil(support))
-            ny, nx = gy + 1, gx + 1
-            oy = np.arange(-r, r + 1)
-            ox = np.arange(-r, r + 1)
-        self.fft_shape = (sfft.next_fast_len(ny, real=True), sfft.next_fast_len(nx, real=True))
-        self.offsets = np.meshgrid(oy, ox, indexing="ij")
-
-    @property
-    def n_cells(self) -> int:
-        return self.shape[0] * self.shape[1]
-
-    def cell_xy(self) -> NDArray[np.float64]:
-        gy, gx = np.mgrid[0 : self.shape[0], 0 : self.shape[1]]
-        return np.stack([gx.reshape(-1), gy.reshape(-1)], axis=1) * self.delta + self.origin
-
-    def cell_solid_angle(self) -> NDArray[np.float64]:
-        th = np.hypot(*self.cell_xy().T)
-        s = np.divide(np.sin(th), th, out=np.ones_like(th), where=th > 1e-15)
-        return s * self.delta**2
-
-    def set_kernels(self, values: NDArray[np.float64], values_b: NDArray[np.float64]) -> None:
-        """Kernels ``values`` (for F) and ``values_b`` (for range-weighted sources), each
-        (C, L, len(oy), len(ox)) on :attr:`offsets`; stored as FFTs."""
-        ny, nx = self.fft_shape
-        oy, ox = self.offsets
-        nc, nl = values.shape[:2]
-        self.k_hat = np.empty((nc, nl, ny, nx // 2 + 1), dtype=np.complex64)
-        self.k_hat_b = np.empty_like(self.k_hat)
-        for target, vals in ((self.k_hat, values), (self.k_hat_b, values_b)):
-            for ch in range(nc):
-                for k in range(nl):
-                    kw = np.zeros((ny, nx), dtype=np.float32)
-                    kw[oy % ny, ox % nx] = vals[ch, k]
-                    target[ch, k] = sfft.rfft2(kw, workers=-1)
-
-    def bin_sources(self, f: NDArray[np.float64]) -> NDArray[np.float64]:
-        return np.bincount(self.cell_flat, weights=f, minlength=self.n_cells).astype(np.float64)
-
-    def _fft(self, a: NDArray[np.float64]) -> NDArray[np.complex64]:
-        gy, gx = self.shape
-        return sfft.rfft2(a.reshape(gy, gx).astype(np.float32), s=self.fft_shape, workers=-1)
-
-    def _ifft(self, a: NDArray[np.complex64]) -> NDArray[np.float64]:
-        gy, gx = self.shape
-        out = sfft.irfft2(a, s=self.fft_shape, workers=-1)[:gy, :gx]
-        return np.asarray(out.reshape(-1), dtype=np.float64)
-
-    def convolve(
-        self, src: NDArray[np.float64], src_b: NDArray[np.float64], ch: int
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Per range level, K_a * src and K_b * src_b as (n_cells, L) arrays."""
-        s_hat, b_hat = self._fft(src), self._fft(src_b)
-        nl = self.k_hat.shape[1]
-        a = np.stack([self._ifft(s_hat * self.k_hat[ch, k]) for k in range(nl)], axis=1)
-        b = np.stack([self._ifft(b_hat * self.k_hat_b[ch, k]) for k in range(nl)], axis=1)
-        return a, b
-
-    def correlate(
-        self, rec: NDArray[np.float64], rec_b: NDArray[np.float64], ch: int
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Adjoint of :meth:`convolve`: (sum_k K_a,k^T rec_k, sum_k K_b,k^T rec_b_k)."""
-        nl = self.k_hat.shape[1]
-        acc = sum(self._fft(rec[:, k]) * np.conj(self.k_hat[ch, k]) for k in range(nl))
-        acc_b = sum(self._fft(rec_b[:, k]) * np.conj(self.k_hat_b[ch, k]) for k in range(nl))
-        return self._ifft(acc), self._ifft(acc_b)  # type: ignore[arg-type]
-
-    @property
-    def _read_matrix(self):  # type: ignore[no-untyped-def]
-        """Sparse (N, n_cells) matrix of the bilinear read, and its transpose (CSR both)."""
-        if not hasattr(self, "_rm"):
-            import scipy.sparse as sp
-
-            n = self.cell_flat.size
-            rows = np.tile(np.arange(n), 4)
-            cols = np.concatenate([idx for idx, _ in self._corners])
-            vals = np.concatenate([w for _, w in self._corners])
-            m = sp.csr_matrix((vals, (rows, cols)), shape=(n, self.n_cells))
-            self._rm = (m, m.T.tocsr())
-        return self._rm
-
-    def read(self, cells: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Receiver values (N, ...) of cell values (n_cells, ...)."""
-        if not self.bilinear:
-            return cells[self.cell_flat]
-        return np.asarray(self._read_matrix[0] @ cells)
-
-    def read_adjoint(self, y: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Adjoint of :meth:`read`: (N, ...) -> (n_cells, ...)."""
-        if not self.bilinear:
-            if y.ndim == 1:
-                return np.bincount(self.cell_flat, weights=y, minlength=self.n_cells).astype(
-                    np.float64
-                )
-            return np.stack([self.read_adjoint(y[:, k]) for k in range(y.shape[1])], axis=1)
-        return np.asarray(self._read_matrix[1] @ y)
-
-
-def grid_reference(
-    shape: tuple[int, int], xy: NDArray[np.float64], factor: int
-) -> NDArray[np.float64]:
-    """Equidistant position of the centre of the factor x factor pixel block nearest the axis."""
-    h, w = shape
-    k = int(np.argmin(np.hypot(xy[:, 0], xy[:, 1])))
-    v, u = divmod(k, w)
-    u0 = min(max(u - (u % factor), 0), max(w - factor, 0))
-    v0 = min(max(v - (v % factor), 0), max(h - factor, 0))
-    block = (
-        np.arange(v0, min(v0 + factor, h))[:, None] * w
-        + np.arange(u0, min(u0 + factor, w))[None, :]
-    ).reshape(-1)
-    return xy[block].mean(axis=0)
-
-
-def range_levels(d: NDArray[np.float64], n_max: int = 4) -> NDArray[np.float64]:
-    """Log-spaced range levels spanning the finite ranges ``d`` (at least two)."""
-    lo, hi = float(d.min()), float(d.max())
-    if hi <= lo * 1.02:
-        return np.array([lo, lo * 1.02])
-    n = int(min(n_max, max(2, np.ceil(np.log(hi / lo) / np.log(1.3)) + 1)))
-    return np.geomspace(lo, hi, n)
+#: 8-point Gauss-Legendre nodes and weights for the pixel's own cone
+_GL8 = np.polynomial.legendre.leggauss(8)
 
 
 class BlurOperator:
@@ -536,7 +235,7 @@ class BlurOperator:
             [
                 [
                     [
-                        blur_kernels._self_average(self.mtab[ch, k], self.la0, self.dla, om, *_GL8)
+                        blur_kernels.self_average(self.mtab[ch, k], self.la0, self.dla, om, *_GL8)
                         for om in grid
                     ]
                     for k in range(nl)
@@ -581,7 +280,7 @@ class BlurOperator:
                 vals = np.interp(lr, la, tab[ch, k]) * win
                 for idx in zip(*near, strict=True):
                     if oy[idx] == 0 and ox[idx] == 0 and table is None:
-                        vals[idx] = w0 * blur_kernels._self_average(
+                        vals[idx] = w0 * blur_kernels.self_average(
                             self.mtab[ch, k], self.la0, self.dla, cell_angle**2, *_GL8
                         )
                         continue
@@ -744,24 +443,3 @@ class BlurOperator:
             row1 = min(h, row0 + rows)
             apply(self._near_rows(row0, row1), X, h, w, self.RADIUS, row0, out)
         return out
-
-
-_GL8 = np.polynomial.legendre.leggauss(8)
-
-
-def uniform_plane_blur(water: Water, d: float) -> NDArray[np.float64]:
-    """Closed form of model.md: blur of the central pixel facing a uniform infinite plane of
-    unit radiance at range d: b int_0^d exp(-c (d - z)) 2 pi int_0^1 p(mu) exp(-c z / mu) dmu dz."""
-    from scipy.integrate import quad
-
-    def per_channel(b: float, c: float) -> float:
-        def inner(z: float) -> float:
-            def f(mu: float) -> float:
-                return float(water.phase(mu)) * np.exp(-c * z / max(mu, 1e-300))
-
-            return 2 * np.pi * quad(f, 0, 1, limit=200, points=[0.99, 0.999])[0]
-
-        return b * quad(lambda z: np.exp(-c * (d - z)) * inner(z), 0, d, limit=200)[0]
-
-    pairs = zip(water.scattering, water.extinction, strict=True)
-    return np.array([per_channel(b, c) for b, c in pairs])

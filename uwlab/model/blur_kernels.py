@@ -28,7 +28,7 @@ def _interp_log(tab, la0, dla, alpha):  # type: ignore[no-untyped-def]
 
 
 @nb.njit(cache=True)
-def _self_average(mtab, la0, dla, omega, gx, gw):  # type: ignore[no-untyped-def]
+def self_average(mtab, la0, dla, omega, gx, gw):  # type: ignore[no-untyped-def]
     """Mean of the kernel over a square cone of solid angle omega centred on its pole,
     from the cumulative moment M(a) = int_0^a S alpha dalpha."""
     h = 0.5 * math.sqrt(omega)
@@ -50,8 +50,8 @@ def self_weights(omega, lev0, levf, mtab, la0, dla, gx, gw):  # type: ignore[no-
         k0 = lev0[i]
         f = levf[i]
         for ch in range(nc):
-            s0 = _self_average(mtab[ch, k0], la0, dla, omega[i], gx, gw)
-            s1 = _self_average(mtab[ch, k0 + 1], la0, dla, omega[i], gx, gw)
+            s0 = self_average(mtab[ch, k0], la0, dla, omega[i], gx, gw)
+            s1 = self_average(mtab[ch, k0 + 1], la0, dla, omega[i], gx, gw)
             out[i, ch] = (1 - f) * s0 + f * s1
     return out
 

@@ -1,0 +1,213 @@
+"""The blur's far field: convolution on grids uniform in angle (azimuthal equidistant
+projection around the optical axis), and the range levels its kernels are tabulated at."""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.fft as sfft
+from numpy.typing import NDArray
+
+__all__ = [
+    "GridConvolution",
+    "equidistant_coords",
+    "equidistant_rays",
+    "grid_reference",
+    "range_levels",
+    "taper",
+]
+
+
+def equidistant_coords(rays: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Azimuthal-equidistant coordinates (theta cos phi, theta sin phi) of unit rays (N, 2)."""
+    rho = np.hypot(rays[:, 0], rays[:, 1])
+    theta = np.arctan2(rho, rays[:, 2])
+    scale = np.divide(theta, rho, out=np.ones_like(rho), where=rho > 1e-15)
+    return np.stack([rays[:, 0] * scale, rays[:, 1] * scale], axis=1)
+
+
+def equidistant_rays(xy: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Unit rays of equidistant coordinates (inverse of :func:`equidistant_coords`)."""
+    theta = np.hypot(xy[:, 0], xy[:, 1])
+    s = np.divide(np.sin(theta), theta, out=np.ones_like(theta), where=theta > 1e-15)
+    return np.stack([xy[:, 0] * s, xy[:, 1] * s, np.cos(theta)], axis=1)
+
+
+def taper(r: NDArray[np.float64], r1: float, r2: float) -> NDArray[np.float64]:
+    """Partition of unity: 1 below r1, raised-cosine to 0 at r2 (same units as r)."""
+    t = np.clip((r - r1) / (r2 - r1), 0.0, 1.0)
+    return 0.5 * (1.0 + np.cos(np.pi * t))
+
+
+class GridConvolution:
+    """Shift-invariant convolution on a grid uniform in equidistant-angle coordinates.
+
+    Sources (pixel flux) are binned into the nearest cell; receivers read their cell
+    (``bilinear=False``, exact counterpart of the binning) or interpolate bilinearly.
+    The kernel is given per channel and range level as a function of cell offsets.
+    """
+
+    def __init__(
+        self,
+        xy: NDArray[np.float64],
+        delta: float,
+        ref: NDArray[np.float64],
+        margin: float,
+        *,
+        support: float | None,
+        bilinear: bool,
+        theta_cap: float = 1.45,
+    ):
+        self.delta = delta
+        lo = np.maximum(xy.min(axis=0) - margin, -theta_cap)
+        hi = np.minimum(xy.max(axis=0) + margin, theta_cap)
+        i0 = np.floor((lo - ref) / delta).astype(int)
+        i1 = np.ceil((hi - ref) / delta).astype(int)
+        self.origin = ref + i0 * delta
+        gx = int(i1[0] - i0[0] + 1)
+        gy = int(i1[1] - i0[1] + 1)
+        self.shape = (gy, gx)
+        fx = (xy[:, 0] - self.origin[0]) / delta
+        fy = (xy[:, 1] - self.origin[1]) / delta
+        self.cell_x = np.rint(fx).astype(np.int64)
+        self.cell_y = np.rint(fy).astype(np.int64)
+        self.cell_flat = self.cell_y * gx + self.cell_x
+        self.bilinear = bilinear
+        if bilinear:
+            x0 = np.clip(np.floor(fx).astype(np.int64), 0, gx - 2)
+            y0 = np.clip(np.floor(fy).astype(np.int64), 0, gy - 2)
+            ax = fx - x0
+            ay = fy - y0
+            self._corners = [
+                (y0 * gx + x0, (1 - ax) * (1 - ay)),
+                (y0 * gx + x0 + 1, ax * (1 - ay)),
+                ((y0 + 1) * gx + x0, (1 - ax) * ay),
+                ((y0 + 1) * gx + x0 + 1, ax * ay),
+            ]
+        by0, by1 = int(self.cell_y.min()), int(self.cell_y.max())
+        bx0, bx1 = int(self.cell_x.min()), int(self.cell_x.max())
+        if support is None:
+            ny = gy + (by1 - by0) + 1
+            nx = gx + (bx1 - bx0) + 1
+            oy = np.arange(by0 - gy + 1, by1 + 1)
+            ox = np.arange(bx0 - gx + 1, bx1 + 1)
+        else:
+            r = int(np.ceil(support))
+            ny, nx = gy + 1, gx + 1
+            oy = np.arange(-r, r + 1)
+            ox = np.arange(-r, r + 1)
+        self.fft_shape = (sfft.next_fast_len(ny, real=True), sfft.next_fast_len(nx, real=True))
+        self.offsets = np.meshgrid(oy, ox, indexing="ij")
+
+    @property
+    def n_cells(self) -> int:
+        return self.shape[0] * self.shape[1]
+
+    def cell_xy(self) -> NDArray[np.float64]:
+        gy, gx = np.mgrid[0 : self.shape[0], 0 : self.shape[1]]
+        return np.stack([gx.reshape(-1), gy.reshape(-1)], axis=1) * self.delta + self.origin
+
+    def cell_solid_angle(self) -> NDArray[np.float64]:
+        th = np.hypot(*self.cell_xy().T)
+        s = np.divide(np.sin(th), th, out=np.ones_like(th), where=th > 1e-15)
+        return s * self.delta**2
+
+    def set_kernels(self, values: NDArray[np.float64], values_b: NDArray[np.float64]) -> None:
+        """Kernels ``values`` (for F) and ``values_b`` (for range-weighted sources), each
+        (C, L, len(oy), len(ox)) on :attr:`offsets`; stored as FFTs."""
+        ny, nx = self.fft_shape
+        oy, ox = self.offsets
+        nc, nl = values.shape[:2]
+        self.k_hat = np.empty((nc, nl, ny, nx // 2 + 1), dtype=np.complex64)
+        self.k_hat_b = np.empty_like(self.k_hat)
+        for target, vals in ((self.k_hat, values), (self.k_hat_b, values_b)):
+            for ch in range(nc):
+                for k in range(nl):
+                    kw = np.zeros((ny, nx), dtype=np.float32)
+                    kw[oy % ny, ox % nx] = vals[ch, k]
+                    target[ch, k] = sfft.rfft2(kw, workers=-1)
+
+    def bin_sources(self, f: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.bincount(self.cell_flat, weights=f, minlength=self.n_cells).astype(np.float64)
+
+    def _fft(self, a: NDArray[np.float64]) -> NDArray[np.complex64]:
+        gy, gx = self.shape
+        return sfft.rfft2(a.reshape(gy, gx).astype(np.float32), s=self.fft_shape, workers=-1)
+
+    def _ifft(self, a: NDArray[np.complex64]) -> NDArray[np.float64]:
+        gy, gx = self.shape
+        out = sfft.irfft2(a, s=self.fft_shape, workers=-1)[:gy, :gx]
+        return np.asarray(out.reshape(-1), dtype=np.float64)
+
+    def convolve(
+        self, src: NDArray[np.float64], src_b: NDArray[np.float64], ch: int
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Per range level, K_a * src and K_b * src_b as (n_cells, L) arrays."""
+        s_hat, b_hat = self._fft(src), self._fft(src_b)
+        nl = self.k_hat.shape[1]
+        a = np.stack([self._ifft(s_hat * self.k_hat[ch, k]) for k in range(nl)], axis=1)
+        b = np.stack([self._ifft(b_hat * self.k_hat_b[ch, k]) for k in range(nl)], axis=1)
+        return a, b
+
+    def correlate(
+        self, rec: NDArray[np.float64], rec_b: NDArray[np.float64], ch: int
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Adjoint of :meth:`convolve`: (sum_k K_a,k^T rec_k, sum_k K_b,k^T rec_b_k)."""
+        nl = self.k_hat.shape[1]
+        acc = sum(self._fft(rec[:, k]) * np.conj(self.k_hat[ch, k]) for k in range(nl))
+        acc_b = sum(self._fft(rec_b[:, k]) * np.conj(self.k_hat_b[ch, k]) for k in range(nl))
+        return self._ifft(acc), self._ifft(acc_b)  # type: ignore[arg-type]
+
+    @property
+    def _read_matrix(self):  # type: ignore[no-untyped-def]
+        """Sparse (N, n_cells) matrix of the bilinear read, and its transpose (CSR both)."""
+        if not hasattr(self, "_rm"):
+            import scipy.sparse as sp
+
+            n = self.cell_flat.size
+            rows = np.tile(np.arange(n), 4)
+            cols = np.concatenate([idx for idx, _ in self._corners])
+            vals = np.concatenate([w for _, w in self._corners])
+            m = sp.csr_matrix((vals, (rows, cols)), shape=(n, self.n_cells))
+            self._rm = (m, m.T.tocsr())
+        return self._rm
+
+    def read(self, cells: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Receiver values (N, ...) of cell values (n_cells, ...)."""
+        if not self.bilinear:
+            return cells[self.cell_flat]
+        return np.asarray(self._read_matrix[0] @ cells)
+
+    def read_adjoint(self, y: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Adjoint of :meth:`read`: (N, ...) -> (n_cells, ...)."""
+        if not self.bilinear:
+            if y.ndim == 1:
+                return np.bincount(self.cell_flat, weights=y, minlength=self.n_cells).astype(
+                    np.float64
+                )
+            return np.stack([self.read_adjoint(y[:, k]) for k in range(y.shape[1])], axis=1)
+        return np.asarray(self._read_matrix[1] @ y)
+
+
+def grid_reference(
+    shape: tuple[int, int], xy: NDArray[np.float64], factor: int
+) -> NDArray[np.float64]:
+    """Equidistant position of the centre of the factor x factor pixel block nearest the axis."""
+    h, w = shape
+    k = int(np.argmin(np.hypot(xy[:, 0], xy[:, 1])))
+    v, u = divmod(k, w)
+    u0 = min(max(u - (u % factor), 0), max(w - factor, 0))
+    v0 = min(max(v - (v % factor), 0), max(h - factor, 0))
+    block = (
+        np.arange(v0, min(v0 + factor, h))[:, None] * w
+        + np.arange(u0, min(u0 + factor, w))[None, :]
+    ).reshape(-1)
+    return xy[block].mean(axis=0)
+
+
+def range_levels(d: NDArray[np.float64], n_max: int = 4) -> NDArray[np.float64]:
+    """Log-spaced range levels spanning the finite ranges ``d`` (at least two)."""
+    lo, hi = float(d.min()), float(d.max())
+    if hi <= lo * 1.02:
+        return np.array([lo, lo * 1.02])
+    n = int(min(n_max, max(2, np.ceil(np.log(hi / lo) / np.log(1.3)) + 1)))
+    return np.geomspace(lo, hi, n)
