@@ -196,7 +196,7 @@ def test_front_validates():
 
 
 def test_numba_kernels_match_numpy():
-    from uwlab.restore import _kernels as K
+    from uwlab.restore import tv_kernels as K
 
     rng = np.random.default_rng(7)
     x = rng.random((9, 11, 3)).astype(np.float32)

@@ -58,13 +58,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from uwlab.restore.batch import (
-        BatchConfig,
-        atomic_write_text,
-        config_dict,
-        run_batch,
-        summary_table,
-    )
+    from uwlab.io.atomic import write_text_atomic as atomic_write_text
+    from uwlab.restore.batch import BatchConfig, config_dict, run_batch, summary_table
     from uwlab.scene.config import load_rig, load_water_file
 
     if args.workers < 1:

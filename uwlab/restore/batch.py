@@ -18,7 +18,6 @@ from __future__ import annotations
 import json
 import multiprocessing
 import os
-import tempfile
 import time
 import traceback
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -31,6 +30,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uwlab.errors import InputError, SolverError, UwlabError
+from uwlab.io.atomic import atomic_path, save_npy_atomic, write_text_atomic
+from uwlab.io.jsonsafe import dumps, is_jsonable
+from uwlab.model import build_operator
+from uwlab.restore import geometry as geo
+from uwlab.restore.noise import sensor_noise_variance
+from uwlab.restore.solvers import restore
+from uwlab.restore.uncertainty import albedo_std, draw_waters
+from uwlab.scene.config import load_rig, load_water_file
+from uwlab.scene.scene import Scene
+from uwlab.sensor import SensorParams, load_radiance
 
 __all__ = ["BatchConfig", "restore_one", "run_batch", "summary_table", "srgb_preview"]
 
@@ -89,41 +98,7 @@ def resolve_factory(spec: OperatorFactory | str | None) -> OperatorFactory:
 
 
 def _default_factory(scene: Any) -> Any:
-    try:
-        from uwlab.model import build_operator  # type: ignore[attr-defined]
-    except ImportError as exc:
-        raise SolverError("uwlab.model.build_operator is not available") from exc
     return build_operator(scene)
-
-
-def _atomic_write(path: Path, write: Callable[[str], None]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename."""
-
-    def w(tmp: str) -> None:
-        Path(tmp).write_text(text)
-
-    _atomic_write(path, w)
-
-
-def _save_npy(path: Path, arr: NDArray[Any]) -> None:
-    def w(tmp: str) -> None:
-        with open(tmp, "wb") as fh:
-            np.save(fh, arr)
-
-    _atomic_write(path, w)
 
 
 def srgb_preview(albedo: NDArray[np.floating]) -> NDArray[np.uint8]:
@@ -143,33 +118,26 @@ def srgb_preview(albedo: NDArray[np.floating]) -> NDArray[np.uint8]:
 def _save_png(path: Path, rgb: NDArray[np.uint8]) -> None:
     import cv2
 
-    def w(tmp: str) -> None:
-        ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
-        if not ok:
-            raise SolverError(f"cannot encode {path.name}")
-        with open(tmp, "wb") as fh:
-            fh.write(buf.tobytes())
-
-    _atomic_write(path, w)
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
+    if not ok:
+        raise SolverError(f"cannot encode {path.name}")
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        fh.write(buf.tobytes())
 
 
 def _save_albedo(path: Path, arr: NDArray[np.float32], fmt: str) -> None:
     if fmt == "npy":
-        _save_npy(path, arr)
+        save_npy_atomic(path, arr)
         return
     import tifffile
 
-    def w(tmp: str) -> None:
+    with atomic_path(path) as tmp:
         tifffile.imwrite(tmp, arr, photometric="rgb" if arr.shape[-1] == 3 else "minisblack")
-
-    _atomic_write(path, w)
 
 
 def outputs_of(image: str | Path, cfg: BatchConfig) -> dict[str, Path]:
     """Output paths of one image."""
-    from uwlab.restore.geometry import image_stem
-
-    stem = image_stem(image)
+    stem = geo.image_stem(image)
     out = Path(cfg.out_dir)
     ext = "npy" if cfg.output_format == "npy" else "tif"
     return {
@@ -234,8 +202,6 @@ def _load_npy_radiance(image: str) -> tuple[NDArray[np.float32], NDArray[np.bool
 
 
 def _load_geometry(image: str, cfg: BatchConfig, camera: Any) -> tuple[NDArray[np.float64], str]:
-    from uwlab.restore import geometry as geo
-
     if cfg.depth_dir is not None:
         f = geo.find_depth_file(image, cfg.depth_dir)
         return geo.read_depth(f, camera.shape), str(f)
@@ -250,14 +216,6 @@ def _load_geometry(image: str, cfg: BatchConfig, camera: Any) -> tuple[NDArray[n
 
 
 def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float) -> dict[str, Any]:
-    from uwlab.restore.geometry import depth_surface
-    from uwlab.restore.noise import sensor_noise_variance
-    from uwlab.restore.solvers import restore
-    from uwlab.restore.uncertainty import albedo_std, draw_waters
-    from uwlab.scene.config import load_rig, load_water_file
-    from uwlab.scene.scene import Scene
-    from uwlab.sensor import SensorParams, load_radiance
-
     rig = load_rig(cfg.rig)
     water, posterior = load_water_file(cfg.water)
     sensor = rig.sensor if rig.sensor is not None else SensorParams()
@@ -281,7 +239,7 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
         var = sensor_noise_variance(radiance, rig.sensor)
 
     def run(w: Any) -> Any:
-        scene = Scene(rig, w, [depth_surface(cam, depth, w.n_channels)])
+        scene = Scene(rig, w, [geo.depth_surface(cam, depth, w.n_channels)])
         op = factory(scene)
         return restore(radiance, op, cfg.method, noise_variance=var, mask=~saturated, **cfg.options)
 
@@ -299,7 +257,7 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
         },
         "parameters": {
             "method": cfg.method,
-            "options": {k: v for k, v in cfg.options.items() if _jsonable(v)},
+            "options": {k: v for k, v in cfg.options.items() if is_jsonable(v)},
             "clip": res.info.get("clip"),
             "lam": res.lam,
             "draws": cfg.draws,
@@ -308,7 +266,7 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
             "iterations": res.iterations,
             "residual_chi2_per_n": res.residual if np.isfinite(res.residual) else None,
             "converged": res.converged,
-            "info": {k: v for k, v in res.info.items() if _jsonable(v)},
+            "info": {k: v for k, v in res.info.items() if is_jsonable(v)},
         },
         "pixels": {
             "valid": int(np.isfinite(res.albedo).all(axis=2).sum()),
@@ -324,7 +282,7 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
             raise InputError(f"{cfg.water}: --draws needs a [posterior] table in the water file")
         waters = draw_waters(water, posterior, cfg.draws, rng=cfg.seed)
         _, std = albedo_std(lambda w: run(w).albedo, waters)
-        _save_npy(paths["std"], std)
+        save_npy_atomic(paths["std"], std)
         side["outputs"]["albedo_std"] = paths["std"].name
     _save_albedo(paths["albedo"], res.albedo, cfg.output_format)
     _save_png(paths["preview"], srgb_preview(res.albedo))
@@ -333,19 +291,9 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
         "solve": round(res.seconds, 4),
         "total": round(time.perf_counter() - t0, 4),
     }
-    text = json.dumps(side, indent=2)
-
-    atomic_write_text(paths["sidecar"], text)
+    write_text_atomic(paths["sidecar"], dumps(side, indent=2))
     resid = res.residual if np.isfinite(res.residual) else None
     return {"status": "ok", "iterations": res.iterations, "residual": resid}
-
-
-def _jsonable(v: Any) -> bool:
-    try:
-        json.dumps(v)
-    except (TypeError, ValueError):
-        return False
-    return True
 
 
 def run_batch(

@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uwlab.errors import GeometryError, InputError
+from uwlab.io import read_depth as io_read_depth
 from uwlab.scene.camera import Camera
 from uwlab.scene.surfaces import DepthMap
 
@@ -63,69 +64,41 @@ def find_depth_file(image: str | Path, depth_dir: str | Path) -> Path:
 
 
 def read_depth(path: str | Path, shape: tuple[int, int]) -> NDArray[np.float64]:
-    """Read a depth map [m] and check it against the image size.
+    """Read a depth map [m] (:func:`uwlab.io.read_depth`) and check it against the image.
 
     Parameters
     ----------
     path : path
-        ``.npy`` or float TIFF with Z in metres, or 16-bit PNG with Z in millimetres
-        (0 = no surface).
+        ``.npy`` or float TIFF with Z in metres, or 16-bit PNG / uint16 TIFF with Z in
+        millimetres (0 = no surface), as for the ``depth_map`` surface (formats.md).
     shape : (H, W)
         The image's size.
 
     Returns
     -------
     (H, W) float64 ndarray
-        Z [m], NaN where there is no surface (0, negative or non-finite).
+        Z [m], NaN where there is no surface.
 
     Raises
     ------
     InputError
-        Unreadable file, wrong size, wrong dtype (8-bit PNG), or float values that look
-        like millimetres (median above 200 m).
+        Unreadable file, wrong size, wrong dtype (8-bit PNG), negative depth, no surface
+        pixel, or float values that look like millimetres (median above 200 m).
     """
     p = Path(path)
-    name = p.name.lower()
     try:
-        if name.endswith(".npy"):
-            z = np.load(p, allow_pickle=False)
-            scale = 1.0
-        elif name.endswith((".tif", ".tiff")):
-            import tifffile
-
-            z = tifffile.imread(p)
-            scale = 1.0
-        elif name.endswith(".png"):
-            import cv2
-
-            z = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-            if z is None:
-                raise InputError(f"{p}: not a readable PNG")
-            if z.dtype != np.uint16:
-                raise InputError(f"{p}: a PNG depth map must be 16-bit millimetres, got {z.dtype}")
-            scale = 1e-3
-        else:
-            raise InputError(f"{p}: unknown depth map type (use .npy, .tif or 16-bit .png)")
-    except InputError:
-        raise
+        zf = io_read_depth(p)
+    except InputError as exc:
+        raise InputError(f"cannot read depth map {exc}") from exc
     except Exception as exc:  # corrupt file: report, do not crash the batch
         raise InputError(f"{p}: cannot read depth map ({exc})") from exc
-    z = np.asarray(z)
-    if z.ndim == 3 and z.shape[2] == 1:
-        z = z[..., 0]
-    if z.ndim != 2:
-        raise InputError(f"{p}: depth must be (H, W), got shape {z.shape}")
-    if z.shape != tuple(shape):
-        raise InputError(f"{p}: depth must be (H, W) like the image {tuple(shape)}, got {z.shape}")
-    if scale == 1.0 and not np.issubdtype(z.dtype, np.floating):
-        raise InputError(f"{p}: .npy/.tif depth must be float metres, got {z.dtype}")
-    zf = z.astype(np.float64) * scale
-    zf = np.where(np.isfinite(zf) & (zf > 0), zf, np.nan)
+    if zf.shape != tuple(shape):
+        raise InputError(f"{p}: depth must be (H, W) like the image {tuple(shape)}, got {zf.shape}")
     if np.all(np.isnan(zf)):
         raise InputError(f"{p}: depth map has no surface pixel")
     med = float(np.nanmedian(zf))
     if not (_Z_RANGE_M[0] <= med <= _Z_RANGE_M[1]):
-        hint = " (millimetres? .npy/.tif are metres)" if med > _Z_RANGE_M[1] else ""
+        hint = " (millimetres? .npy/.tif floats are metres)" if med > _Z_RANGE_M[1] else ""
         raise InputError(f"{p}: median depth {med:g} m is implausible{hint}")
     return zf
 
