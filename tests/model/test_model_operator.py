@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 
 from uwlab.model import build_operator, render
+from uwlab.model.assembly import make_blur_operator
 from uwlab.model.exact import exact_blur
 from uwlab.model.geometry import trace
+from uwlab.model.linops import dottest
 from uwlab.optics import HenyeyGreenstein, Water
 from uwlab.scene import Camera, DepthMap, Light, Plane, Rig, Scene, SpotProfile
 
@@ -50,12 +52,20 @@ def _depth_scene(w: int = 64, h: int = 48) -> Scene:
 @pytest.mark.parametrize("make", [_plane_scene, _depth_scene])
 def test_dot_test(make):
     op = build_operator(make())
-    rng = np.random.default_rng(3)
-    x = rng.random(op.shape)
-    y = rng.random(op.shape)
-    lhs = np.sum(op.forward(x) * y)
-    rhs = np.sum(x * op.adjoint(y))
-    assert lhs == pytest.approx(rhs, rel=DOT_TOL)
+    dottest(op.forward, op.adjoint, op.shape, rng=3, rtol=DOT_TOL)
+
+
+@pytest.mark.parametrize("stored", [True, False], ids=["stored-near", "on-the-fly-near"])
+@pytest.mark.parametrize("make", [_plane_scene, _depth_scene])
+def test_blur_operator_dot_test(make, stored):
+    """The blur alone, on source flux (N, C), both near-field paths; replicate and none."""
+    scene = make()
+    blur = make_blur_operator(scene, trace(scene))
+    assert blur.enabled
+    if stored:
+        assert blur.precompute_near()
+    n, nc = blur.amp.shape
+    dottest(blur.forward, blur.adjoint, (n, nc), rng=4, rtol=DOT_TOL)
 
 
 def test_operator_is_linear():

@@ -6,9 +6,11 @@ import numpy as np
 import pytest
 
 from uwlab.errors import InputError
+from uwlab.model.linops import dottest
 from uwlab.restore.baselines import dark_channel_prior
 from uwlab.restore.metrics import fit_gain, rmse, ssim
 from uwlab.restore.solvers import METHODS, divergence, gradient, restore
+from uwlab.restore.tikhonov import normal_matvec
 
 H, W = 96, 144
 #: an ordering margin: "beats by a wide margin" = at most this fraction of the other error
@@ -20,23 +22,29 @@ BORDER_ATOL = 0.005
 
 
 def test_gradient_divergence_adjoint():
-    rng = np.random.default_rng(1)
-    x = rng.standard_normal((7, 9, 2)).astype(np.float32)
-    p = rng.standard_normal((2, 7, 9, 2)).astype(np.float32)
-    lhs = float(np.sum(gradient(x) * p, dtype=np.float64))
-    rhs = -float(np.sum(x * divergence(p), dtype=np.float64))
-    assert lhs == pytest.approx(rhs, rel=DOT_RTOL)
+    def gradient_adjoint(p):
+        return -divergence(p)
+
+    shape = (7, 9, 2)
+    dottest(gradient, gradient_adjoint, shape, (2, *shape), rng=1, rtol=DOT_RTOL, draw="normal")
     assert np.all(gradient(np.ones((5, 5, 1)))[..., 0] == 0)  # Neumann: constants have no TV
 
 
 def test_standin_dot_test(standin):
     op = standin.StandInOperator(40, 50)
-    rng = np.random.default_rng(2)
-    x = rng.random(op.shape).astype(np.float32)
-    y = rng.random(op.shape).astype(np.float32)
-    lhs = float(np.sum(op.forward(x) * y, dtype=np.float64))
-    rhs = float(np.sum(x * op.adjoint(y), dtype=np.float64))
-    assert lhs == pytest.approx(rhs, rel=DOT_RTOL)
+    dottest(op.forward, op.adjoint, op.shape, rng=2, rtol=DOT_RTOL, dtype=np.float32)
+
+
+def test_tikhonov_normal_equations_symmetric(standin):
+    """CG needs Gamma^T W Gamma + lam grad^T grad symmetric: it is its own adjoint."""
+    op = standin.StandInOperator(24, 30)
+    w = np.random.default_rng(5).uniform(0.5, 2.0, op.shape).astype(np.float32)
+    w[op.valid == 0] = 0.0
+    mv = normal_matvec(op, w, 0.3)
+    size = int(np.prod(op.shape))
+    dottest(mv, mv, (size,), rng=6, rtol=DOT_RTOL)
+    x = np.random.default_rng(7).random(size)
+    assert float(x @ mv(x)) > 0.0  # and positive, as CG needs
 
 
 def test_direct_exact_without_blur(standin):
