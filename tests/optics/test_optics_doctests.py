@@ -13,7 +13,7 @@ import pytest
 
 from uwlab.optics.jerlov import JERLOV_TYPES, PartialBandWarning, jerlov_effective
 
-MODULES = ["phase", "config", "spectral", "jerlov", "water"]
+MODULES = ["phase.base", "phase.analytic", "phase.table", "config", "spectral", "jerlov", "water"]
 
 
 @pytest.mark.parametrize("name", MODULES)
