@@ -12,6 +12,7 @@ the blur operator and the radiance of surfaces beyond the field of view from a
 ``blur``                  :class:`~uwlab.model.blur.BlurOperator` of the scene
 ``outside``               per blur grid, radiance (M, C) and range (M,) of the surfaces
                           beyond the field of view (plane scenes; None for depth maps)
+``irradiance``            (N, C) E at the surface point, from all lights
 ``outgoing``              (N, C) L_out = albedo E / pi + emission of the surface seen
 ``source_gain``           (N, C) E / pi * Omega, albedo -> source flux of the blur
 ``emission_flux``         (N, C) emission * Omega, the blur's albedo-free source flux
@@ -40,7 +41,6 @@ __all__ = [
     "OutsideSources",
     "has_depth_map",
     "make_blur_operator",
-    "outgoing_radiance",
     "outside_hits",
     "surface_radiance",
 ]
@@ -105,14 +105,6 @@ def make_blur_operator(scene: Scene, geom: Geometry) -> BlurOperator:
     )
 
 
-def outgoing_radiance(geom: Geometry, scene: Scene) -> NDArray[np.float64]:
-    """L_out (N, C) leaving each pixel's surface point: albedo E / pi + emission."""
-    e = geom.irradiance(scene.water.extinction)
-    out = geom.hit.albedo * e / np.pi + geom.hit.emission
-    out[~geom.valid] = 0.0
-    return out
-
-
 @dataclass
 class ModelAssembly:
     """The parts of the single-scattering model of ``scene`` traced as ``geom``.
@@ -168,16 +160,23 @@ class ModelAssembly:
         return [h[0] for h in hits], [h[1] for h in hits]
 
     @cached_property
+    def irradiance(self) -> NDArray[np.float64]:
+        """E (N, C) at each pixel's surface point from all lights, attenuated."""
+        return self.geom.irradiance(self.scene.water.extinction)
+
+    @cached_property
     def outgoing(self) -> NDArray[np.float64]:
-        """L_out (N, C) with the scene's albedo (:func:`outgoing_radiance`)."""
-        return outgoing_radiance(self.geom, self.scene)
+        """L_out (N, C) = albedo E / pi + emission with the scene's albedo, 0 off surfaces."""
+        geom = self.geom
+        out = geom.hit.albedo * self.irradiance / np.pi + geom.hit.emission
+        out[~geom.valid] = 0.0
+        return out
 
     @cached_property
     def source_gain(self) -> NDArray[np.float64]:
         """E / pi * Omega (N, C), 0 where no surface is seen: albedo -> blur source flux."""
         geom = self.geom
-        e = geom.irradiance(self.scene.water.extinction)
-        gain = e / np.pi * geom.solid_angle[:, None]
+        gain = self.irradiance / np.pi * geom.solid_angle[:, None]
         gain[~geom.valid] = 0.0
         return np.ascontiguousarray(gain)
 
