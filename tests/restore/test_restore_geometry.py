@@ -8,6 +8,7 @@ import pytest
 import tifffile
 
 from uwlab.errors import InputError
+from uwlab.io import read_depth as read_depth_io
 from uwlab.restore.geometry import (
     find_depth_file,
     plane_depth,
@@ -89,6 +90,22 @@ def test_depth_files_and_units(tmp_path):
     assert got[1, 1] == pytest.approx(1.5) and np.isnan(got[0, 0])
     tifffile.imwrite(tmp_path / "c.depth.tif", z.astype(np.float32))
     assert read_depth(tmp_path / "c.depth.tif", (30, 40))[2, 2] == pytest.approx(1.5)
+
+
+def test_depth_reader_is_the_scene_one(tmp_path):
+    """Batch restoration reads depth like a depth_map surface (uwlab.io.read_depth):
+    uint16 TIFF in millimetres is accepted, negative depth is an error, not a hole."""
+    z_mm = np.full((30, 40), 1500, np.uint16)
+    z_mm[3, 4] = 0
+    tifffile.imwrite(tmp_path / "d.depth.tif", z_mm)
+    got = read_depth(tmp_path / "d.depth.tif", (30, 40))
+    np.testing.assert_array_equal(got, read_depth_io(tmp_path / "d.depth.tif"))
+    assert got[0, 0] == pytest.approx(1.5) and np.isnan(got[3, 4])
+    neg = np.full((30, 40), 1.5)
+    neg[1, 1] = -0.2
+    np.save(tmp_path / "neg.depth.npy", neg)
+    with pytest.raises(InputError, match=">= 0"):
+        read_depth(tmp_path / "neg.depth.npy", (30, 40))
 
 
 def test_depth_errors(tmp_path):
