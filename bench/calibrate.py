@@ -19,11 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
-from uwlab.calibrate.board import load_board
 from uwlab.calibrate.fit_sim import centred_tvec, pose_from_rt, simulate_frames
 from uwlab.calibrate.registration import board_plane
 from uwlab.calibrate.water_fit import fit_water, prepare_frames
 from uwlab.model import render
+from uwlab.scene.board_file import load_board
 from uwlab.scene.config import load_rig, load_water
 from uwlab.scene.scene import Scene
 

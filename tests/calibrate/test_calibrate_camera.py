@@ -10,7 +10,6 @@ import cv2
 import numpy as np
 import pytest
 
-from uwlab.calibrate.board import load_board
 from uwlab.calibrate.charuco import (
     Detection,
     calibrate_camera,
@@ -20,6 +19,7 @@ from uwlab.calibrate.charuco import (
 )
 from uwlab.cli.main import main
 from uwlab.errors import CalibrationError
+from uwlab.scene.board_file import load_board
 from uwlab.scene.config import load_rig
 
 FIX = Path(__file__).resolve().parents[2] / "fixtures" / "charuco"

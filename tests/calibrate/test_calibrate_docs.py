@@ -2,20 +2,12 @@
 
 from __future__ import annotations
 
-import doctest
 import re
 from pathlib import Path
 
 import pytest
 
-import uwlab.calibrate.board
-
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def test_board_docstring_examples() -> None:
-    result = doctest.testmod(uwlab.calibrate.board, optionflags=doctest.ELLIPSIS)
-    assert result.attempted > 0 and result.failed == 0
 
 
 @pytest.mark.parametrize("doc", ["how-to/calibrate-camera.md", "reference/board-file.md"])

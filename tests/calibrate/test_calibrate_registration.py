@@ -8,7 +8,6 @@ import cv2
 import numpy as np
 import pytest
 
-from uwlab.calibrate.board import MARKER_WHITE, OUTSIDE, WHITE_SQUARE, Board
 from uwlab.calibrate.registration import (
     BoardNotFoundError,
     Pose,
@@ -18,6 +17,7 @@ from uwlab.calibrate.registration import (
     register_frame,
 )
 from uwlab.errors import InputError
+from uwlab.scene.board import MARKER_WHITE, OUTSIDE, WHITE_SQUARE, Board
 from uwlab.scene.camera import Camera
 from uwlab.scene.lights import IsotropicProfile, Light
 

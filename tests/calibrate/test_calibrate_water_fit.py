@@ -14,7 +14,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from uwlab.calibrate.board import load_board
 from uwlab.calibrate.registration import Pose, board_plane
 from uwlab.calibrate.surrogate import build_observations, build_surrogate, lagrange4, phase_to_x
 from uwlab.calibrate.water_fit import (
@@ -29,6 +28,7 @@ from uwlab.errors import CalibrationError, InputError
 from uwlab.model import render
 from uwlab.optics.phase import HenyeyGreenstein
 from uwlab.optics.water import Water
+from uwlab.scene.board_file import load_board
 from uwlab.scene.config import load_rig, load_water
 from uwlab.scene.scene import Scene
 from uwlab.sensor.model import radiance_to_dn

@@ -139,10 +139,10 @@ def test_simulated_camera_reads_lights_through_driver(small_plan_path, renderer)
 
 def test_simulated_board_pose_matches_charuco_estimate(renderer):
     """The board drawn at a pose is found by ChArUco + solvePnP at that pose (convention check)."""
-    from uwlab.calibrate.board import load_board
     from uwlab.calibrate.charuco import detect, match_points
     from uwlab.capture.lights import SimulatedLightController
     from uwlab.optics.water import Water
+    from uwlab.scene.board_file import load_board
     from uwlab.scene.camera import Camera
     from uwlab.scene.config import load_rig
     from uwlab.scene.scene import Rig

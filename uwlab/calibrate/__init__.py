@@ -1,19 +1,9 @@
-"""Calibration: ChArUco board geometry, camera calibration, target registration.
+"""Calibration: camera calibration on ChArUco views, target registration.
 
-The water-parameter fit (``uwlab calibrate water``) builds on :func:`register_frame`.
+The water-parameter fit (``uwlab calibrate water``) builds on :func:`register_frame`. The
+board itself is a scene object (:mod:`uwlab.scene.board`); its names are re-exported here.
 """
 
-from uwlab.calibrate.board import (
-    BLACK_SQUARE,
-    CLASS_NAMES,
-    MARKER_BLACK,
-    MARKER_WHITE,
-    OUTSIDE,
-    WHITE_SQUARE,
-    Board,
-    board_from_dict,
-    load_board,
-)
 from uwlab.calibrate.charuco import (
     CameraCalibration,
     Detection,
@@ -36,6 +26,16 @@ from uwlab.calibrate.registration import (
     register_frame,
     register_frames,
 )
+from uwlab.scene.board import (
+    BLACK_SQUARE,
+    CLASS_NAMES,
+    MARKER_BLACK,
+    MARKER_WHITE,
+    OUTSIDE,
+    WHITE_SQUARE,
+    Board,
+)
+from uwlab.scene.board_file import board_from_dict, load_board
 
 __all__ = [
     "BLACK_SQUARE",

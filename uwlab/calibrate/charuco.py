@@ -18,8 +18,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from uwlab.calibrate.board import Board
 from uwlab.errors import CalibrationError, InputError
+from uwlab.scene.board import Board
 from uwlab.scene.camera import Camera
 
 #: names of the first 9 entries of ``stdDeviationsIntrinsics`` we report

@@ -12,11 +12,11 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from uwlab.calibrate.board import Board
 from uwlab.calibrate.registration import Pose, board_plane
 from uwlab.calibrate.water_fit import FrameInput
 from uwlab.model import render
 from uwlab.optics.water import Water
+from uwlab.scene.board import Board
 from uwlab.scene.scene import Rig, Scene
 from uwlab.sensor.model import radiance_to_dn
 

@@ -8,7 +8,7 @@ are the open-water (backscatter-only) samples. The result is flat arrays over th
 selected pixels plus their (row, col) indices, and the pose; :meth:`Registration.surface`
 gives the :class:`uwlab.scene.Plane` that lets the model render what the camera sees.
 
-Pose convention: ``X_cam = R @ X_board + t`` (board frame of :mod:`uwlab.calibrate.board`).
+Pose convention: ``X_cam = R @ X_board + t`` (board frame of :mod:`uwlab.scene.board`).
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from uwlab.calibrate.board import OUTSIDE, Board
 from uwlab.calibrate.charuco import Detection, detect, match_points
 from uwlab.errors import CalibrationError, InputError
+from uwlab.scene.board import OUTSIDE, Board
 from uwlab.scene.camera import Camera
 from uwlab.scene.lights import Light
 from uwlab.scene.surfaces import Plane

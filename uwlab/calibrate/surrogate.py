@@ -36,7 +36,6 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.interpolate import RectBivariateSpline
 
-from uwlab.calibrate.board import Board
 from uwlab.calibrate.registration import Registration, board_plane
 from uwlab.errors import CalibrationError
 from uwlab.model import components as comp
@@ -45,6 +44,7 @@ from uwlab.model.geometry import Geometry, light_geometry
 from uwlab.model.tables import LightTable
 from uwlab.optics.phase import FournierForand, HenyeyGreenstein, PhaseFunction
 from uwlab.optics.water import Water
+from uwlab.scene.board import Board
 from uwlab.scene.camera import Camera
 from uwlab.scene.lights import Light
 from uwlab.scene.surfaces import Plane

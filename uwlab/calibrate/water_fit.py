@@ -33,7 +33,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from uwlab.calibrate.board import Board
 from uwlab.calibrate.charuco import detect
 from uwlab.calibrate.registration import (
     BoardNotFoundError,
@@ -56,6 +55,7 @@ from uwlab.calibrate.surrogate import (
 )
 from uwlab.errors import CalibrationError, InputError
 from uwlab.optics.water import Water
+from uwlab.scene.board import Board
 from uwlab.scene.camera import Camera
 from uwlab.scene.lights import Light
 from uwlab.sensor.params import SensorParams

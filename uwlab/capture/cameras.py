@@ -23,7 +23,7 @@ from uwlab.scene.surfaces import Plane, Surface
 from uwlab.sensor.params import SensorParams
 
 if TYPE_CHECKING:
-    from uwlab.calibrate.board import Board
+    from uwlab.scene.board import Board
 
 #: a renderer takes a Scene and returns model.render's dict (at least "total": (H, W, C))
 Renderer = Callable[[Scene], Mapping[str, NDArray[np.floating[Any]]]]

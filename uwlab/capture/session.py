@@ -37,7 +37,7 @@ from uwlab.optics.water import Water
 from uwlab.scene.scene import Rig
 
 if TYPE_CHECKING:
-    from uwlab.calibrate.board import Board
+    from uwlab.scene.board import Board
 
 PLAN_SCHEMA = "uwlab.session/1"
 SESSION_SCHEMA = "uwlab.capture-session/1"
@@ -209,7 +209,7 @@ def load_plan(path: str | os.PathLike[str]) -> SessionPlan:
         extra["water.toml"] = dumps_toml(water_to_table(water))
     board = None
     if "board" in data:
-        from uwlab.calibrate.board import board_from_dict, load_board
+        from uwlab.scene.board_file import board_from_dict, load_board
 
         b_src, b_path = _sub_source(data["board"], base, "board", file)
         board = (

@@ -126,7 +126,6 @@ def _write_atomic(path: Path, text: str) -> None:
 
 
 def run_camera(args: argparse.Namespace) -> int:
-    from uwlab.calibrate.board import load_board
     from uwlab.calibrate.charuco import (
         calibrate_camera,
         camera_toml,
@@ -134,6 +133,7 @@ def run_camera(args: argparse.Namespace) -> int:
         read_image,
         write_opencv_yaml,
     )
+    from uwlab.scene.board_file import load_board
 
     if args.min_corners < 4:
         raise InputError(f"--min-corners must be >= 4, got {args.min_corners}")

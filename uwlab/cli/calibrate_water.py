@@ -153,7 +153,6 @@ def _load_inputs(args: argparse.Namespace, rig: Any) -> tuple[list[Any], list[tu
 
 
 def run(args: argparse.Namespace) -> int:
-    from uwlab.calibrate.board import load_board
     from uwlab.calibrate.report import save_chain, water_table, write_report
     from uwlab.calibrate.water_fit import (
         MODEL_ERROR,
@@ -162,6 +161,7 @@ def run(args: argparse.Namespace) -> int:
         parse_fix,
         prepare_frames,
     )
+    from uwlab.scene.board_file import load_board
     from uwlab.scene.config import dumps_toml, load_rig
 
     for opt, val, lo in (

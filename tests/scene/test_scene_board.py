@@ -2,22 +2,24 @@
 
 from __future__ import annotations
 
+import doctest
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-from uwlab.calibrate.board import (
+import uwlab.scene.board
+from uwlab.errors import ConfigError
+from uwlab.scene.board import (
     BLACK_SQUARE,
     MARKER_BLACK,
     MARKER_WHITE,
     OUTSIDE,
     WHITE_SQUARE,
     Board,
-    load_board,
 )
-from uwlab.errors import ConfigError
+from uwlab.scene.board_file import load_board
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -211,3 +213,8 @@ def test_supersampled_texture_is_area_average() -> None:
     assert coarse.dtype == np.float32 and coarse.shape == (64, 80, 2)
     assert np.allclose(coarse.mean(axis=(0, 1)), expect, rtol=5e-3)
     assert coarse.min() >= 0.05 - 1e-6 and coarse.max() <= 0.9 + 1e-6
+
+
+def test_board_docstring_examples() -> None:
+    result = doctest.testmod(uwlab.scene.board, optionflags=doctest.ELLIPSIS)
+    assert result.attempted > 0 and result.failed == 0
