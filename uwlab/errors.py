@@ -56,8 +56,39 @@ class ProtocolError(DeviceError):
     """A device reply could not be parsed (garbled, bad checksum, unexpected)."""
 
 
+class DeviceRefusal(ProtocolError):
+    """The device refused a command: bad keyword, argument, checksum or channel.
+
+    ``code`` is the device's error code (for the UWLC protocol an
+    :class:`uwlab.capture.protocol.ErrorCode` below 10).
+    """
+
+    def __init__(self, message: str, code: int | None = None):
+        super().__init__(message)
+        self.code = code
+
+
+class StaleReply(ProtocolError):
+    """A valid reply that answers a different command than the one just sent.
+
+    ``keyword`` is the keyword of the command the reply answers.
+    """
+
+    def __init__(self, message: str, *, keyword: str):
+        super().__init__(message)
+        self.keyword = keyword
+
+
 class DeviceFaultError(DeviceError):
-    """The device reported a fault."""
+    """The device reported a fault.
+
+    ``code`` is the device's fault code when it sent one (for the UWLC protocol an
+    :class:`uwlab.capture.protocol.ErrorCode` of 10 or more), else None.
+    """
+
+    def __init__(self, message: str, *, code: int | None = None):
+        super().__init__(message)
+        self.code = code
 
 
 class DeviceDisconnectedError(DeviceError, ConnectionError):

@@ -4,7 +4,13 @@ from __future__ import annotations
 
 import pytest
 
-from uwlab.errors import DeviceFaultError, DeviceTimeoutError
+from uwlab.capture.protocol import ErrorCode, encode_command, parse_reply
+from uwlab.errors import (
+    DeviceFaultError,
+    DeviceRefusal,
+    DeviceTimeoutError,
+    ProtocolError,
+)
 
 ID = (b"ID?", b"OK ID? UWLC TEST-2.1 2")
 
@@ -86,6 +92,53 @@ def test_device_fault_reply(transcript):
             ctl.set_intensity(0, 0.2)
     msg = str(ei.value)
     assert "OVERTEMP" in msg and "b'I0 0.2000*" in msg and "b'ER 10 I0" in msg
+
+
+def test_fault_code_is_an_attribute_through_the_transport(transcript):
+    with transcript([ID, (b"O1 1", b"ER 11 O1 interlock open")]) as ctl:
+        with pytest.raises(DeviceFaultError) as ei:
+            ctl.set_enabled(1, True)
+    assert ei.value.code == ErrorCode.INTERLOCK and "b'O1 1*" in str(ei.value)
+
+
+def test_bad_checksum_refusal_is_retried_by_the_driver(transcript):
+    with transcript(
+        [ID, (b"I0 0.2000", b"ER 3 - bad checksum"), (b"I0 0.2000", b"OK I0 0.2000")],
+        retries=1,
+    ) as ctl:
+        assert ctl.set_intensity(0, 0.2) == 0.2
+        assert ctl.transport.n_retries == 1
+
+
+def test_other_refusals_are_not_retried(transcript):
+    with transcript([ID, (b"I0 0.2000", b"ER 5 I0 out of range")], retries=2) as ctl:
+        with pytest.raises(DeviceRefusal) as ei:
+            ctl.set_intensity(0, 0.2)
+        assert ctl.transport.n_retries == 0
+    assert ei.value.code == ErrorCode.OUT_OF_RANGE
+    assert "b'I0 0.2000*" in str(ei.value) and "b'ER 5 I0" in str(ei.value)
+
+
+def test_transport_retries_on_the_predicate_it_is_handed(transcript):
+    """The transport decides nothing from error codes: ``retry_if`` decides."""
+    line = encode_command("I0", 0.2)
+
+    def parse(received: bytes):
+        return parse_reply(received, expect="I0")
+
+    refusal = (b"I0 0.2000", b"ER 5 I0 out of range")
+    with transcript([ID, refusal, (b"I0 0.2000", b"OK I0 0.2000")], retries=1) as ctl:
+        assert ctl.n_channels == 2
+        seen: list[Exception] = []
+        reply = ctl.transport.exchange(line, parse, retry_if=lambda e: seen.append(e) or True)
+        assert reply.values == ("0.2000",) and ctl.transport.n_retries == 1
+        assert [type(e) for e in seen] == [DeviceRefusal]
+    garbled = (b"I0 0.2000", transcript.Raw(b"OK I0 0.2#00*11\n"))
+    with transcript([ID, garbled], retries=3) as ctl:
+        assert ctl.n_channels == 2
+        with pytest.raises(ProtocolError, match="bad checksum") as ei:
+            ctl.transport.exchange(line, parse, retry_if=lambda e: False)
+        assert ctl.transport.n_retries == 0 and type(ei.value) is ProtocolError
 
 
 def test_garbled_reply_is_retried(transcript):

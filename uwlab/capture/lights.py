@@ -13,9 +13,15 @@ import serial
 
 from uwlab.capture.devices import ChannelStatus, LightController
 from uwlab.capture.firmware import FIRMWARE_VERSION, ControllerModel
-from uwlab.capture.protocol import Reply, StaleReply, encode_command, format_value, parse_reply
+from uwlab.capture.protocol import (
+    Reply,
+    encode_command,
+    format_value,
+    is_retryable,
+    parse_reply,
+)
 from uwlab.capture.transport import SerialTransport
-from uwlab.errors import DeviceFaultError, ProtocolError
+from uwlab.errors import DeviceFaultError, ProtocolError, StaleReply
 
 
 class SerialLightController(LightController):
@@ -26,8 +32,9 @@ class SerialLightController(LightController):
     port : str or serial.SerialBase or SerialTransport
         Port path or pyserial URL, an open pyserial port, or a ready transport.
     timeout_s, retries : float, int
-        Passed to :class:`SerialTransport` (per attempt; retries after a timeout or a
-        garbled reply; ``trigger`` is never retried).
+        Passed to :class:`SerialTransport` (per attempt; retries after a timeout, a
+        garbled reply or a "bad checksum" refusal, by
+        :func:`uwlab.capture.protocol.is_retryable`; ``trigger`` is never retried).
 
     Examples
     --------
@@ -75,7 +82,7 @@ class SerialLightController(LightController):
                 )
             return reply
 
-        return self.transport.exchange(line, parse, retry=retry)
+        return self.transport.exchange(line, parse, retry=retry, retry_if=is_retryable)
 
     # hooks ----------------------------------------------------------------------------
     def _do_identify(self) -> tuple[str, int]:

@@ -21,7 +21,27 @@ import re
 from dataclasses import dataclass
 from enum import IntEnum
 
-from uwlab.errors import DeviceFaultError, ProtocolError
+from uwlab.errors import DeviceFaultError, DeviceRefusal, ProtocolError, StaleReply
+
+__all__ = [
+    "MAX_LINE",
+    "TERMINATOR",
+    "Command",
+    "DeviceRefusal",
+    "ErrorCode",
+    "Reply",
+    "StaleReply",
+    "checksum",
+    "encode_command",
+    "encode_error",
+    "encode_ok",
+    "format_value",
+    "frame",
+    "is_retryable",
+    "parse_command",
+    "parse_reply",
+    "unframe",
+]
 
 #: line terminator the driver sends (the firmware also accepts ``\r\n``)
 TERMINATOR = b"\n"
@@ -182,14 +202,6 @@ class Reply:
             ) from None
 
 
-class DeviceRefusal(ProtocolError):
-    """The device refused a command (ER code < 10): bad keyword, argument, checksum, channel."""
-
-    def __init__(self, message: str, code: ErrorCode | int):
-        super().__init__(message)
-        self.code = code
-
-
 def encode_ok(keyword: str, *values: object) -> bytes:
     """Encode an ``OK`` reply (firmware side)."""
     return frame(" ".join(["OK", keyword, *(format_value(v) for v in values)]))
@@ -249,16 +261,18 @@ def parse_reply(line: bytes, *, expect: str | None = None) -> Reply:
             code = code_num
         name = code.name if isinstance(code, ErrorCode) else f"code {code_num}"
         if code_num >= 10:
-            err = DeviceFaultError(f"device fault {name} on {keyword}: {message}")
-            err.code = code  # type: ignore[attr-defined]
-            raise err
+            raise DeviceFaultError(f"device fault {name} on {keyword}: {message}", code=code)
         raise DeviceRefusal(f"device refused {keyword}: {name}: {message}", code)
     raise ProtocolError(f"reply {line!r} starts with neither OK nor ER")
 
 
-class StaleReply(ProtocolError):
-    """A valid reply that answers a different command than the one just sent."""
+def is_retryable(exc: Exception) -> bool:
+    """Whether a failed exchange is worth repeating (the commands retried are idempotent).
 
-    def __init__(self, message: str, *, keyword: str):
-        super().__init__(message)
-        self.keyword = keyword
+    True for a garbled reply (a :class:`~uwlab.errors.ProtocolError` other than a refusal)
+    and for a refusal with :attr:`ErrorCode.BAD_CHECKSUM` (the device received a garbled
+    command). The driver hands this predicate to the transport, which knows no error codes.
+    """
+    if isinstance(exc, DeviceRefusal):
+        return exc.code == ErrorCode.BAD_CHECKSUM
+    return isinstance(exc, ProtocolError) and not isinstance(exc, StaleReply)

@@ -2,8 +2,10 @@
 
 The transport knows nothing about what the lines mean; it sends one framed command,
 reads lines until one answers it, and hands that line to a parser supplied by the driver.
-Timeouts, garbled lines and "bad checksum" refusals are retried (the commands the driver
-retries are idempotent); every error message carries the bytes sent and received.
+Timeouts are retried; a parse error is retried when the driver's ``retry_if`` predicate
+says so (the driver knows the protocol's error codes, the transport does not, and the
+commands the driver retries are idempotent). Every error message carries the bytes sent
+and received.
 """
 
 from __future__ import annotations
@@ -20,16 +22,22 @@ from typing import TypeVar
 
 import serial
 
-from uwlab.capture.protocol import TERMINATOR, DeviceRefusal, ErrorCode, StaleReply
+from uwlab.capture.protocol import TERMINATOR
 from uwlab.errors import (
     DeviceDisconnectedError,
     DeviceError,
-    DeviceFaultError,
+    DeviceRefusal,
     DeviceTimeoutError,
     ProtocolError,
+    StaleReply,
 )
 
 T = TypeVar("T")
+
+
+def retry_garbled(exc: Exception) -> bool:
+    """Default ``retry_if``: retry a garbled reply (a ProtocolError that is not a refusal)."""
+    return isinstance(exc, ProtocolError) and not isinstance(exc, DeviceRefusal | StaleReply)
 
 
 class SerialTransport:
@@ -114,23 +122,36 @@ class SerialTransport:
         parse: Callable[[bytes], T],
         *,
         retry: bool = True,
+        retry_if: Callable[[Exception], bool] = retry_garbled,
     ) -> T:
         """Send ``line`` and return ``parse(reply_line)``.
 
-        ``parse`` raises :class:`~uwlab.capture.protocol.StaleReply` for replies to other
-        commands (they are skipped), ProtocolError for garbled lines (retried), or any
-        other error (passed on with the bytes attached).
+        ``parse`` raises :class:`~uwlab.errors.StaleReply` for replies to other commands
+        (they are skipped) or any other error: retried when ``retry_if(error)`` is true,
+        passed on with the bytes sent and received added to its message otherwise.
+
+        Parameters
+        ----------
+        line : bytes
+            The framed command, terminator included.
+        parse : callable
+            ``parse(received_line) -> T``.
+        retry : bool
+            False: one attempt only (commands that are not idempotent).
+        retry_if : callable, optional
+            ``retry_if(error) -> bool`` for an error ``parse`` raised; the driver hands
+            the protocol's rule (default: :func:`retry_garbled`).
 
         Raises
         ------
         DeviceTimeoutError
             No complete reply within ``timeout_s`` on every attempt.
         ProtocolError
-            Garbled replies on every attempt.
+            Retryable replies on every attempt.
         DeviceDisconnectedError
             The port is closed or went away.
-        DeviceFaultError
-            The device reported a fault (not retried).
+        Exception
+            What ``parse`` raised, when ``retry_if`` declines it (e.g. DeviceFaultError).
         """
         attempts = 1 + (self.retries if retry else 0)
         log: list[str] = []
@@ -161,22 +182,15 @@ class SerialTransport:
                         except StaleReply:
                             log.append(f"skipped stale reply {received!r}")
                             continue
-                        except DeviceRefusal as exc:
-                            if exc.code != ErrorCode.BAD_CHECKSUM:
-                                raise DeviceRefusal(
-                                    f"{self.name}: {exc}; sent {line!r}, received {received!r}",
-                                    exc.code,
-                                ) from None
-                            log.append(f"sent {line!r}, device saw a bad checksum {received!r}")
-                            last = ProtocolError(f"{self.name}: " + "; ".join(log))
-                            break
-                        except DeviceFaultError as exc:
-                            err = DeviceFaultError(
-                                f"{self.name}: {exc}; sent {line!r}, received {received!r}"
-                            )
-                            err.code = getattr(exc, "code", None)  # type: ignore[attr-defined]
-                            raise err from None
-                        except ProtocolError as exc:
+                        except Exception as exc:
+                            if not retry_if(exc):
+                                if isinstance(exc, DeviceError):
+                                    # the same error (type, attributes such as ``code``),
+                                    # its message completed with the bytes
+                                    exc.args = (
+                                        f"{self.name}: {exc}; sent {line!r}, received {received!r}",
+                                    )
+                                raise exc from None
                             log.append(f"sent {line!r}, garbled reply {received!r} ({exc})")
                             last = ProtocolError(f"{self.name}: " + "; ".join(log))
                             break
