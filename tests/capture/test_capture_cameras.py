@@ -15,7 +15,7 @@ import pytest
 from uwlab.capture.cameras import OpenCVCamera, RawFolderCamera, SimulatedCamera, TargetPose
 from uwlab.capture.firmware import PtyServer
 from uwlab.capture.lights import SerialLightController
-from uwlab.capture.session import load_plan
+from uwlab.capture.plan import load_plan
 from uwlab.errors import DeviceDisconnectedError, DeviceTimeoutError
 
 ROOT = Path(__file__).resolve().parents[2]

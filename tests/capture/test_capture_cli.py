@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from uwlab.capture.session import file_sha256, read_manifest
+from uwlab.capture.store import file_sha256, read_manifest
 from uwlab.cli.main import main
 
 HERE = Path(__file__).resolve().parent

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from uwlab.capture.session import load_plan
+from uwlab.capture.plan import load_plan
 from uwlab.cli.main import main
 
 ROOT = Path(__file__).resolve().parents[2]

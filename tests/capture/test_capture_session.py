@@ -9,10 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from uwlab.capture import iter_frames, load_plan, run_session
 from uwlab.capture.cameras import SimulatedCamera
+from uwlab.capture.devices import Camera, Frame
 from uwlab.capture.firmware import PtyServer
-from uwlab.capture.lights import SerialLightController
-from uwlab.capture.session import file_sha256, iter_frames, load_plan, read_manifest, run_session
+from uwlab.capture.lights import SerialLightController, SimulatedLightController
+from uwlab.capture.store import file_sha256, read_manifest
 from uwlab.errors import ConfigError, DeviceDisconnectedError, DeviceFaultError
 
 
@@ -274,3 +276,38 @@ def test_transient_faults_are_transparent_to_a_session(plan, renderer, tmp_path)
         assert lights.transport.n_retries >= 10
     _assert_complete(out, 10)
     assert _checksums(out) == _checksums(ref)
+
+
+class _OddMetadataCamera(Camera):
+    """Delivers a constant frame whose metadata holds values JSON cannot write as such."""
+
+    def _do_set_exposure(self, exposure_s: float) -> float:
+        return exposure_s
+
+    def _do_capture(self) -> Frame:
+        image = np.full((4, 6, 3), 1000, dtype=np.uint16)
+        meta = {"sensor_temp_c": float("nan"), "peak": np.float32("inf"), "roi": (0, 0, 6, 4)}
+        return Frame(image=image, metadata=meta)
+
+    def _do_close(self) -> None:
+        pass
+
+
+def test_sidecars_are_strict_json_with_non_finite_values_as_null(plan, tmp_path):
+    def strict(name: str) -> None:
+        raise AssertionError(f"sidecar holds {name}, which is not JSON")
+
+    out = tmp_path / "s"
+    with _OddMetadataCamera() as cam, SimulatedLightController() as lights:
+        run_session(plan, out, camera=cam, lights=lights, simulated=False, progress=False)
+    _assert_complete(out, 10)
+    for _, side in iter_frames(out):
+        text = (out / "frames" / (side["id"] + ".json")).read_text()
+        camera = json.loads(text, parse_constant=strict)["camera"]
+        assert camera == {
+            "sensor_temp_c": None,
+            "peak": None,
+            "roi": [0, 0, 6, 4],
+            "exposure_s": side["exposure_s"],
+            "gain": side["gain"],
+        }

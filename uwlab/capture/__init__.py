@@ -1,8 +1,10 @@
 """Capture: device interfaces, the UWLC serial light-controller driver, simulated devices
 (firmware on a pty/TCP, physically based camera) and resumable capture sessions.
 
-Layers: devices (ABCs) <- lights / cameras (drivers) <- session (plans, runner);
-protocol (pure encode/parse) <- transport (pyserial) <- lights.SerialLightController.
+Layers: devices (ABCs) <- lights / cameras (drivers) <- plan (session plans) <- store
+(session directory) <- runner (running a plan, resume); protocol (pure encode/parse) <-
+transport (pyserial) <- lights.SerialLightController; firmware (simulated controller) <-
+firmware_server (pty / TCP).
 """
 
 from __future__ import annotations
@@ -28,10 +30,12 @@ _EXPORTS = {
     "TcpServer": "firmware",
     "SerialLightController": "lights",
     "SimulatedLightController": "lights",
-    "SessionPlan": "session",
-    "iter_frames": "session",
-    "load_plan": "session",
-    "run_session": "session",
+    "SessionPlan": "plan",
+    "load_plan": "plan",
+    "SessionResult": "runner",
+    "run_session": "runner",
+    "SessionStore": "store",
+    "iter_frames": "store",
     "SerialTransport": "transport",
 }
 
@@ -56,6 +60,8 @@ __all__ = [
     "SerialLightController",
     "SerialTransport",
     "SessionPlan",
+    "SessionResult",
+    "SessionStore",
     "SimulatedCamera",
     "SimulatedLightController",
     "TargetPose",

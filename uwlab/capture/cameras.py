@@ -9,7 +9,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import cv2
 import numpy as np
@@ -17,13 +17,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from uwlab.capture.devices import Camera, Frame, LightController
 from uwlab.errors import ConfigError, DeviceDisconnectedError, DeviceTimeoutError, InputError
+from uwlab.io.jsonsafe import to_jsonable
 from uwlab.optics.water import Water
+from uwlab.scene.board import Board
 from uwlab.scene.scene import Rig, Scene
 from uwlab.scene.surfaces import Plane, Surface
 from uwlab.sensor.params import SensorParams
-
-if TYPE_CHECKING:
-    from uwlab.scene.board import Board
 
 #: a renderer takes a Scene and returns model.render's dict (at least "total": (H, W, C))
 Renderer = Callable[[Scene], Mapping[str, NDArray[np.floating[Any]]]]
@@ -393,7 +392,7 @@ class RawFolderCamera(Camera):
             "camera": "raw-folder",
             "exposure_source": "requested",
             "source_file": path.name,
-            "raw_info": _jsonable(dataclasses.asdict(info))
+            "raw_info": to_jsonable(dataclasses.asdict(info))
             if dataclasses.is_dataclass(info)
             else str(info),
         }
@@ -401,22 +400,6 @@ class RawFolderCamera(Camera):
 
     def _do_close(self) -> None:
         pass
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, Path):
-        return str(obj)
-    if obj is None or isinstance(obj, str | int | float | bool):
-        return obj
-    return str(obj)
 
 
 def as_pose(value: ArrayLike | Mapping[str, Any] | TargetPose | None) -> TargetPose | None:

@@ -115,7 +115,7 @@ def _load_inputs(args: argparse.Namespace, rig: Any) -> tuple[list[Any], list[tu
         and Path(args.inputs[0]).is_dir()
         and (Path(args.inputs[0]) / "manifest.json").exists()
     ):
-        from uwlab.capture.session import iter_frames
+        from uwlab.capture import iter_frames
 
         by_name = {lt.name: lt for lt in rig.lights}
         for img_path, side in iter_frames(args.inputs[0]):

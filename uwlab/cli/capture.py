@@ -96,7 +96,7 @@ def _camera(spec: str, plan: Any, lights: Any, quality: str) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    from uwlab.capture.session import load_plan, run_session
+    from uwlab.capture import load_plan, run_session
 
     plan = load_plan(args.plan)  # validated before any device is touched
     if args.dry_run:
