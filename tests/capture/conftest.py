@@ -65,7 +65,7 @@ def small_plan_path() -> Path:
 
 @pytest.fixture
 def pty_firmware() -> Iterator:
-    from uwlab.capture.firmware import PtyServer
+    from uwlab.capture.firmware_server import PtyServer
 
     server = PtyServer()
     yield server

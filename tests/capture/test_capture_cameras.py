@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from uwlab.capture.cameras import OpenCVCamera, RawFolderCamera, SimulatedCamera, TargetPose
-from uwlab.capture.firmware import PtyServer
+from uwlab.capture.firmware_server import PtyServer
 from uwlab.capture.lights import SerialLightController
 from uwlab.capture.plan import load_plan
 from uwlab.errors import DeviceDisconnectedError, DeviceTimeoutError

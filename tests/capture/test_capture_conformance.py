@@ -8,7 +8,8 @@ import time
 
 import pytest
 
-from uwlab.capture.firmware import ControllerModel, Firmware, PtyServer, TcpServer
+from uwlab.capture.firmware import ControllerModel, Firmware
+from uwlab.capture.firmware_server import PtyServer, TcpServer
 from uwlab.capture.lights import SerialLightController, SimulatedLightController
 from uwlab.errors import DeviceDisconnectedError, DeviceFaultError
 

@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from uwlab.capture.firmware import PtyServer
+from uwlab.capture.firmware_server import PtyServer
 from uwlab.capture.lights import SerialLightController
 from uwlab.errors import DeviceDisconnectedError, DeviceTimeoutError, ProtocolError
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from uwlab.capture import iter_frames, load_plan, run_session
 from uwlab.capture.cameras import SimulatedCamera
-from uwlab.capture.firmware import PtyServer
+from uwlab.capture.firmware_server import PtyServer
 from uwlab.capture.lights import SerialLightController
 from uwlab.scene.board_file import load_board
 from uwlab.scene.config import load_rig, load_water

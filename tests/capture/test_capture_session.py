@@ -12,7 +12,7 @@ import pytest
 from uwlab.capture import iter_frames, load_plan, run_session
 from uwlab.capture.cameras import SimulatedCamera
 from uwlab.capture.devices import Camera, Frame
-from uwlab.capture.firmware import PtyServer
+from uwlab.capture.firmware_server import PtyServer
 from uwlab.capture.lights import SerialLightController, SimulatedLightController
 from uwlab.capture.store import file_sha256, read_manifest
 from uwlab.errors import ConfigError, DeviceDisconnectedError, DeviceFaultError

@@ -38,7 +38,7 @@ class SerialLightController(LightController):
 
     Examples
     --------
-    >>> from uwlab.capture.firmware import PtyServer
+    >>> from uwlab.capture.firmware_server import PtyServer
     >>> with PtyServer() as fw, SerialLightController(fw.port) as lights:
     ...     lights.set_intensity(0, 0.5)
     0.5

@@ -113,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
 
     with ExitStack() as stack:
         if args.sim:
-            from uwlab.capture.firmware import ControllerModel, Firmware, PtyServer
+            from uwlab.capture import ControllerModel, Firmware, PtyServer
 
             n = max(4, max(plan.channels.values()) + 1)
             server: PtyServer = stack.enter_context(
