@@ -12,7 +12,7 @@ captures only what is missing, so no frame is lost or duplicated.
 from __future__ import annotations
 
 import contextlib
-import datetime as _dt
+import datetime
 import hashlib
 import io
 import json
@@ -73,10 +73,12 @@ def _json_bytes(obj: Any) -> bytes:
 
 
 def sha256(data: bytes) -> str:
+    """Hex SHA-256 of ``data``."""
     return hashlib.sha256(data).hexdigest()
 
 
 def file_sha256(path: Path) -> str:
+    """Hex SHA-256 of a file's content (read in 1 MiB chunks)."""
     h = hashlib.sha256()
     with path.open("rb") as fh:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
@@ -112,10 +114,18 @@ def encode_image(image: NDArray[Any], fmt: str) -> tuple[bytes, str]:
 def utc_now() -> tuple[str, float]:
     """(ISO 8601 UTC time stamp with milliseconds, Unix time) of now."""
     t = time.time()
-    return _dt.datetime.fromtimestamp(t, tz=_dt.UTC).isoformat(timespec="milliseconds"), t
+    stamp = datetime.datetime.fromtimestamp(t, tz=datetime.UTC).isoformat(timespec="milliseconds")
+    return stamp, t
 
 
 def read_manifest(out: Path) -> dict[str, Any] | None:
+    """The ``manifest.json`` of session directory ``out``; None when there is none yet.
+
+    Raises
+    ------
+    InputError
+        The manifest is corrupt or not a ``uwlab.capture-manifest/1``.
+    """
     p = out / "manifest.json"
     if not p.exists():
         return None
