@@ -29,6 +29,13 @@ from uwlab.optics.spectral import (
     effective_coefficients,
 )
 from uwlab.optics.water import Water
+from uwlab.optics.water_toml import (
+    WATER_SCHEMA,
+    dump_water,
+    load_water,
+    load_water_file,
+    water_to_table,
+)
 
 __all__ = [
     "DEFAULT_CAMERA",
@@ -52,7 +59,12 @@ __all__ = [
     "Petzold",
     "Tabulated",
     "TwoTermHG",
+    "WATER_SCHEMA",
     "Water",
+    "dump_water",
+    "load_water",
+    "load_water_file",
     "phase_from_config",
     "phase_to_config",
+    "water_to_table",
 ]

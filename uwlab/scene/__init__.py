@@ -1,5 +1,17 @@
-"""Scene description: camera, lights, surfaces, and the TOML loaders."""
+"""Scene description: camera, lights, surfaces, and the TOML loaders of rig and scene.
 
+The water loaders live in :mod:`uwlab.optics.water_toml`; they are re-exported here too,
+so ``from uwlab.scene import load_water`` works beside ``load_rig`` and ``load_scene``.
+"""
+
+from uwlab.io.toml import dumps_toml, read_toml
+from uwlab.optics.water_toml import (
+    WATER_SCHEMA,
+    dump_water,
+    load_water,
+    load_water_file,
+    water_to_table,
+)
 from uwlab.scene.camera import Camera
 from uwlab.scene.lights import (
     CosinePowerProfile,
@@ -9,10 +21,24 @@ from uwlab.scene.lights import (
     SpotProfile,
     TabulatedProfile,
 )
+from uwlab.scene.rig_toml import BAYER_PATTERNS, RIG_SCHEMA, dump_rig, load_rig, rig_to_table
 from uwlab.scene.scene import Rig, Scene
+from uwlab.scene.scene_toml import (
+    GEOMETRY_TOL_M,
+    SCENE_SCHEMA,
+    check_scene_geometry,
+    dump_scene,
+    load_scene,
+    scene_to_table,
+)
 from uwlab.scene.surfaces import DepthMap, Plane, Surface, SurfaceHit
 
 __all__ = [
+    "BAYER_PATTERNS",
+    "GEOMETRY_TOL_M",
+    "RIG_SCHEMA",
+    "SCENE_SCHEMA",
+    "WATER_SCHEMA",
     "Camera",
     "CosinePowerProfile",
     "DepthMap",
@@ -26,4 +52,17 @@ __all__ = [
     "Surface",
     "SurfaceHit",
     "TabulatedProfile",
+    "check_scene_geometry",
+    "dump_rig",
+    "dump_scene",
+    "dump_water",
+    "dumps_toml",
+    "load_rig",
+    "load_scene",
+    "load_water",
+    "load_water_file",
+    "read_toml",
+    "rig_to_table",
+    "scene_to_table",
+    "water_to_table",
 ]

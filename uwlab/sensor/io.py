@@ -9,10 +9,8 @@ work in the camera's native DN. See ``docs/how-to/raw-decoding.md`` and ADR 0020
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -23,6 +21,7 @@ import tifffile
 from numpy.typing import ArrayLike, NDArray
 
 from uwlab.errors import InputError
+from uwlab.io.atomic import atomic_path, write_atomic
 from uwlab.sensor.inverse import DemosaicMethod, dn_to_radiance
 from uwlab.sensor.model import BAYER_PATTERNS
 from uwlab.sensor.params import SensorParams
@@ -354,22 +353,14 @@ def load_radiance(
     return rad, sat, info
 
 
-@contextlib.contextmanager
-def _atomic_target(path: str | os.PathLike[str], overwrite: bool) -> Any:
+def _check_target(path: str | os.PathLike[str], overwrite: bool) -> Path:
+    """The output path, after the overwrite and folder checks (nothing is written here)."""
     target = Path(path)
     if target.exists() and not overwrite:
         raise InputError(f"{target}: exists (pass overwrite=True to replace it)")
     if not target.parent.is_dir():
         raise InputError(f"{target}: directory {target.parent} does not exist")
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        yield tmp
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    return target
 
 
 def write_png16(path: str | os.PathLike[str], array: ArrayLike, *, overwrite: bool = True) -> Path:
@@ -405,8 +396,7 @@ def write_png16(path: str | os.PathLike[str], array: ArrayLike, *, overwrite: bo
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(arr))
     if not ok:
         raise InputError(f"{path}: PNG encoding failed")
-    with _atomic_target(path, overwrite) as tmp, open(tmp, "wb") as fh:
-        fh.write(buf.tobytes())
+    write_atomic(_check_target(path, overwrite), buf.tobytes())
     return Path(path)
 
 
@@ -435,6 +425,6 @@ def write_float_tiff(
     arr = np.ascontiguousarray(arr, dtype=np.float32)
     photometric = "rgb" if arr.ndim == 3 and arr.shape[2] == 3 else "minisblack"
     planar = "contig" if arr.ndim == 3 else None
-    with _atomic_target(path, overwrite) as tmp:
+    with atomic_path(_check_target(path, overwrite)) as tmp:
         tifffile.imwrite(tmp, arr, photometric=photometric, planarconfig=planar)
     return Path(path)
