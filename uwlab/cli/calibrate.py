@@ -11,20 +11,20 @@ Sub-commands
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import math
-import os
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
+from uwlab.cli.registry import load_command_module
 from uwlab.errors import InputError
+from uwlab.io.atomic import write_text_atomic
 
 #: further ``uwlab calibrate`` sub-commands living in their own modules, each with
 #: ``add_parser(subparsers)`` (which must ``set_defaults(func=run)``) and ``run(args)``;
-#: skipped while the module does not exist.
+#: one that fails to import is a :class:`~uwlab.cli.registry.CommandLoadError`.
 EXTERNAL: dict[str, str] = {
     "water": "uwlab.cli.calibrate_water",
 }
@@ -42,13 +42,7 @@ def add_parser(subparsers: Any) -> None:
     sub = p.add_subparsers(dest="calibrate_command", required=True, metavar="WHAT")
     _add_camera(sub)
     for module_name in EXTERNAL.values():
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name == module_name:
-                continue
-            raise
-        module.add_parser(sub)
+        load_command_module(module_name).add_parser(sub)
     p.set_defaults(func=run)
 
 
@@ -94,7 +88,7 @@ def _add_camera(sub: Any) -> None:
     p.set_defaults(func=run_camera, calibrate_func=run_camera)
 
 
-def _expand_images(items: list[str]) -> list[Path]:
+def expand_images(items: list[str]) -> list[Path]:
     out: list[Path] = []
     for item in items:
         p = Path(item)
@@ -119,12 +113,6 @@ def _check_out(path: Path, overwrite: bool, option: str) -> None:
         raise InputError(f"{option} {path}: folder {path.parent} does not exist")
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)
-
-
 def run_camera(args: argparse.Namespace) -> int:
     from uwlab.calibrate.board import load_board
     from uwlab.calibrate.charuco import (
@@ -147,7 +135,7 @@ def run_camera(args: argparse.Namespace) -> int:
         if yaml.suffix.lower() not in (".yml", ".yaml"):
             raise InputError(f"--yaml {yaml}: must end in .yml or .yaml")
         _check_out(yaml, args.overwrite, "--yaml")
-    paths = _expand_images(args.images)
+    paths = expand_images(args.images)
     progress = not args.quiet and sys.stderr.isatty()
     t0 = time.perf_counter()
     detections = []
@@ -170,7 +158,7 @@ def run_camera(args: argparse.Namespace) -> int:
         f"uwlab calibrate camera: {len(paths)} images, board {args.board}\n"
         f"views used {cal.n_used} of {len(paths)}"
     )
-    _write_atomic(out, camera_toml(cal, comment=comment))
+    write_text_atomic(out, camera_toml(cal, comment=comment))
     if yaml is not None:
         write_opencv_yaml(cal, yaml)
     elapsed = time.perf_counter() - t0

@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 import time
 import warnings
@@ -20,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from uwlab.errors import InputError
+from uwlab.io.toml import write_toml
 
 
 def add_parser(sub: Any) -> None:
@@ -94,17 +94,11 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(func=run, calibrate_func=run)
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)
-
-
 def _load_inputs(args: argparse.Namespace, rig: Any) -> tuple[list[Any], list[tuple[str, str]]]:
     """FrameInputs from a session directory or image files; plus frames skipped early."""
     from uwlab.calibrate.fit_sim import pose_from_rt
     from uwlab.calibrate.water_fit import FrameInput
-    from uwlab.cli.calibrate import _expand_images
+    from uwlab.cli.calibrate import expand_images
     from uwlab.sensor.io import read_image
 
     sensor = rig.sensor
@@ -142,7 +136,7 @@ def _load_inputs(args: argparse.Namespace, rig: Any) -> tuple[list[Any], list[tu
         return frames, skipped
     if args.pose == "sidecar":
         raise InputError("--pose sidecar needs a capture session directory")
-    for path in _expand_images(args.inputs):
+    for path in expand_images(args.inputs):
         img, _ = read_image(path)
         frames.append(
             FrameInput(
@@ -162,7 +156,7 @@ def run(args: argparse.Namespace) -> int:
         parse_fix,
         prepare_frames,
     )
-    from uwlab.scene.config import dumps_toml, load_rig
+    from uwlab.scene import load_rig
 
     for opt, val, lo in (
         ("--steps", args.steps, 10),
@@ -250,7 +244,7 @@ def run(args: argparse.Namespace) -> int:
     table = water_table(fit, chain_path=chain_path.name, description=desc)
     table["posterior"]["frames_used"] = [f.name for f in frames]
     table["posterior"]["frames_skipped"] = [f"{n}: {r}" for n, r in all_skipped]
-    _write_atomic(out, dumps_toml(table))
+    write_toml(out, table)
     figures: list[Path] = []
     if report is not None:
         figures = write_report(fit, report, frame_names=[f.name for f in frames])

@@ -1,27 +1,23 @@
 """`uwlab` command line: one sub-command per module, thin over the library.
 
 Exit codes: 0 ok, 1 runtime failure, 2 usage or input error. Errors are one line on
-stderr, never a traceback (set UWLAB_DEBUG=1 to see it).
+stderr, never a traceback (set UWLAB_DEBUG=1 to see it). The commands are listed in
+:data:`uwlab.cli.registry.COMMANDS`; one that fails to import stops the command line with
+exit status 1 and a message naming the module and the exception.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import os
 import sys
 from collections.abc import Sequence
 
 from uwlab import __version__
+from uwlab.cli.registry import COMMANDS, CommandLoadError, load_command_module
 from uwlab.errors import UwlabError
 
-#: sub-command name -> module with ``add_parser(subparsers)`` and ``run(args) -> int``
-COMMANDS: dict[str, str] = {
-    "simulate": "uwlab.cli.simulate",
-    "restore": "uwlab.cli.restore",
-    "capture": "uwlab.cli.capture",
-    "calibrate": "uwlab.cli.calibrate",
-}
+__all__ = ["COMMANDS", "build_parser", "main"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -29,18 +25,18 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"uwlab {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for module_name in COMMANDS.values():
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name == module_name:
-                continue  # command not built yet
-            raise
-        module.add_parser(sub)
+        load_command_module(module_name).add_parser(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    try:
+        parser = build_parser()
+    except CommandLoadError as exc:
+        if os.environ.get("UWLAB_DEBUG"):
+            raise
+        print(f"uwlab: error: {exc}", file=sys.stderr)
+        return exc.exit_code
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from uwlab.errors import InputError
+from uwlab.io.atomic import write_text_atomic
 
 HELP = "restore albedo from images (depth maps or navigation), in batch"
 
@@ -60,12 +61,11 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     from uwlab.restore.batch import (
         BatchConfig,
-        atomic_write_text,
         config_dict,
         run_batch,
         summary_table,
     )
-    from uwlab.scene.config import load_rig, load_water_file
+    from uwlab.scene import load_rig, load_water_file
 
     if args.workers < 1:
         raise InputError(f"--workers must be >= 1, got {args.workers}")
@@ -98,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
     )
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out / "restore-config.json", json.dumps(config_dict(cfg), indent=2))
+    write_text_atomic(out / "restore-config.json", json.dumps(config_dict(cfg), indent=2))
     progress = sys.stderr.isatty() and not args.quiet
     rows = run_batch(
         list(args.images), cfg, workers=args.workers, scheduler=args.scheduler, progress=progress

@@ -10,10 +10,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import platform
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -22,6 +20,7 @@ import numpy as np
 
 from uwlab import __version__
 from uwlab.errors import InputError
+from uwlab.io.atomic import save_npy_atomic, write_text_atomic
 
 OUTPUTS = ("direct", "blur", "backscatter", "illumination_scatter")
 
@@ -50,27 +49,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     p.set_defaults(func=run)
 
 
-def _atomic_write(path: Path, write) -> None:  # type: ignore[no-untyped-def]
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def _save_npy(path: Path, arr: np.ndarray) -> None:
-    def w(tmp: str) -> None:
-        with open(tmp, "wb") as fh:
-            np.save(fh, arr)
-
-    _atomic_write(path, w)
-
-
 def to_image(
     total: np.ndarray, scene, *, seed: int, noise: bool
 ) -> tuple[np.ndarray, dict[str, Any]]:  # type: ignore[no-untyped-def]
@@ -89,7 +67,7 @@ def to_image(
 
 def run(args: argparse.Namespace) -> int:
     from uwlab.model import render
-    from uwlab.scene.config import load_scene, rig_to_table, water_to_table
+    from uwlab.scene import load_scene, rig_to_table, water_to_table
     from uwlab.sensor.io import write_png16
 
     wanted = [c.strip() for c in args.components.split(",") if c.strip()]
@@ -131,8 +109,8 @@ def run(args: argparse.Namespace) -> int:
         scene, components=wanted, quality=args.quality, progress=progress, timings=timings
     )
     for name in wanted:
-        _save_npy(out / f"{name}.npy", result[name])
-    _save_npy(out / "total.npy", result["total"])
+        save_npy_atomic(out / f"{name}.npy", result[name])
+    save_npy_atomic(out / "total.npy", result["total"])
     image, image_meta = to_image(result["total"], scene, seed=args.seed, noise=not args.no_noise)
     write_png16(out / "image.png", image)
     resolved = {"rig": rig_to_table(scene.rig), "water": water_to_table(scene.water)}
@@ -152,12 +130,7 @@ def run(args: argparse.Namespace) -> int:
         },
         "resolved": resolved,
     }
-    text = json.dumps(meta, indent=2)
-
-    def w(tmp: str) -> None:
-        Path(tmp).write_text(text)
-
-    _atomic_write(out / "meta.json", w)
+    write_text_atomic(out / "meta.json", json.dumps(meta, indent=2))
     if not args.quiet:
         print(
             f"wrote {len(wanted) + 3} files to {out} in {time.perf_counter() - t0:.1f} s",
