@@ -24,7 +24,7 @@ from uwlab.calibrate.fit_sim import centred_tvec, pose_from_rt, simulate_frames
 from uwlab.calibrate.registration import board_plane
 from uwlab.calibrate.water_fit import fit_water, prepare_frames
 from uwlab.model import render
-from uwlab.scene.config import load_rig, load_water
+from uwlab.scene import load_rig, load_water
 from uwlab.scene.scene import Scene
 
 HERE = Path(__file__).resolve().parents[1] / "fixtures" / "calib_sessions"

@@ -20,8 +20,7 @@ from dataclasses import replace
 import numpy as np
 
 from uwlab.model import COMPONENTS, render
-from uwlab.scene import Camera, Rig, Scene
-from uwlab.scene.config import load_scene
+from uwlab.scene import Camera, Rig, Scene, load_scene
 
 TARGET_S = 2.0  # issue 2: all four components of 1280x800 RGB in at most 2 s
 

@@ -13,8 +13,10 @@ import numpy as np
 import pytest
 
 from uwlab.errors import ConfigError, GeometryError
-from uwlab.scene import Plane, SpotProfile, TabulatedProfile
-from uwlab.scene.config import (
+from uwlab.scene import (
+    Plane,
+    SpotProfile,
+    TabulatedProfile,
     dump_rig,
     dump_scene,
     dump_water,

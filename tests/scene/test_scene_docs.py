@@ -9,12 +9,12 @@ from pathlib import Path
 import pytest
 
 import uwlab.io.arrays
-import uwlab.scene.config
+import uwlab.io.toml
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
-@pytest.mark.parametrize("module", [uwlab.io.arrays, uwlab.scene.config])
+@pytest.mark.parametrize("module", [uwlab.io.arrays, uwlab.io.toml])
 def test_docstring_examples(module):
     result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
     assert result.attempted > 0

@@ -7,8 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from uwlab.scene import Camera, DepthMap, Plane
-from uwlab.scene.config import load_scene
+from uwlab.scene import Camera, DepthMap, Plane, load_scene
 
 #: tolerance for quantities that are exact up to rounding
 EXACT = 1e-12

@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from uwlab.scene import CosinePowerProfile, Light, SpotProfile, TabulatedProfile
-from uwlab.scene.config import load_rig
+from uwlab.scene import CosinePowerProfile, Light, SpotProfile, TabulatedProfile, load_rig
 
 BEAM_DEG, CUTOFF_DEG = 25.0, 40.0
 
