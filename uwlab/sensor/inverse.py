@@ -17,11 +17,11 @@ from scipy import ndimage
 from uwlab.errors import InputError
 from uwlab.sensor.model import (
     BAYER_PATTERNS,
-    _check_params,
-    _check_pattern,
-    _flat_field,
-    _k_vector,
     bayer_channel_index,
+    check_params,
+    check_pattern,
+    flat_field_array,
+    k_vector,
     mosaic,
 )
 from uwlab.sensor.params import SensorParams
@@ -63,7 +63,7 @@ def cv2_bayer_code(pattern: str, *, edge_aware: bool = False) -> int:
     -------
     code : int
     """
-    pattern = _check_pattern(pattern)
+    pattern = check_pattern(pattern)
     suffix = "2RGB_EA" if edge_aware else "2RGB"
     name = f"COLOR_Bayer{pattern}{suffix}"
     if hasattr(cv2, name):
@@ -113,7 +113,7 @@ def demosaic(
     -------
     rgb : ndarray of float64
     """
-    pattern = _check_pattern(pattern)
+    pattern = check_pattern(pattern)
     arr = np.asarray(raw)
     if arr.ndim != 2:
         raise InputError(f"`raw` must be an (H, W) Bayer mosaic, got shape {arr.shape}")
@@ -217,7 +217,7 @@ def dn_to_radiance(
     >>> L[0, 0], sat.any()
     (array([2., 2., 2.], dtype=float32), np.False_)
     """
-    _check_params(params)
+    check_params(params)
     arr = np.asarray(dn)
     if arr.ndim not in (2, 3):
         raise InputError(f"`dn` must be (H, W, C) or an (H, W) mosaic, got shape {arr.shape}")
@@ -255,18 +255,18 @@ def dn_to_radiance(
         img = arr if arr.ndim == 3 else arr[:, :, None]
         blk3 = blk if (blk.ndim < 2 or arr.ndim == 3) else blk[:, :, None]
         h, w, c = img.shape
-        k = _k_vector(params, c)
-        f = _flat_field(flat_in, (h, w, c), flat_name)
+        k = k_vector(params, c)
+        f = flat_field_array(flat_in, (h, w, c), flat_name)
         signal = img.astype(np.float64) - blk3
         rad = signal / (params.gain_e * k * t * f)
         sat = np.broadcast_to(img >= threshold, (h, w, c))
         return rad.astype(np.float32), np.array(sat)
 
-    pattern = _check_pattern(pattern)
+    pattern = check_pattern(pattern)
     h, w = arr.shape
     sat_site = arr >= threshold
-    k = _k_vector(params, 3)
-    f = _flat_field(flat_in, (h, w, 3), flat_name)
+    k = k_vector(params, 3)
+    f = flat_field_array(flat_in, (h, w, 3), flat_name)
     size = DEMOSAIC_METHODS[demosaic_method][1]
     if demosaic_method in ("bilinear", "half"):
         idx = bayer_channel_index((h, w), pattern)

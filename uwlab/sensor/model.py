@@ -40,7 +40,8 @@ __all__ = [
 ]
 
 
-def _check_pattern(pattern: str) -> str:
+def check_pattern(pattern: str) -> str:
+    """The Bayer pattern name in upper case; InputError if it is not one of BAYER_PATTERNS."""
     if not isinstance(pattern, str) or pattern.upper() not in BAYER_PATTERNS:
         raise InputError(f"`bayer` must be one of {sorted(BAYER_PATTERNS)}, got {pattern!r}")
     return pattern.upper()
@@ -66,7 +67,7 @@ def bayer_channel_index(shape: tuple[int, int], pattern: str) -> NDArray[np.intp
     array([[0, 1, 0, 1],
            [1, 2, 1, 2]])
     """
-    tile = np.asarray(BAYER_PATTERNS[_check_pattern(pattern)], dtype=np.intp).reshape(2, 2)
+    tile = np.asarray(BAYER_PATTERNS[check_pattern(pattern)], dtype=np.intp).reshape(2, 2)
     h, w = int(shape[0]), int(shape[1])
     return np.tile(tile, ((h + 1) // 2, (w + 1) // 2))[:h, :w]
 
@@ -101,7 +102,8 @@ def _validate_radiance(radiance: ArrayLike) -> NDArray[np.float64]:
     return rad
 
 
-def _k_vector(params: SensorParams, n_channels: int) -> NDArray[np.float64]:
+def k_vector(params: SensorParams, n_channels: int) -> NDArray[np.float64]:
+    """The radiometric gain ``params.k`` as one value per channel, shape (n_channels,)."""
     if params.k is None:
         return np.ones(n_channels)
     k = np.asarray(params.k, dtype=np.float64).reshape(-1)
@@ -114,9 +116,10 @@ def _k_vector(params: SensorParams, n_channels: int) -> NDArray[np.float64]:
     return k
 
 
-def _flat_field(
+def flat_field_array(
     flat: ArrayLike | None, shape: tuple[int, int, int], name: str = "params.flat"
 ) -> NDArray[np.float64] | float:
+    """The flat field as (H, W, 1 or C) for an image of ``shape``; 1.0 when there is none."""
     if flat is None:
         return 1.0
     f = np.asarray(flat, dtype=np.float64)
@@ -132,7 +135,8 @@ def _flat_field(
     return f
 
 
-def _check_params(params: SensorParams) -> None:
+def check_params(params: SensorParams) -> None:
+    """InputError unless ``params`` is a SensorParams with a consistent sensor."""
     if not isinstance(params, SensorParams):
         raise InputError(f"`params` must be a SensorParams, got {type(params).__name__}")
     if not params.gain_e > 0:
@@ -152,7 +156,7 @@ def _resolve_bayer(params: SensorParams, bayer: str | None, n_channels: int) -> 
     pattern = bayer if bayer is not None else params.bayer
     if pattern is None:
         return None
-    pattern = _check_pattern(pattern)
+    pattern = check_pattern(pattern)
     if n_channels != 3:
         raise InputError(
             f"`radiance` must have C = 3 (R, G, B) for a Bayer mosaic, got {n_channels}"
@@ -179,11 +183,11 @@ def expected_electrons(
     -------
     electrons : (H, W, C) or (H, W) ndarray of float64
     """
-    _check_params(params)
+    check_params(params)
     rad = _validate_radiance(radiance)
     h, w, c = rad.shape
-    k = _k_vector(params, c)
-    flat = _flat_field(params.flat, (h, w, c))
+    k = k_vector(params, c)
+    flat = flat_field_array(params.flat, (h, w, c))
     lam = np.maximum(rad, 0.0) * k * params.exposure_s * flat
     lam = np.broadcast_to(lam, (h, w, c))
     pattern = _resolve_bayer(params, bayer, c)
