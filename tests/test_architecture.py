@@ -54,7 +54,7 @@ KERNEL_MODULES = frozenset(
     {
         "uwlab/model/kernels.py",
         "uwlab/model/blur_kernels.py",
-        "uwlab/restore/_kernels.py",
+        "uwlab/restore/tv_kernels.py",
     }
 )
 
@@ -63,6 +63,7 @@ DYNAMIC_IMPORTERS = frozenset(
     {
         "uwlab/cli/registry.py",  # the command registry, fails loudly
         "uwlab/capture/__init__.py",  # lazy exports of its own modules
+        "uwlab/restore/batch.py",  # --operator-factory module:function, a user's plug-in
     }
 )
 
