@@ -22,7 +22,8 @@ import numpy as np
 from uwlab.calibrate.board import load_board
 from uwlab.calibrate.fit_sim import centred_tvec, pose_from_rt, simulate_frames
 from uwlab.calibrate.registration import board_plane
-from uwlab.calibrate.water_fit import fit_water, prepare_frames
+from uwlab.calibrate.fit_frames import prepare_frames
+from uwlab.calibrate.water_fit import FitOptions, fit_water
 from uwlab.model import render
 from uwlab.scene.config import load_rig, load_water
 from uwlab.scene.scene import Scene
@@ -66,15 +67,10 @@ def main() -> None:
     with warnings.catch_warnings(record=True) as wl:
         warnings.simplefilter("always")
         t0 = time.perf_counter()
-        fit = fit_water(
-            frames,
-            board,
-            cam,
-            steps=args.steps,
-            walkers=args.walkers,
-            seed=1,
-            k_ref=np.asarray(rig.sensor.k),
+        opts = FitOptions(
+            steps=args.steps, walkers=args.walkers, seed=1, k_ref=np.asarray(rig.sensor.k)
         )
+        fit = fit_water(frames, board, cam, opts)
         t_fit = time.perf_counter() - t0
     # baseline 2: one vectorised likelihood call of all walkers
     lik = fit.likelihood

@@ -15,16 +15,11 @@ import numpy as np
 import pytest
 
 from uwlab.calibrate.board import load_board
+from uwlab.calibrate.fit_frames import FrameInput, bin_camera, build_observations, prepare_frames
+from uwlab.calibrate.fit_parameters import ParameterSpace, parse_fix, phase_to_x
 from uwlab.calibrate.registration import Pose, board_plane
-from uwlab.calibrate.surrogate import build_observations, build_surrogate, lagrange4, phase_to_x
-from uwlab.calibrate.water_fit import (
-    FrameInput,
-    ParameterSpace,
-    bin_camera,
-    fit_water,
-    parse_fix,
-    prepare_frames,
-)
+from uwlab.calibrate.surrogate import build_surrogate, lagrange4
+from uwlab.calibrate.water_fit import FitOptions, fit_water
 from uwlab.errors import CalibrationError, InputError
 from uwlab.model import render
 from uwlab.optics.phase import HenyeyGreenstein
@@ -107,9 +102,8 @@ def run_fit(session, seed, steps):
     assert not skipped
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        return fit_water(
-            frames, board, cam, steps=steps, walkers=32, seed=seed, k_ref=np.asarray(rig.sensor.k)
-        )
+        opts = FitOptions(steps=steps, walkers=32, seed=seed, k_ref=np.asarray(rig.sensor.k))
+        return fit_water(frames, board, cam, opts)
 
 
 def check_recovery(fit, truth):
@@ -219,9 +213,11 @@ def test_parse_fix_and_degeneracy(session):
         noisy_frames(session, 1, n=2), board, rig.camera, rig.sensor, bin_factor=1
     )
     with pytest.raises(CalibrationError, match="degenerate"):
-        fit_water(frames, board, cam, fixed={"k_R": 1e6}, free_light_scale=True, steps=20)
+        fit_water(
+            frames, board, cam, FitOptions(fixed={"k_R": 1e6}, free_light_scale=True, steps=20)
+        )
     with pytest.raises(CalibrationError, match="at least 3"):
-        fit_water(frames, board, cam, steps=20, min_frames=3)
+        fit_water(frames, board, cam, FitOptions(steps=20, min_frames=3))
 
 
 def test_parameter_space_round_trip():

@@ -13,8 +13,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uwlab.calibrate.board import Board
+from uwlab.calibrate.fit_frames import FrameInput
 from uwlab.calibrate.registration import Pose, board_plane
-from uwlab.calibrate.water_fit import FrameInput
 from uwlab.model import render
 from uwlab.optics.water import Water
 from uwlab.scene.scene import Rig, Scene

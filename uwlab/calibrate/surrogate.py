@@ -18,7 +18,8 @@ make the table small:
   ``A_ch(x) = black_ch + (white_ch - black_ch) T(x)`` is handled by two basis textures
   (1 and the board pattern ``T``).
 
-The observations are block means of registered pixels (:class:`ObservationSet`). Per
+The observations are block means of registered pixels
+(:class:`~uwlab.calibrate.fit_frames.ObservationSet`). Per
 observation the surrogate stores ``log`` of the block-mean direct radiance on a fine grid
 in ``log c`` and ``log`` of the block-mean scattered radiance per unit ``b`` on a grid in
 (``log c``, phase parameter); both are interpolated by 4-point Lagrange (cubic)
@@ -29,166 +30,33 @@ points (interpolated bicubically in board coordinates) -- both smooth over a blo
 
 from __future__ import annotations
 
+import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.interpolate import RectBivariateSpline
 
 from uwlab.calibrate.board import Board
-from uwlab.calibrate.registration import Registration, board_plane
+from uwlab.calibrate.fit_frames import FrameData, ObservationSet
+from uwlab.calibrate.fit_model import (
+    basis_plane,
+    block_mean,
+    blur_basis,
+    frame_geometry,
+    grid_water,
+    light_groups,
+    unit_lights,
+)
+from uwlab.calibrate.fit_parameters import phase_of, x_to_phase
+from uwlab.calibrate.registration import Registration
 from uwlab.errors import CalibrationError
 from uwlab.model import components as comp
-from uwlab.model.blur import BlurOperator
-from uwlab.model.geometry import Geometry, light_geometry
-from uwlab.model.tables import LightTable
-from uwlab.optics.phase import FournierForand, HenyeyGreenstein, PhaseFunction
-from uwlab.optics.water import Water
+from uwlab.optics.phase import HenyeyGreenstein
 from uwlab.scene.camera import Camera
-from uwlab.scene.lights import Light
-from uwlab.scene.surfaces import Plane
-
-#: phase-function families the fit supports, with the range of their parameter
-PHASE_RANGES: dict[str, tuple[float, float]] = {
-    "hg": (0.30, 0.98),  # Henyey-Greenstein g
-    "ff": (0.003, 0.08),  # Fournier-Forand backscatter fraction B (mu = Petzold's 3.5835)
-}
-
-#: reference single-scattering albedo of the tabulation waters (any value in (0, 1): b is
-#: an exact factor)
-W_REF = 0.5
 
 
-def phase_of(kind: str, value: float) -> PhaseFunction:
-    """The phase function of family ``kind`` ("hg" or "ff") at parameter ``value``."""
-    if kind == "hg":
-        return HenyeyGreenstein(float(value))
-    if kind == "ff":
-        return FournierForand.from_backscatter_fraction(float(value))
-    raise CalibrationError(f"phase family must be 'hg' or 'ff', got {kind!r}")
-
-
-def phase_to_x(kind: str, value: NDArray[np.float64] | float) -> NDArray[np.float64]:
-    """Interpolation coordinate of the phase parameter: atanh(g) for HG, log(B) for FF."""
-    v = np.asarray(value, dtype=np.float64)
-    return np.arctanh(v) if kind == "hg" else np.log(v)
-
-
-def x_to_phase(kind: str, x: NDArray[np.float64] | float) -> NDArray[np.float64]:
-    v = np.asarray(x, dtype=np.float64)
-    return np.tanh(v) if kind == "hg" else np.exp(v)
-
-
-# ----------------------------------------------------------------------------- frames
-@dataclass
-class FrameData:
-    """One registered frame at the fit resolution, with its sensor and light settings.
-
-    ``image`` is in DN (black level included), (H, W, C) float; ``npix`` is the number of
-    raw pixels averaged into each fit pixel (the binning factor squared).
-    """
-
-    name: str
-    registration: Registration
-    image: NDArray[np.float64]  # (H, W, C) DN at the fit resolution
-    saturated: NDArray[np.bool_]  # (H, W) any raw pixel of the bin at/above the white level
-    lights: list[Light]  # rig lights, intensity as applied in this frame
-    exposure_s: float
-    gain_e: float
-    black_level: float
-    white_level: float
-    read_noise_dn: float
-    npix: int = 1
-    flat: NDArray[np.float64] | None = None  # (H, W, C) flat field at the fit resolution
-
-
-@dataclass
-class ObservationSet:
-    """Block means of registered pixels over all frames.
-
-    Arrays over the M observations; ``members`` gives each one's flat pixel indices.
-    """
-
-    frame: NDArray[np.intp]  # (M,) frame index
-    kind: NDArray[np.int8]  # (M,) 0 open water, 1 board
-    albedo: NDArray[np.float64]  # (M, C) board albedo (0 for water)
-    observed: NDArray[np.float64]  # (M, C) mean DN above black
-    n_eff: NDArray[np.float64]  # (M,) raw pixels averaged
-    centroid_uv: NDArray[np.float64]  # (M, 2) fit-resolution pixel position of the centroid
-    members: list[NDArray[np.intp]] = field(default_factory=list)
-    block: int = 4
-
-    @property
-    def n_obs(self) -> int:
-        return int(self.frame.size)
-
-
-def build_observations(
-    frames: Sequence[FrameData], *, block: int = 4, min_pixels: int = 2, water_factor: int = 2
-) -> ObservationSet:
-    """Group each frame's selected board pixels and open-water pixels into block means.
-
-    Board pixels are grouped per ``block`` x ``block`` image block and per albedo (white
-    and black separately), open-water pixels per ``water_factor * block`` blocks (the
-    backscatter is smooth); saturated pixels are left out; groups with fewer than
-    ``min_pixels`` pixels are dropped.
-    """
-    if block < 1:
-        raise CalibrationError(f"`block` must be >= 1, got {block}")
-    fr, kind, alb, obs, neff, cuv, members = [], [], [], [], [], [], []
-    for fi, f in enumerate(frames):
-        reg = f.registration
-        h, w = reg.image_shape
-        img = f.image
-        black = f.black_level
-        sat = f.saturated
-        groups: list[tuple[NDArray[np.intp], NDArray[np.intp], int, NDArray[np.float64]]] = []
-        # board pixels, split by albedo
-        if reg.n_samples:
-            a = np.asarray(reg.albedo, np.float64)
-            _, inv = np.unique(np.round(a, 9), axis=0, return_inverse=True)
-            inv = inv.reshape(-1)
-            for lab in np.unique(inv):
-                sel = inv == lab
-                groups.append((reg.rows[sel], reg.cols[sel], 1, a[sel][0]))
-        if reg.n_water:
-            groups.append((reg.water_rows, reg.water_cols, 0, np.zeros(img.shape[-1])))
-        for rows, cols, kd, albedo in groups:
-            ok = ~sat[rows, cols]
-            rows, cols = rows[ok], cols[ok]
-            bl = block if kd == 1 else water_factor * block
-            key = (rows // bl) * ((w + bl - 1) // bl) + cols // bl
-            order = np.argsort(key, kind="stable")
-            key, rows, cols = key[order], rows[order], cols[order]
-            starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
-            ends = np.r_[starts[1:], key.size]
-            for s, e in zip(starts, ends, strict=True):
-                if e - s < min_pixels:
-                    continue
-                rr, cc = rows[s:e], cols[s:e]
-                fr.append(fi)
-                kind.append(kd)
-                alb.append(albedo)
-                obs.append(img[rr, cc].mean(axis=0) - black)
-                neff.append((e - s) * f.npix)
-                cuv.append([cc.mean(), rr.mean()])
-                members.append(rr * w + cc)
-    if not fr:
-        raise CalibrationError("no usable pixels (all saturated or no board/water seen)")
-    return ObservationSet(
-        frame=np.array(fr, np.intp),
-        kind=np.array(kind, np.int8),
-        albedo=np.array(alb, np.float64),
-        observed=np.array(obs, np.float64),
-        n_eff=np.array(neff, np.float64),
-        centroid_uv=np.array(cuv, np.float64),
-        members=members,
-        block=block,
-    )
-
-
-# ------------------------------------------------------------------------- surrogate
 def lagrange4(
     grid_x0: float, dx: float, n: int, x: NDArray[np.float64]
 ) -> tuple[NDArray[np.intp], NDArray[np.float64], NDArray[np.bool_]]:
@@ -307,119 +175,6 @@ class Surrogate:
         return out
 
 
-def light_groups(
-    lights: Sequence[Light], *, rtol: float = 1e-9
-) -> list[tuple[list[tuple[Light, float]], NDArray[np.float64]]]:
-    """Group lights whose per-channel intensities are proportional.
-
-    Returns a list of (members, q): members are (light, scale) with intensity = scale * q,
-    q (C,) the group's spectrum normalised to max 1.
-    """
-    groups: list[tuple[list[tuple[Light, float]], NDArray[np.float64]]] = []
-    for lt in lights:
-        inten = np.asarray(lt.intensity, np.float64)
-        peak = float(inten.max())
-        if peak <= 0:
-            continue
-        q = inten / peak
-        for members, gq in groups:
-            if np.allclose(q, gq, rtol=rtol, atol=1e-12):
-                members.append((lt, peak))
-                break
-        else:
-            groups.append(([(lt, peak)], q))
-    return groups
-
-
-def _unit_lights(members: Sequence[tuple[Light, float]], n: int) -> LightTable:
-    return LightTable.of(
-        [
-            Light(lt.position, lt.direction, np.full(n, scale), lt.profile, lt.name)
-            for lt, scale in members
-        ]
-    )
-
-
-def _basis_plane(board: Board, reg: Registration) -> Plane:
-    """The board plane at the frame's pose with a 2-channel texture: [1, T(x)], T the
-    (anti-aliased) pattern, 0 on black and 1 on white."""
-    base = board_plane(board, reg.R, reg.t)
-    tex = np.asarray(base.albedo, np.float64)
-    white = np.asarray(board.albedo_white, np.float64)
-    black = np.asarray(board.albedo_black, np.float64)
-    ch = int(np.argmax(np.abs(white - black)))
-    span = white[ch] - black[ch]
-    if abs(span) < 1e-6:
-        raise CalibrationError("board white and black albedo are equal: no pattern to fit")
-    t = np.clip((tex[..., ch] - black[ch]) / span, 0.0, 1.0)
-    basis = np.stack([np.ones_like(t), t], axis=-1)
-    return Plane(base.center, base.u_axis, base.v_axis, base.size, albedo=basis, name="board-basis")
-
-
-def _frame_geometry(camera: Camera, plane: Plane, lights: LightTable) -> Geometry:
-    """Same tracing as :func:`uwlab.model.geometry.trace`, on the basis plane."""
-    rays = camera.rays().reshape(-1, 3)
-    omega = camera.pixel_solid_angle().reshape(-1)
-    hit = plane.intersect(rays, 2)
-    valid = np.isfinite(hit.t)
-    pts = rays * np.where(valid, hit.t, 0.0)[:, None]
-    lg = light_geometry(pts, hit.normal, lights)
-    lg.g[:, ~valid] = 0.0
-    return Geometry(camera.shape, rays, omega, hit, lights, lg)
-
-
-def _grid_water(c_nodes: NDArray[np.float64], phase: PhaseFunction) -> Water:
-    c = np.asarray(c_nodes, np.float64)
-    return Water(c * (1 - W_REF), c * W_REF, phase, tuple(f"n{i}" for i in range(c.size)))
-
-
-def _blur_basis(
-    camera: Camera, plane: Plane, geom: Geometry, water: Water, lights: LightTable
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Blur (N, n) of the two basis textures, as :func:`uwlab.model.render` forms it."""
-    op = BlurOperator(
-        geom.rays,
-        geom.solid_angle,
-        geom.shape,
-        geom.range,
-        water,
-        float(np.sqrt(camera.fx * camera.fy)),
-        camera.project,
-        extend="none",
-        normals=geom.hit.normal,
-    )
-    n = water.n_channels
-    e = geom.light_geom.irradiance(lights.intensity, water.extinction)  # (N, n)
-    outs: list[NDArray[np.float64]] = []
-    outside_hits = []
-    if op.enabled:
-        for r in op.outside_rays():
-            hit = plane.intersect(r, 2)
-            valid = np.isfinite(hit.t)
-            pts = r * np.where(valid, hit.t, 0.0)[:, None]
-            lg = light_geometry(pts, hit.normal, lights)
-            lg.g[:, ~valid] = 0.0
-            eo = lg.irradiance(lights.intensity, water.extinction)
-            outside_hits.append((hit.albedo, eo, valid, np.where(valid, hit.t, 1.0)))
-    for j in range(2):
-        lout = geom.hit.albedo[:, j : j + 1] * e / np.pi
-        lout[~geom.valid] = 0.0
-        outside = outside_range = None
-        if op.enabled:
-            outside, outside_range = [], []
-            for alb, eo, valid, rng in outside_hits:
-                o = alb[:, j : j + 1] * eo / np.pi
-                o[~valid] = 0.0
-                outside.append(o)
-                outside_range.append(rng)
-        outs.append(
-            op.forward(lout * geom.solid_angle[:, None], outside, outside_range)
-            if op.enabled
-            else np.zeros((geom.n_pixels, n))
-        )
-    return outs[0], outs[1]
-
-
 def _quadratic_weights(grid: UniformGrid, sel: Sequence[int], nc: int) -> NDArray[np.float64]:
     """(nc*3, nc*n) block-diagonal Lagrange weights from the 3 selected nodes to all nodes."""
     t = np.arange(grid.n, dtype=np.float64)
@@ -438,20 +193,6 @@ def _expand_blur(values: NDArray[np.float64], weights: NDArray[np.float64]) -> N
     """Blur at the 3 nodes per channel (N, 3C) -> at every scatter node (N, nC), in log."""
     lv = np.log(np.maximum(values, 1e-300))
     return np.exp(lv @ weights)
-
-
-def _block_mean(
-    values: NDArray[np.float64],
-    members: Sequence[NDArray[np.intp]],
-    weights: NDArray[np.float64] | None = None,
-) -> NDArray[np.float64]:
-    """Mean of values (N, n) over each member list -> (M, n); optional per-pixel weights (N,)."""
-    idx = np.concatenate(members)
-    lab = np.repeat(np.arange(len(members)), [m.size for m in members])
-    v = values[idx] if weights is None else values[idx] * weights[idx, None]
-    out = np.zeros((len(members), values.shape[1]))
-    np.add.at(out, lab, v)
-    return out / np.array([m.size for m in members], np.float64)[:, None]
 
 
 def _sigma_points(members: Sequence[NDArray[np.intp]], width: int) -> NDArray[np.float64]:
@@ -519,8 +260,6 @@ def build_surrogate(
         Spacing of the board points where the illumination scatter is evaluated
         (default: one square).
     """
-    import time
-
     t0 = time.perf_counter()
     nc = len(c_windows)
     gd = [UniformGrid.spanning(np.log(lo), np.log(hi), n_c_direct) for lo, hi in c_windows]
@@ -551,7 +290,7 @@ def build_surrogate(
         groups = light_groups(f.lights)
         if len(groups) != len(group_q):
             raise CalibrationError(f"{f.name}: light spectra differ from the first frame's")
-        plane = _basis_plane(board, f.registration)
+        plane = basis_plane(board, f.registration)
         flat = None if f.flat is None else f.flat.reshape(-1, f.flat.shape[-1])
         # 4 sigma points per observation (exact block mean of a quadratic field) and
         # their ranges on the board plane
@@ -571,25 +310,25 @@ def build_surrogate(
             if not np.allclose(groups[gi][1], q, rtol=1e-9, atol=1e-12):
                 raise CalibrationError(f"{f.name}: light spectra differ from the first frame's")
             # ---- direct (phase independent) on the fine c grid
-            lt_d = _unit_lights(members_l, cd_all.size)
-            geom_d = _frame_geometry(camera, plane, lt_d)
-            water_d = _grid_water(cd_all, HenyeyGreenstein(0.0))
+            lt_d = unit_lights(members_l, cd_all.size)
+            geom_d = frame_geometry(camera, plane, lt_d)
+            water_d = grid_water(cd_all, HenyeyGreenstein(0.0))
             dg = comp.direct_gain(geom_d, water_d)  # (N, n_all)  E/pi exp(-cD), albedo 1
             for ch in range(nc):
                 cols = slice(ch * n_c_direct, (ch + 1) * n_c_direct)
                 wgt = None if flat is None else flat[:, ch]
-                dm = _block_mean(dg[:, cols], members, wgt) * alb[:, ch : ch + 1]
+                dm = block_mean(dg[:, cols], members, wgt) * alb[:, ch : ch + 1]
                 log_direct[gi][ch][sel] = np.log(np.maximum(dm, tiny))
             # ---- scatter per unit b on the (c, x) grid
-            lt_s = _unit_lights(members_l, cs_all.size)
-            geom_s = _frame_geometry(camera, plane, lt_s)
-            lt_b = _unit_lights(members_l, cb_all.size)
+            lt_s = unit_lights(members_l, cs_all.size)
+            geom_s = frame_geometry(camera, plane, lt_s)
+            lt_b = unit_lights(members_l, cb_all.size)
             depth = np.where(geom_s.valid, geom_s.range, 0.0)
             att = np.exp(-depth[:, None] * cs_all[None, :])  # (N, n_all)
             att[~geom_s.valid] = 0.0
             for xi, xv in enumerate(gx.nodes):
                 ph = phase_of(phase, float(x_to_phase(phase, xv)))
-                water_s = _grid_water(cs_all, ph)
+                water_s = grid_water(cs_all, ph)
                 bvec = water_s.scattering
                 bs4 = comp.backscatter_rays(dirs, tmax, water_s, lt_s)  # (Ms * 4, n_all)
                 bs = bs4.reshape(sel.size, 4, -1).mean(axis=1)
@@ -602,7 +341,7 @@ def build_surrogate(
                     esc_c[:, j] = spl.ev(cboard[:, 0], cboard[:, 1])
                 esc_c[~board4] = 0.0
                 esc_c = esc_c.reshape(sel.size, 4, -1).mean(axis=1)
-                b1s, bts = _blur_basis(camera, plane, geom_s, _grid_water(cb_all, ph), lt_b)
+                b1s, bts = blur_basis(camera, plane, geom_s, grid_water(cb_all, ph), lt_b)
                 b1 = _expand_blur(b1s, blur_w)
                 bt = _expand_blur(bts, blur_w)
                 for ch in range(nc):
@@ -610,15 +349,15 @@ def build_surrogate(
                     wgt = None if flat is None else flat[:, ch]
                     white = float(board.albedo_white[ch])
                     black = float(board.albedo_black[ch])
-                    blur = _block_mean(
+                    blur = block_mean(
                         black * b1[:, cols] + (white - black) * bt[:, cols], members, wgt
                     )
-                    attm = _block_mean(att[:, cols], members, wgt)
+                    attm = block_mean(att[:, cols], members, wgt)
                     isc = alb[:, ch : ch + 1] * esc_c[:, cols] / np.pi * attm
                     bsw = (
                         bs[:, cols]
                         if flat is None
-                        else bs[:, cols] * _block_mean(flat[:, ch : ch + 1], members)
+                        else bs[:, cols] * block_mean(flat[:, ch : ch + 1], members)
                     )
                     tot = (bsw + isc + blur) / bvec[None, cols]
                     log_scatter[gi][ch][sel, :, xi] = np.log(np.maximum(tot, tiny))

@@ -12,9 +12,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import math
-import os
 import sys
 import time
 from pathlib import Path
@@ -94,7 +92,8 @@ def _add_camera(sub: Any) -> None:
     p.set_defaults(func=run_camera, calibrate_func=run_camera)
 
 
-def _expand_images(items: list[str]) -> list[Path]:
+def expand_images(items: list[str]) -> list[Path]:
+    """Image paths from files and folders (a folder: its images, sorted)."""
     out: list[Path] = []
     for item in items:
         p = Path(item)
@@ -119,12 +118,6 @@ def _check_out(path: Path, overwrite: bool, option: str) -> None:
         raise InputError(f"{option} {path}: folder {path.parent} does not exist")
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)
-
-
 def run_camera(args: argparse.Namespace) -> int:
     from uwlab.calibrate.board import load_board
     from uwlab.calibrate.charuco import (
@@ -134,6 +127,8 @@ def run_camera(args: argparse.Namespace) -> int:
         read_image,
         write_opencv_yaml,
     )
+    from uwlab.io.atomic import write_text_atomic
+    from uwlab.io.jsonsafe import dumps as json_dumps
 
     if args.min_corners < 4:
         raise InputError(f"--min-corners must be >= 4, got {args.min_corners}")
@@ -147,7 +142,7 @@ def run_camera(args: argparse.Namespace) -> int:
         if yaml.suffix.lower() not in (".yml", ".yaml"):
             raise InputError(f"--yaml {yaml}: must end in .yml or .yaml")
         _check_out(yaml, args.overwrite, "--yaml")
-    paths = _expand_images(args.images)
+    paths = expand_images(args.images)
     progress = not args.quiet and sys.stderr.isatty()
     t0 = time.perf_counter()
     detections = []
@@ -170,7 +165,7 @@ def run_camera(args: argparse.Namespace) -> int:
         f"uwlab calibrate camera: {len(paths)} images, board {args.board}\n"
         f"views used {cal.n_used} of {len(paths)}"
     )
-    _write_atomic(out, camera_toml(cal, comment=comment))
+    write_text_atomic(out, camera_toml(cal, comment=comment))
     if yaml is not None:
         write_opencv_yaml(cal, yaml)
     elapsed = time.perf_counter() - t0
@@ -202,7 +197,7 @@ def run_camera(args: argparse.Namespace) -> int:
             "yaml": None if yaml is None else str(yaml),
             "seconds": elapsed,
         }
-        print(json.dumps(doc, indent=2))
+        print(json_dumps(doc, indent=2))
     else:
         print(cal.table())
         print()

@@ -8,9 +8,7 @@ See docs/how-to/calibrate-water.md.
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import os
 import sys
 import time
 import warnings
@@ -94,17 +92,11 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(func=run, calibrate_func=run)
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)
-
-
 def _load_inputs(args: argparse.Namespace, rig: Any) -> tuple[list[Any], list[tuple[str, str]]]:
     """FrameInputs from a session directory or image files; plus frames skipped early."""
+    from uwlab.calibrate.fit_frames import FrameInput
     from uwlab.calibrate.fit_sim import pose_from_rt
-    from uwlab.calibrate.water_fit import FrameInput
-    from uwlab.cli.calibrate import _expand_images
+    from uwlab.cli.calibrate import expand_images
     from uwlab.sensor.io import read_image
 
     sensor = rig.sensor
@@ -142,7 +134,7 @@ def _load_inputs(args: argparse.Namespace, rig: Any) -> tuple[list[Any], list[tu
         return frames, skipped
     if args.pose == "sidecar":
         raise InputError("--pose sidecar needs a capture session directory")
-    for path in _expand_images(args.inputs):
+    for path in expand_images(args.inputs):
         img, _ = read_image(path)
         frames.append(
             FrameInput(
@@ -154,14 +146,14 @@ def _load_inputs(args: argparse.Namespace, rig: Any) -> tuple[list[Any], list[tu
 
 def run(args: argparse.Namespace) -> int:
     from uwlab.calibrate.board import load_board
+    from uwlab.calibrate.fit_frames import prepare_frames
+    from uwlab.calibrate.fit_likelihood import MODEL_ERROR
+    from uwlab.calibrate.fit_parameters import parse_fix
+    from uwlab.calibrate.fit_sampler import ShortChainWarning
     from uwlab.calibrate.report import save_chain, water_table, write_report
-    from uwlab.calibrate.water_fit import (
-        MODEL_ERROR,
-        ShortChainWarning,
-        fit_water,
-        parse_fix,
-        prepare_frames,
-    )
+    from uwlab.calibrate.water_fit import FitOptions, fit_water
+    from uwlab.io.atomic import write_text_atomic
+    from uwlab.io.jsonsafe import dumps as json_dumps
     from uwlab.scene.config import dumps_toml, load_rig
 
     for opt, val, lo in (
@@ -218,29 +210,27 @@ def run(args: argparse.Namespace) -> int:
             f"need at least {args.min_frames}"
         )
 
+    options = FitOptions(
+        channels=channels,
+        phase=args.phase,
+        fixed=fixed,
+        free_light_scale=args.free_light_scale,
+        k_ref=k_rig,
+        walkers=args.walkers,
+        steps=args.steps,
+        burn_in=args.burn_in,
+        seed=args.seed,
+        block=args.block,
+        model_error=model_error,
+        min_frames=args.min_frames,
+    )
+
     def say(i: int, n: int) -> None:
         print(f"\rsampling {i}/{n}", end="", file=sys.stderr, flush=True)
 
     with warnings.catch_warnings():  # the CLI reports fit.warnings itself
         warnings.simplefilter("ignore", ShortChainWarning)
-        fit = fit_water(
-            frames,
-            board,
-            cam_fit,
-            channels=channels,
-            phase=args.phase,
-            fixed=fixed,
-            k_ref=k_rig,
-            walkers=args.walkers,
-            steps=args.steps,
-            burn_in=args.burn_in,
-            seed=args.seed,
-            block=args.block,
-            model_error=model_error,
-            min_frames=args.min_frames,
-            progress=say if progress else None,
-            free_light_scale=args.free_light_scale,
-        )
+        fit = fit_water(frames, board, cam_fit, options, progress=say if progress else None)
         fixed = dict(fit.space.fixed)
     if progress:
         print(file=sys.stderr)
@@ -250,7 +240,7 @@ def run(args: argparse.Namespace) -> int:
     table = water_table(fit, chain_path=chain_path.name, description=desc)
     table["posterior"]["frames_used"] = [f.name for f in frames]
     table["posterior"]["frames_skipped"] = [f"{n}: {r}" for n, r in all_skipped]
-    _write_atomic(out, dumps_toml(table))
+    write_text_atomic(out, dumps_toml(table))
     figures: list[Path] = []
     if report is not None:
         figures = write_report(fit, report, frame_names=[f.name for f in frames])
@@ -270,7 +260,7 @@ def run(args: argparse.Namespace) -> int:
             "warnings": fit.warnings,
             "seconds": elapsed,
         }
-        print(json.dumps(doc, indent=2))
+        print(json_dumps(doc, indent=2))
     else:
         for name in fit.space.all_names + [f"{p}_{c}" for p in ("a", "b") for c in channels]:
             if name in fixed:

@@ -1,0 +1,264 @@
+"""Frames of the water fit: binning to the fit resolution, registration, observations.
+
+:func:`prepare_frames` poses (ChArUco, or a given pose), bins (intrinsics scaled) and
+registers each captured frame (:func:`uwlab.calibrate.registration.register_frame`): board
+pixels away from albedo edges and open-water pixels; saturated bins masked. What each frame
+contributes to the fit is :func:`build_observations`: block means of those pixels.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uwlab.calibrate.board import Board
+from uwlab.calibrate.charuco import detect
+from uwlab.calibrate.registration import (
+    BoardNotFoundError,
+    Pose,
+    Registration,
+    SkippedFrame,
+    estimate_pose,
+    register_frame,
+)
+from uwlab.errors import CalibrationError, InputError
+from uwlab.scene.camera import Camera
+from uwlab.scene.lights import Light
+from uwlab.sensor.params import SensorParams
+
+
+@dataclass
+class FrameData:
+    """One registered frame at the fit resolution, with its sensor and light settings.
+
+    ``image`` is in DN (black level included), (H, W, C) float; ``npix`` is the number of
+    raw pixels averaged into each fit pixel (the binning factor squared).
+    """
+
+    name: str
+    registration: Registration
+    image: NDArray[np.float64]  # (H, W, C) DN at the fit resolution
+    saturated: NDArray[np.bool_]  # (H, W) any raw pixel of the bin at/above the white level
+    lights: list[Light]  # rig lights, intensity as applied in this frame
+    exposure_s: float
+    gain_e: float
+    black_level: float
+    white_level: float
+    read_noise_dn: float
+    npix: int = 1
+    flat: NDArray[np.float64] | None = None  # (H, W, C) flat field at the fit resolution
+
+
+def bin_camera(camera: Camera, factor: int) -> Camera:
+    """The camera of ``factor`` x ``factor`` binned images (pixel centres at the bin centres)."""
+    if factor == 1:
+        return camera
+    w, h = camera.width // factor, camera.height // factor
+    return Camera(
+        w,
+        h,
+        camera.fx / factor,
+        camera.fy / factor,
+        (camera.cx + 0.5) / factor - 0.5,
+        (camera.cy + 0.5) / factor - 0.5,
+        tuple(camera.dist),
+    )
+
+
+def bin_image(image: NDArray[Any], factor: int) -> NDArray[np.float64]:
+    """Mean over ``factor`` x ``factor`` blocks (the image cropped to a multiple)."""
+    img = np.asarray(image, np.float64)
+    if img.ndim == 2:
+        img = img[..., None]
+    if factor == 1:
+        return img
+    h, w = img.shape[0] // factor, img.shape[1] // factor
+    img = img[: h * factor, : w * factor]
+    return img.reshape(h, factor, w, factor, img.shape[2]).mean(axis=(1, 3))
+
+
+def bin_mask_any(mask: NDArray[np.bool_], factor: int) -> NDArray[np.bool_]:
+    if factor == 1:
+        return mask
+    h, w = mask.shape[0] // factor, mask.shape[1] // factor
+    m = mask[: h * factor, : w * factor]
+    return np.asarray(m.reshape(h, factor, w, factor).any(axis=(1, 3)), np.bool_)
+
+
+@dataclass
+class FrameInput:
+    """A frame as captured: image in DN (black level included) and its settings."""
+
+    name: str
+    image: NDArray[Any]  # (H, W, C)
+    exposure_s: float
+    gain_e: float
+    lights: list[Light]  # intensities as applied (rig intensity x relative output)
+    pose: Pose | None = None  # known pose (skips detection)
+
+
+def auto_bin(camera: Camera, target_width: int = 160) -> int:
+    return max(1, int(round(camera.width / target_width)))
+
+
+def prepare_frames(
+    inputs: Sequence[FrameInput],
+    board: Board,
+    camera: Camera,
+    sensor: SensorParams,
+    *,
+    bin_factor: int | None = None,
+    margin_px: float = 1.5,
+) -> tuple[list[FrameData], list[SkippedFrame], Camera]:
+    """Pose, bin and register every frame; frames without the board are listed and skipped.
+
+    Returns
+    -------
+    frames : list of FrameData
+        At the fit resolution.
+    skipped : list of SkippedFrame
+    fit_camera : Camera
+    """
+    s = auto_bin(camera) if bin_factor is None else int(bin_factor)
+    if s < 1:
+        raise InputError(f"`bin_factor` must be >= 1, got {bin_factor}")
+    cam_fit = bin_camera(camera, s)
+    frames: list[FrameData] = []
+    skipped: list[SkippedFrame] = []
+    flat = None
+    if sensor.flat is not None:
+        fl = np.asarray(sensor.flat, np.float64)
+        flat = bin_image(fl if fl.ndim == 3 else fl[..., None], s)
+    for fin in inputs:
+        img = np.asarray(fin.image)
+        if img.ndim == 2:
+            img = img[..., None]
+        if img.shape[:2] != camera.shape:
+            raise InputError(
+                f"{fin.name}: image is {img.shape[:2]} (H, W), the rig camera {camera.shape}"
+            )
+        if img.shape[2] == 1 and sensor.bayer:
+            raise InputError(
+                f"{fin.name}: Bayer mosaic frames are not supported by the water fit; "
+                "give demosaiced (H, W, 3) frames"
+            )
+        pose = fin.pose
+        if pose is None:
+            try:
+                det = detect(img, board, name=fin.name)
+                pose = estimate_pose(det, board, camera)
+            except BoardNotFoundError as exc:
+                skipped.append(SkippedFrame(fin.name, str(exc)))
+                continue
+        sat = np.any(img.astype(np.float64) >= sensor.white_level - 0.5, axis=-1)
+        small = bin_image(img, s)
+        sat_b = bin_mask_any(sat, s)
+        reg = register_frame(
+            small, board, cam_fit, fin.lights, pose=pose, margin_px=margin_px, name=fin.name
+        )
+        frames.append(
+            FrameData(
+                name=fin.name,
+                registration=reg,
+                image=small,
+                saturated=sat_b,
+                lights=list(fin.lights),
+                exposure_s=float(fin.exposure_s),
+                gain_e=float(fin.gain_e),
+                black_level=float(sensor.black_level),
+                white_level=float(sensor.white_level),
+                read_noise_dn=float(sensor.read_noise_dn),
+                npix=s * s,
+                flat=flat,
+            )
+        )
+    return frames, skipped, cam_fit
+
+
+@dataclass
+class ObservationSet:
+    """Block means of registered pixels over all frames.
+
+    Arrays over the M observations; ``members`` gives each one's flat pixel indices.
+    """
+
+    frame: NDArray[np.intp]  # (M,) frame index
+    kind: NDArray[np.int8]  # (M,) 0 open water, 1 board
+    albedo: NDArray[np.float64]  # (M, C) board albedo (0 for water)
+    observed: NDArray[np.float64]  # (M, C) mean DN above black
+    n_eff: NDArray[np.float64]  # (M,) raw pixels averaged
+    centroid_uv: NDArray[np.float64]  # (M, 2) fit-resolution pixel position of the centroid
+    members: list[NDArray[np.intp]] = field(default_factory=list)
+    block: int = 4
+
+    @property
+    def n_obs(self) -> int:
+        return int(self.frame.size)
+
+
+def build_observations(
+    frames: Sequence[FrameData], *, block: int = 4, min_pixels: int = 2, water_factor: int = 2
+) -> ObservationSet:
+    """Group each frame's selected board pixels and open-water pixels into block means.
+
+    Board pixels are grouped per ``block`` x ``block`` image block and per albedo (white
+    and black separately), open-water pixels per ``water_factor * block`` blocks (the
+    backscatter is smooth); saturated pixels are left out; groups with fewer than
+    ``min_pixels`` pixels are dropped.
+    """
+    if block < 1:
+        raise CalibrationError(f"`block` must be >= 1, got {block}")
+    fr, kind, alb, obs, neff, cuv, members = [], [], [], [], [], [], []
+    for fi, f in enumerate(frames):
+        reg = f.registration
+        h, w = reg.image_shape
+        img = f.image
+        black = f.black_level
+        sat = f.saturated
+        groups: list[tuple[NDArray[np.intp], NDArray[np.intp], int, NDArray[np.float64]]] = []
+        # board pixels, split by albedo
+        if reg.n_samples:
+            a = np.asarray(reg.albedo, np.float64)
+            _, inv = np.unique(np.round(a, 9), axis=0, return_inverse=True)
+            inv = inv.reshape(-1)
+            for lab in np.unique(inv):
+                sel = inv == lab
+                groups.append((reg.rows[sel], reg.cols[sel], 1, a[sel][0]))
+        if reg.n_water:
+            groups.append((reg.water_rows, reg.water_cols, 0, np.zeros(img.shape[-1])))
+        for rows, cols, kd, albedo in groups:
+            ok = ~sat[rows, cols]
+            rows, cols = rows[ok], cols[ok]
+            bl = block if kd == 1 else water_factor * block
+            key = (rows // bl) * ((w + bl - 1) // bl) + cols // bl
+            order = np.argsort(key, kind="stable")
+            key, rows, cols = key[order], rows[order], cols[order]
+            starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+            ends = np.r_[starts[1:], key.size]
+            for s, e in zip(starts, ends, strict=True):
+                if e - s < min_pixels:
+                    continue
+                rr, cc = rows[s:e], cols[s:e]
+                fr.append(fi)
+                kind.append(kd)
+                alb.append(albedo)
+                obs.append(img[rr, cc].mean(axis=0) - black)
+                neff.append((e - s) * f.npix)
+                cuv.append([cc.mean(), rr.mean()])
+                members.append(rr * w + cc)
+    if not fr:
+        raise CalibrationError("no usable pixels (all saturated or no board/water seen)")
+    return ObservationSet(
+        frame=np.array(fr, np.intp),
+        kind=np.array(kind, np.int8),
+        albedo=np.array(alb, np.float64),
+        observed=np.array(obs, np.float64),
+        n_eff=np.array(neff, np.float64),
+        centroid_uv=np.array(cuv, np.float64),
+        members=members,
+        block=block,
+    )

@@ -1,0 +1,105 @@
+"""Likelihood of the water fit: the sensor noise model and the robust Student-t.
+
+Per observation (a block mean of ``n_eff`` raw pixels) the expected DN above black is the
+surrogate radiance times ``k``, gain, exposure and the light scale. The variance is the
+sensor noise of the mean (shot ``gain * mu``, read and quantisation noise, divided by
+``n_eff``) plus a relative model-error term ``(model_error * mu)^2``; the residual enters
+a Student-t of ``nu`` degrees of freedom. The prior is uniform inside the bounds of the
+sampling coordinates (:class:`~uwlab.calibrate.fit_parameters.ParameterSpace`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uwlab.calibrate.fit_frames import FrameData, ObservationSet
+from uwlab.calibrate.fit_parameters import ParameterSpace, phase_to_x
+from uwlab.calibrate.surrogate import Surrogate
+
+#: Student-t degrees of freedom of the robust likelihood
+STUDENT_NU = 5.0
+#: default relative model error added (in quadrature) to the sensor noise
+MODEL_ERROR = 0.01
+#: the chain should be at least this many autocorrelation times long
+QUANT_VAR = 1.0 / 12.0
+
+
+@dataclass
+class Likelihood:
+    """log posterior over sampling coordinates (vectorised over walkers)."""
+
+    space: ParameterSpace
+    surrogate: Surrogate
+    obs: ObservationSet
+    frames: Sequence[FrameData]
+    nu: float = STUDENT_NU
+    model_error: float = MODEL_ERROR
+    n_calls: int = 0
+
+    def __post_init__(self) -> None:
+        f = self.obs.frame
+        self.gain = np.array([fr.gain_e for fr in self.frames])[f]  # (M,)
+        self.expo = np.array([fr.exposure_s for fr in self.frames])[f]
+        read = np.array([fr.read_noise_dn for fr in self.frames])[f]
+        self.const_var = (read**2 + QUANT_VAR) / self.obs.n_eff  # (M,)
+        self.n_eff = self.obs.n_eff
+        self.lo = np.array([self.space.bounds(n)[0] for n in self.space.free])
+        self.hi = np.array([self.space.bounds(n)[1] for n in self.space.free])
+        nu = self.nu
+        from scipy.special import gammaln
+
+        self.t_norm = float(gammaln((nu + 1) / 2) - gammaln(nu / 2) - 0.5 * math.log(nu * math.pi))
+
+    def physical(self, theta: NDArray[np.float64]) -> dict[str, NDArray[np.float64]]:
+        return self.space.unpack(theta)
+
+    def expected_dn(self, theta: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Expected mean DN above black (W, M, C)."""
+        p = self.physical(theta)
+        ch = self.space.channels
+        c = np.stack([p[f"c_{x}"] for x in ch], axis=1)
+        w = np.stack([p[f"w_{x}"] for x in ch], axis=1)
+        k = np.stack([p[f"k_{x}"] for x in ch], axis=1)
+        x = phase_to_x(self.space.phase, p[self.space.phase_name])
+        rad = self.surrogate.radiance(c, c * w, x)  # (W, M, C)
+        scale = (
+            (self.gain * self.expo)[None, :, None] * k[:, None, :] * p["light_scale"][:, None, None]
+        )
+        return rad * scale
+
+    def log_prob(self, theta: NDArray[np.float64]) -> NDArray[np.float64]:
+        theta = np.atleast_2d(np.asarray(theta, np.float64))
+        self.n_calls += theta.shape[0]
+        out = np.full(theta.shape[0], -np.inf)
+        ok = np.all((theta >= self.lo) & (theta <= self.hi), axis=1) & np.all(
+            np.isfinite(theta), axis=1
+        )
+        if not np.any(ok):
+            return out
+        th = theta[ok]
+        p = self.physical(th)
+        ch = self.space.channels
+        c = np.stack([p[f"c_{x}"] for x in ch], axis=1)
+        x = phase_to_x(self.space.phase, p[self.space.phase_name])
+        inside = self.surrogate.inside(c, x)
+        if not np.any(inside):
+            return out
+        mu = self.expected_dn(th[inside])  # (W, M, C)
+        g = self.gain[None, :, None]
+        var = (g * np.maximum(mu, 0.0)) / self.n_eff[None, :, None] + self.const_var[None, :, None]
+        var = var + (self.model_error * mu) ** 2
+        r2 = (self.obs.observed[None] - mu) ** 2 / var
+        nu = self.nu
+        ll = self.t_norm - 0.5 * np.log(var) - 0.5 * (nu + 1) * np.log1p(r2 / nu)
+        vals = ll.sum(axis=(1, 2))
+        idx = np.flatnonzero(ok)[inside]
+        out[idx] = vals
+        return out
+
+    def __call__(self, theta: NDArray[np.float64]) -> NDArray[np.float64]:
+        return self.log_prob(theta)

@@ -1,0 +1,157 @@
+"""The sampler of the water fit: ``emcee.EnsembleSampler`` and its convergence diagnostics.
+
+The walkers start in a small ball around the maximum a posteriori point; the sampler is
+vectorised over walkers, seeded (the initial ball from ``numpy.random.default_rng(seed)``,
+emcee's moves from a ``RandomState(seed)``) and by default mixes differential-evolution
+moves (:func:`default_moves`). ``moves=`` and ``backend=`` are passed through to
+``emcee.EnsembleSampler``. The diagnostics are the acceptance fraction per walker and the
+integrated autocorrelation time per parameter; a chain shorter than
+:data:`MIN_TAU_MULTIPLE` autocorrelation times after burn-in is reported.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from uwlab.errors import InputError
+
+#: the chain should be at least this many autocorrelation times long
+MIN_TAU_MULTIPLE = 50.0
+#: spread of the initial walker ball around the start point (sampling coordinates)
+INITIAL_SPREAD = 1e-3
+
+
+class ShortChainWarning(UserWarning):
+    """The chain is shorter than ``MIN_TAU_MULTIPLE`` integrated autocorrelation times."""
+
+
+def default_moves() -> list[tuple[Any, float]]:
+    """The fit's emcee moves: ``DEMove`` 80 %, ``DESnookerMove`` 20 %."""
+    import emcee
+
+    return [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]
+
+
+@dataclass
+class SamplerRun:
+    """Chain and diagnostics of :func:`run_sampler`."""
+
+    chain: NDArray[np.float64]  # (steps, walkers, n_free) sampling coordinates
+    log_prob: NDArray[np.float64]  # (steps, walkers)
+    burn_in: int
+    acceptance: NDArray[np.float64]  # (walkers,)
+    tau: NDArray[np.float64]  # (n_free,) integrated autocorrelation time after burn-in
+    seconds: float  # time in the sampling loop
+    short_chain: str | None = None  # the message when the chain is too short, else None
+
+
+def initial_walkers(
+    log_prob: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+    x0: NDArray[np.float64],
+    walkers: int,
+    seed: int | None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(walkers, n) positions in a ball of :data:`INITIAL_SPREAD` around ``x0`` with finite
+    log probability (redrawn up to 100 times), and their log probabilities."""
+    ndim = x0.size
+    rng = np.random.default_rng(seed)
+    scale = np.full(ndim, INITIAL_SPREAD)
+    p0 = x0[None, :] + scale[None, :] * rng.standard_normal((walkers, ndim))
+    lp0 = log_prob(p0)
+    for _ in range(100):
+        bad = ~np.isfinite(lp0)
+        if not np.any(bad):
+            break
+        p0[bad] = x0 + scale * rng.standard_normal((int(bad.sum()), ndim))
+        lp0[bad] = log_prob(p0[bad])
+    return p0, lp0
+
+
+def convergence(chain: NDArray[np.float64], burn_in: int) -> tuple[NDArray[np.float64], str | None]:
+    """Integrated autocorrelation time (n_free,) after ``burn_in`` and, when the chain is
+    shorter than :data:`MIN_TAU_MULTIPLE` of them (or tau is not finite), the message."""
+    import emcee
+
+    steps = chain.shape[0]
+    tau = np.asarray(emcee.autocorr.integrated_time(chain[burn_in:], quiet=True), np.float64)
+    n_eff_steps = steps - burn_in
+    msg = None
+    if np.any(~np.isfinite(tau)) or n_eff_steps < MIN_TAU_MULTIPLE * float(np.nanmax(tau)):
+        msg = (
+            f"chain of {n_eff_steps} steps after burn-in is shorter than {MIN_TAU_MULTIPLE:g} "
+            f"autocorrelation times (max tau {float(np.nanmax(tau)):.1f}); run more --steps"
+        )
+    return tau, msg
+
+
+def run_sampler(
+    log_prob: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+    x0: NDArray[np.float64],
+    *,
+    walkers: int,
+    steps: int,
+    seed: int | None,
+    burn_in: int | None = None,
+    moves: Any = None,
+    backend: Any = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> SamplerRun:
+    """Sample ``log_prob`` (vectorised: (W, n) -> (W,)) with emcee from a ball around ``x0``.
+
+    Parameters
+    ----------
+    log_prob : callable
+        Log posterior of (W, n) sampling coordinates.
+    x0 : (n,) ndarray
+        Start (the maximum a posteriori point).
+    walkers, steps : int
+    seed : int or None
+        Seeds the initial ball and emcee's random state; the same seed gives the same chain.
+    burn_in : int, optional
+        Steps discarded for the diagnostics and the samples (default ``steps // 4``).
+    moves, backend : optional
+        Passed to ``emcee.EnsembleSampler`` (``moves`` default: :func:`default_moves`;
+        ``backend`` default: emcee's in-memory backend).
+    progress : callable (i, steps), optional
+        Called every 50 steps and at the last.
+    """
+    import emcee
+
+    p0, lp0 = initial_walkers(log_prob, x0, walkers, seed)
+    sampler = emcee.EnsembleSampler(
+        walkers,
+        x0.size,
+        log_prob,
+        vectorize=True,
+        moves=default_moves() if moves is None else moves,
+        backend=backend,
+    )
+    rstate = np.random.RandomState(None if seed is None else int(seed) % (2**32)).get_state()
+    sampler.random_state = rstate
+    state = emcee.State(p0, log_prob=lp0, random_state=rstate)
+    t1 = time.perf_counter()
+    for i, _ in enumerate(sampler.sample(state, iterations=steps, skip_initial_state_check=True)):
+        if progress is not None and (i % 50 == 0 or i == steps - 1):
+            progress(i + 1, steps)
+    seconds = time.perf_counter() - t1
+    chain = sampler.get_chain()
+    lp = sampler.get_log_prob()
+    burn = steps // 4 if burn_in is None else int(burn_in)
+    if not 0 <= burn < steps:
+        raise InputError(f"`burn_in` must be in [0, steps), got {burn}")
+    tau, msg = convergence(chain, burn)
+    return SamplerRun(
+        chain=chain,
+        log_prob=lp,
+        burn_in=burn,
+        acceptance=np.asarray(sampler.acceptance_fraction, np.float64),
+        tau=tau,
+        seconds=seconds,
+        short_chain=msg,
+    )
