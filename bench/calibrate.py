@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 
 from uwlab.calibrate.board import load_board
+from uwlab.calibrate.fit_frames import prepare_frames
 from uwlab.calibrate.fit_sim import centred_tvec, pose_from_rt, simulate_frames
 from uwlab.calibrate.registration import board_plane
-from uwlab.calibrate.fit_frames import prepare_frames
 from uwlab.calibrate.water_fit import FitOptions, fit_water
 from uwlab.model import render
 from uwlab.scene.config import load_rig, load_water
