@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 
 from uwlab.calibrate.board import Board
 from uwlab.errors import CalibrationError, InputError
+from uwlab.io.atomic import atomic_path
 from uwlab.scene.camera import Camera
 
 #: names of the first 9 entries of ``stdDeviationsIntrinsics`` we report
@@ -411,27 +412,25 @@ def write_opencv_yaml(cal: CameraCalibration, path: str | Path) -> None:
 
     Written to a temporary file next to ``path`` and renamed (atomic).
     """
-    p = Path(path)
-    tmp = p.with_name(f".{p.stem}.tmp{p.suffix if p.suffix in ('.yml', '.yaml') else '.yml'}")
-    fs = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_FORMAT_YAML)
-    try:
-        c = cal.camera
-        fs.write("image_width", int(c.width))
-        fs.write("image_height", int(c.height))
-        fs.write("camera_matrix", c.K)
-        fs.write("distortion_coefficients", np.asarray(c.dist, np.float64).reshape(1, -1))
-        fs.write("rms", float(cal.rms_px))
-        fs.write("avg_reprojection_error", float(cal.rms_px))
-        fs.write("nr_of_frames", int(cal.n_used))
-        per_view = np.array([v.rms_px for v in cal.views if v.used], np.float64).reshape(-1, 1)
-        fs.write("per_view_reprojection_errors", per_view)
-        fs.write(
-            "std_deviations_intrinsics",
-            np.array([cal.std.get(n, math.nan) for n in INTRINSIC_NAMES], np.float64).reshape(
-                -1, 1
-            ),
-        )
-        fs.write("flags", int(cal.flags))
-    finally:
-        fs.release()
-    tmp.replace(p)
+    with atomic_path(path) as tmp:
+        fs = cv2.FileStorage(tmp, cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_FORMAT_YAML)
+        try:
+            c = cal.camera
+            fs.write("image_width", int(c.width))
+            fs.write("image_height", int(c.height))
+            fs.write("camera_matrix", c.K)
+            fs.write("distortion_coefficients", np.asarray(c.dist, np.float64).reshape(1, -1))
+            fs.write("rms", float(cal.rms_px))
+            fs.write("avg_reprojection_error", float(cal.rms_px))
+            fs.write("nr_of_frames", int(cal.n_used))
+            per_view = np.array([v.rms_px for v in cal.views if v.used], np.float64).reshape(-1, 1)
+            fs.write("per_view_reprojection_errors", per_view)
+            fs.write(
+                "std_deviations_intrinsics",
+                np.array([cal.std.get(n, math.nan) for n in INTRINSIC_NAMES], np.float64).reshape(
+                    -1, 1
+                ),
+            )
+            fs.write("flags", int(cal.flags))
+        finally:
+            fs.release()

@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from uwlab.calibrate.board import OUTSIDE, Board
 from uwlab.calibrate.charuco import Detection, detect, match_points
 from uwlab.errors import CalibrationError, InputError
+from uwlab.io.atomic import write_atomic
 from uwlab.scene.camera import Camera
 from uwlab.scene.lights import Light
 from uwlab.scene.surfaces import Plane
@@ -182,14 +183,16 @@ class Registration:
 
     def save(self, path: str | Path) -> None:
         """Write to a ``.npz`` file (atomic: temporary file + rename)."""
-        p = Path(path)
-        tmp = p.with_name(f".{p.name}.tmp.npz")
         arrays: dict[str, Any] = {}
         for f in fields(self):
             val = getattr(self, f.name)
             arrays[f.name] = np.asarray(val)
-        np.savez_compressed(tmp, **arrays)
-        tmp.replace(p)
+
+        def write(tmp: str) -> None:
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, **arrays)
+
+        write_atomic(path, write)
 
     @classmethod
     def load(cls, path: str | Path) -> Registration:

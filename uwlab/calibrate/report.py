@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
@@ -10,6 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uwlab.calibrate.water_fit import WaterFit
+from uwlab.io.atomic import atomic_path, save_npy_atomic
 from uwlab.optics.config import phase_to_config
 
 
@@ -80,15 +80,12 @@ def water_table(fit: WaterFit, *, chain_path: str | None, description: str = "")
 
 def save_chain(fit: WaterFit, path: Path) -> None:
     """The full chain (steps, walkers, n_free) in sampling coordinates, atomically."""
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}.npy")
-    np.save(tmp, fit.chain.astype(np.float64))
-    tmp.replace(path)
+    save_npy_atomic(path, fit.chain.astype(np.float64))
 
 
 def _save_fig(fig: Any, path: Path) -> None:
-    tmp = path.with_name(f".{path.stem}.tmp{os.getpid()}.png")
-    fig.savefig(tmp, dpi=90)
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=90, format="png")
 
 
 def write_report(
