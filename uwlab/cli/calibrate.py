@@ -22,7 +22,7 @@ from uwlab.errors import InputError
 
 #: further ``uwlab calibrate`` sub-commands living in their own modules, each with
 #: ``add_parser(subparsers)`` (which must ``set_defaults(func=run)``) and ``run(args)``;
-#: skipped while the module does not exist.
+#: one that cannot be imported is an error (no command is dropped silently).
 EXTERNAL: dict[str, str] = {
     "water": "uwlab.cli.calibrate_water",
 }
@@ -39,14 +39,8 @@ def add_parser(subparsers: Any) -> None:
     )
     sub = p.add_subparsers(dest="calibrate_command", required=True, metavar="WHAT")
     _add_camera(sub)
-    for module_name in EXTERNAL.values():
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name == module_name:
-                continue
-            raise
-        module.add_parser(sub)
+    for module_name in EXTERNAL.values():  # a module that fails to import fails loudly
+        importlib.import_module(module_name).add_parser(sub)
     p.set_defaults(func=run)
 
 
