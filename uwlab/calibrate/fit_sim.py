@@ -12,8 +12,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from uwlab.calibrate.fit_frames import FrameInput
 from uwlab.calibrate.registration import Pose, board_plane
-from uwlab.calibrate.water_fit import FrameInput
 from uwlab.model import render
 from uwlab.optics.water import Water
 from uwlab.scene.board import Board
