@@ -196,7 +196,7 @@ def test_cli_lights_optimize(tmp_path: Path, capsys):
     assert rep["bounds"]["x"] == [-0.4, 0.4]
     for name in ("rig_opt.toml", "rig_opt.before.png", "rig_opt.after.png", "rig_opt.json"):
         assert (out.parent / name).is_file()
-    from uwlab.scene.config import load_rig
+    from uwlab.scene import load_rig
 
     new = load_rig(out)
     assert sum(np.mean(radiant_power(li)) for li in new.lights) == pytest.approx(

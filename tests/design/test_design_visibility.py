@@ -15,6 +15,7 @@ from scipy.special import j0
 from uwlab.cli.main import main
 from uwlab.design import (
     Target,
+    Visibility,
     blur_mtf,
     posterior_bracket,
     supports_orders,
@@ -219,7 +220,8 @@ def test_against_uwlab_simulate_at_three_ranges(tmp_path: Path):
             dn = cv2.imread(str(out / "image.png"), cv2.IMREAD_UNCHANGED)[15, 20, ::-1]
             vals[name] = (total, dn.astype(np.float64))
         rows.append(vals)
-    from uwlab.scene.config import load_rig, load_water
+    from uwlab.optics import load_water
+    from uwlab.scene import load_rig
 
     rig = load_rig(tmp_path / "rig.toml")
     water = load_water(tmp_path / "water.toml")
@@ -328,3 +330,36 @@ def test_cli_unknown_water_and_orders(tmp_path: Path, capsys):
         argv = ["visibility", rig, "--water", "jerlov-II", "--orders", "multiple"]
         assert main(argv) == 2
         assert "issue 10" in capsys.readouterr().err
+
+
+def test_report_gaps_and_json_keys():
+    """A target saturated at 0.5 m (SNR 0) between visible ranges is reported as a gap."""
+    from uwlab.design.report import visibility_report
+
+    d = np.array([0.2, 0.5, 1.0, 2.0, 4.0])
+    contrast = np.full((5, 1), 1.0)
+    snr = np.array([[10.0], [0.0], [10.0], [5.0], [1.0]])
+    rng, why = visibility_range(d, contrast, snr)
+    vis = Visibility(
+        distances=d,
+        channels=("G",),
+        gain=np.ones((5, 1)),
+        components={"direct": np.ones((5, 1))},
+        contrast=contrast,
+        snr=snr,
+        detail_m=np.full((5, 1), np.nan),
+        range_m=rng,
+        limited_by=why,
+        extinction=np.array([0.5]),
+        thresholds={"contrast": 0.02, "snr": 3.0},
+        model={"orders": "single"},
+        target=Target(np.array([0.8]), np.array([0.2])),
+        pixel=(0.0, 0.0),
+    )
+    rep = visibility_report(vis)
+    assert rep["channels"]["G"]["gaps_m"] == [[0.5, 0.5]]
+    assert rep["channels"]["G"]["near_m"] == 0.2
+    want = np.exp(np.log(2.0) + np.log(5 / 3) / np.log(5) * np.log(2.0))
+    assert rep["range_m"] == pytest.approx(want, rel=1e-5)
+    assert rep["optical_depth_at_range"] == pytest.approx(0.5 * want, rel=1e-5)
+    assert rep["range_interval_m"] is None

@@ -30,6 +30,27 @@ def near_limit(vis: Visibility, ch: int) -> float | None:
     return None if idx.size == 0 else float(vis.distances[idx[0]])
 
 
+def gaps(vis: Visibility, ch: int) -> list[list[float]]:
+    """Runs of grid ranges, between the nearest visible range and the visibility range,
+    at which channel ``ch`` is not visible (e.g. a target saturated close to the lights):
+    ``[[first, last], ...]`` in metres."""
+    ok = np.abs(vis.contrast[:, ch]) >= vis.thresholds["contrast"]
+    if vis.snr is not None:
+        ok &= vis.snr[:, ch] >= vis.thresholds["snr"]
+    idx = np.nonzero(ok)[0]
+    if idx.size == 0:
+        return []
+    out: list[list[float]] = []
+    run: list[float] = []
+    for i in range(int(idx[0]), int(idx[-1]) + 1):
+        if not ok[i]:
+            run.append(float(vis.distances[i]))
+        elif run:
+            out.append([run[0], run[-1]])
+            run = []
+    return out
+
+
 def chart_range(vis: Visibility, ch: int) -> float | None:
     """Farthest grid range at which the chart's detail is resolved (None: nowhere)."""
     if vis.target.detail_m is None:
@@ -56,6 +77,7 @@ def visibility_report(
             "limited_by": vis.limited_by[ch],
             "optical_depth_at_range": _num(tau[ch]),
             "near_m": near_limit(vis, ch),
+            "gaps_m": gaps(vis, ch),
             "extinction_per_m": float(vis.extinction[ch]),
         }
         if clear is not None and turbid is not None:
@@ -109,7 +131,7 @@ def plot_visibility(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from uwlab.io.atomic import atomic_path
+    from uwlab.io import atomic_path
 
     colours = ["tab:red", "tab:green", "tab:blue"]
     fig, axes = plt.subplots(3, 1, figsize=(6.4, 8.0), sharex=True)
