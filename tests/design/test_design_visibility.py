@@ -363,3 +363,43 @@ def test_report_gaps_and_json_keys():
     assert rep["range_m"] == pytest.approx(want, rel=1e-5)
     assert rep["optical_depth_at_range"] == pytest.approx(0.5 * want, rel=1e-5)
     assert rep["range_interval_m"] is None
+
+
+def test_multiple_scattering_term_plugs_in(monkeypatch):
+    """A renderer with an ``orders`` option and a mixed ``multiple`` component (here 0.3 of
+    the albedo-carrying light plus 0.2 of the backscatter, as issue 10's term mixes both):
+    the tools use it, split it by linearity and say so."""
+    import uwlab.design.models as models
+
+    real = models.render
+
+    def fake(scene, *, components=None, orders="single"):
+        want = list(components) if components is not None else None
+        single = [c for c in (want or models.COMPONENTS) if c != "multiple"] or ["direct"]
+        base = real(scene, components=list(models.COMPONENTS))
+        s = base["total"] - base["backscatter"]
+        out = {k: base[k] for k in single}
+        if orders == "multiple" and (want is None or "multiple" in want):
+            out["multiple"] = 0.3 * s + 0.2 * base["backscatter"]
+        if want is not None and "multiple" in want and len(want) == 1:
+            out = {"multiple": out["multiple"]}
+        out["total"] = sum(out.values())
+        return out
+
+    monkeypatch.setattr(models, "render", fake)
+    assert models.supports_orders() and models.check_orders(None) == "multiple"
+    rig = load_tank_rig()
+    water = Water(np.array([0.35, 0.12, 0.10]), np.array([0.20, 0.25, 0.30]))
+    target = Target(np.array([0.8]), np.array([0.2]))
+    one = visibility(rig, water, target=target, distances=[1.0, 3.0], orders="single")
+    many = visibility(rig, water, target=target, distances=[1.0, 3.0], orders="multiple")
+    assert many.model["orders"] == "multiple" and "multiple" in many.components
+    g, b = one.gain, one.components["backscatter"]
+    want = 0.6 * 1.3 * g / (0.2 * 1.3 * g + 1.2 * b)
+    np.testing.assert_allclose(many.contrast, want, rtol=1e-5)
+
+
+def load_tank_rig() -> Rig:
+    from uwlab.scene import load_rig
+
+    return load_rig(Path(__file__).resolve().parents[2] / "calib/examples/tank/rig.toml")

@@ -13,10 +13,11 @@ The objective (:mod:`uwlab.design.objectives`) is evaluated with the fast model 
 reduced camera: direct light and backscatter are rendered for each candidate; the blur
 and illumination scatter are rendered once with the full model on the starting rig and
 scaled in proportion to the local direct light (their ratio to it per pixel, the median
-ratio where the starting rig left the surface unlit). The search is scipy's bounded
-Powell method from the best of a few seeded random starts and the starting rig. The
-result is re-evaluated with the full model; if the full model rates it below the
-starting rig, the starting lights are kept and a note says so.
+ratio where the starting rig left the surface unlit); with the multiple-scattering
+model, its albedo-independent part scales with the single backscatter in the same way.
+The search is scipy's bounded Powell method from the best of a few seeded random starts
+and the starting rig. The result is re-evaluated with the full model; if the full model
+rates it below the starting rig, the starting lights are kept and a note says so.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import minimize
 
-from uwlab.design.models import check_orders, model_info, render_scene
+from uwlab.design.models import check_orders, model_info, render_scene, split_affine
 from uwlab.design.objectives import USABLE_FRACTION, Signals, evaluate, signals_from
 from uwlab.errors import InputError
 from uwlab.scene import (
@@ -234,7 +235,8 @@ def full_evaluation(scene: Scene, objective: str, orders: str, floor: float = 0.
     valid, albedo = surface_hits(scene)
     if not np.any(valid):
         raise InputError("no pixel of the view sees a reflecting surface")
-    sig = signals_from(comps, albedo, valid)
+    signal, back = split_affine(scene, comps, orders=orders)
+    sig = signals_from(comps, albedo, valid, signal, back)
     sig.floor = floor
     return Evaluation(evaluate(objective, sig, scene.rig.sensor), comps)
 
@@ -337,13 +339,19 @@ def optimize_lights(
         raise InputError("no pixel of the view sees a reflecting surface")
     ref = render_scene(small, orders=orders)
     direct0 = np.asarray(ref["direct"], dtype=np.float64)
-    extra = np.asarray(ref["total"] - ref["backscatter"], dtype=np.float64) - direct0
+    signal_ref, back_ref = split_affine(small, ref, orders=orders)
+    # albedo-carrying light beyond the direct (blur, illumination scatter, higher orders)
+    extra = signal_ref - direct0
+    # albedo-independent light beyond single-scattering backscatter (higher orders)
+    back_extra = back_ref - np.asarray(ref["backscatter"], dtype=np.float64)
     isc0 = np.asarray(ref.get("illumination_scatter", 0 * ref["direct"]), dtype=np.float64)
     # spread light (blur, illumination scatter) in proportion to the local direct light,
     # its ratio to it measured on the starting rig (median ratio where that was unlit)
     kappa = _ratio(extra, direct0, valid)
     kappa_isc = _ratio(isc0, direct0, valid)
-    signal0 = np.asarray(ref["total"] - ref["backscatter"], dtype=np.float64)[valid]
+    bs0 = np.asarray(ref["backscatter"], dtype=np.float64)
+    lam = _ratio(back_extra, bs0, valid) if np.any(back_extra) else 0.0 * bs0
+    signal0 = signal_ref[valid]
     floor = USABLE_FRACTION * float(signal0.mean())
     sensor = rig.sensor
     count: dict[str, int] = {"n": 0}
@@ -369,7 +377,7 @@ def optimize_lights(
         sig = Signals(
             (d * (1.0 + kappa))[valid],
             (d * (1.0 + kappa_isc))[valid],
-            np.asarray(r["backscatter"], dtype=np.float64)[valid],
+            (np.asarray(r["backscatter"], dtype=np.float64) * (1.0 + lam))[valid],
             albedo[valid],
             floor,
         )

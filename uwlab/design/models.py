@@ -10,6 +10,7 @@ new term as soon as it lands, and every result records the model it came from
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 from collections.abc import Iterable
 from typing import Any
@@ -83,3 +84,43 @@ def render_scene(
     if supports_orders():
         kwargs["orders"] = orders
     return render(scene, **kwargs)
+
+
+#: the single-scattering components whose albedo dependence is known: all but
+#: backscatter are linear in the albedo (Gamma), backscatter does not depend on it
+KNOWN_COMPONENTS = frozenset(COMPONENTS)
+
+
+def dark_scene(scene: Scene) -> Scene:
+    """``scene`` with every reflecting surface's albedo set to 0 (emission kept).
+
+    By the affine form L = Gamma rho + b, a render of the dark scene is b: the part of
+    any component that does not depend on the albedo (for a model term, such as the
+    multiple-scattering one of issue 10, that mixes both).
+    """
+    surfaces = []
+    for s in scene.surfaces:
+        albedo = getattr(s, "albedo", None)
+        if albedo is not None:
+            s = dataclasses.replace(s, albedo=np.zeros_like(np.asarray(albedo, dtype=float)))  # type: ignore[type-var]
+        surfaces.append(s)
+    return Scene(scene.rig, scene.water, surfaces)
+
+
+def split_affine(
+    scene: Scene, result: dict[str, NDArray[np.float32]], *, orders: str
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(albedo-carrying S, albedo-independent B) of a render ``result`` of ``scene``.
+
+    S + B = total. Backscatter is B and the other single-scattering components are S;
+    any further component (the multiple-scattering term) is split by a second render of
+    :func:`dark_scene`, which is only made when such a component is present.
+    """
+    total = np.asarray(result["total"], dtype=np.float64)
+    back = np.asarray(result.get("backscatter", 0.0 * total), dtype=np.float64)
+    extra = [k for k in result if k != "total" and k not in KNOWN_COMPONENTS]
+    if extra:
+        dark = render_scene(dark_scene(scene), orders=orders, components=extra)
+        for key in extra:
+            back = back + np.asarray(dark[key], dtype=np.float64)
+    return total - back, back

@@ -131,18 +131,20 @@ OBJECTIVES: dict[str, Callable[[Signals, SensorParams | None], float]] = {
 
 
 def signals_from(
-    components: dict[str, NDArray[np.float32]], albedo: NDArray[np.float64], valid
+    components: dict[str, NDArray[np.float32]],
+    albedo: NDArray[np.float64],
+    valid: NDArray[np.bool_],
+    signal: NDArray[np.float64],
+    back: NDArray[np.float64],
 ) -> Signals:
-    """:class:`Signals` of a full render (components (H, W, C)) on the ``valid`` pixels."""
-    total = np.asarray(components["total"], dtype=np.float64)[valid]
-    back = np.asarray(components["backscatter"], dtype=np.float64)[valid]
-    for key in components:
-        if key not in ("total", "backscatter") and "backscatter" in key:
-            back = back + np.asarray(components[key], dtype=np.float64)[valid]
+    """:class:`Signals` on the ``valid`` pixels of a full render: ``signal`` and ``back``
+    (H, W, C) are its albedo-carrying and albedo-independent parts
+    (:func:`uwlab.design.models.split_affine`); the unblurred detail is direct +
+    illumination scatter."""
     detail = np.asarray(components["direct"], dtype=np.float64)[valid]
     if "illumination_scatter" in components:
         detail = detail + np.asarray(components["illumination_scatter"], dtype=np.float64)[valid]
-    return Signals(total - back, detail, back, albedo[valid])
+    return Signals(signal[valid], detail, back[valid], albedo[valid])
 
 
 def evaluate(name: str, sig: Signals, sensor: SensorParams | None) -> float:

@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.special import j0
 
-from uwlab.design.models import check_orders, model_info, render_scene
+from uwlab.design.models import check_orders, model_info, render_scene, split_affine
 from uwlab.errors import InputError
 from uwlab.optics import Water
 from uwlab.scene import Camera, Plane, Rig, Scene
@@ -342,20 +342,12 @@ def detail_of(
 def _assemble(
     cache: dict[float, dict[str, NDArray[np.float64]]], grid: NDArray[np.float64]
 ) -> tuple[dict[str, NDArray[np.float64]], NDArray[np.float64], NDArray[np.float64]]:
-    """Components (N, C) on ``grid`` from the probe cache; the gain G and backscatter B.
-
-    A component this module does not know (the multiple-scattering term of issue 10) is
-    albedo-carrying (in Gamma) unless its name says it is backscatter.
-    """
-    keys = list(cache[float(grid[0])])
+    """Components (N, C) on ``grid`` from the probe cache; the gain G (albedo-carrying
+    radiance at albedo 1) and the albedo-independent B (:func:`split_affine`)."""
+    keys = [k for k in cache[float(grid[0])] if k not in ("gain", "albedo_independent")]
     comp = {k: np.stack([cache[float(x)][k] for x in grid]) for k in keys}
-    gain = np.zeros_like(comp["direct"])
-    back = np.zeros_like(comp["direct"])
-    for key, part in comp.items():
-        if "backscatter" in key:
-            back += part
-        else:
-            gain += part
+    gain = np.stack([cache[float(x)]["gain"] for x in grid])
+    back = np.stack([cache[float(x)]["albedo_independent"] for x in grid])
     return comp, gain, back
 
 
@@ -417,12 +409,16 @@ def visibility(
     for step in range(refine + 1):
         todo = [float(x) for x in grid if float(x) not in cache]
         for j, dist in enumerate(todo):
-            res = render_scene(probe_scene(rig, water, px, dist), orders=orders)
+            probe = probe_scene(rig, water, px, dist)
+            res = render_scene(probe, orders=orders)
+            sig, bck = split_affine(probe, res, orders=orders)
             cache[dist] = {
                 key: np.asarray(arr[PROBE_HALF, PROBE_HALF], dtype=np.float64)
                 for key, arr in res.items()
                 if key != "total"
             }
+            cache[dist]["gain"] = sig[PROBE_HALF, PROBE_HALF]
+            cache[dist]["albedo_independent"] = bck[PROBE_HALF, PROBE_HALF]
             if progress is not None:
                 progress(j + 1, len(todo))
         comp, gain, back = _assemble(cache, grid)
