@@ -151,6 +151,8 @@ def plot_visibility(
                           color=col, label=name)  # fmt: skip
         if th is not None:
             ax.axhline(th, color="k", ls=":", lw=1)
+            if data is not None and np.nanmax(np.abs(data)) > th / 100:
+                ax.set_ylim(bottom=th / 100)  # the curves far past the range say nothing
         for ch in range(len(vis.channels)):
             if np.isfinite(vis.range_m[ch]):
                 col = colours[ch % len(colours)] if len(vis.channels) <= 3 else "grey"
