@@ -75,10 +75,9 @@ def images(result: Any, sensor: Any) -> tuple[np.ndarray, np.ndarray, dict[str, 
 def run(args: argparse.Namespace) -> int:
     from uwlab.cli.visibility import load_water_arg
     from uwlab.design.lights import optimize_lights, parse_bounds
-    from uwlab.io.atomic import write_text_atomic
+    from uwlab.io import write_text_atomic
     from uwlab.io.jsonsafe import dumps
-    from uwlab.scene import Scene
-    from uwlab.scene.config import dump_rig, load_rig, load_scene
+    from uwlab.scene import Scene, dump_rig, load_rig, load_scene
     from uwlab.sensor import write_png16
 
     for name in ("rig", "scene"):

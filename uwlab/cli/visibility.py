@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from uwlab.errors import ConfigError, InputError
+from uwlab.errors import InputError
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -64,8 +64,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
 
 def load_water_arg(text: str) -> tuple[Any, dict[str, Any] | None, str]:
     """(Water, posterior or None, source) from a water file or a preset name."""
-    from uwlab.optics import preset_names
-    from uwlab.scene.config import load_water_file
+    from uwlab.optics import load_water_file, preset_names
 
     path = Path(text)
     if path.is_file():
@@ -91,20 +90,14 @@ def parse_pair(text: str, option: str) -> tuple[float, float]:
 
 def parse_target(text: str) -> Any:
     from uwlab.design import Target
-    from uwlab.scene.config import read_toml
+    from uwlab.scene import load_board
 
     path = Path(text)
     if path.suffix == ".toml":
-        table = read_toml(path)
-        if table.get("schema") != "uwlab.board/1":
-            raise ConfigError("--target needs a uwlab.board/1 file", file=str(path), key="schema")
-        try:
-            white = np.asarray(table["albedo_white"], dtype=float)
-            black = np.asarray(table["albedo_black"], dtype=float)
-            square = float(table["square_m"])
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ConfigError(f"needs albedo_white, albedo_black, square_m: {exc}",
-                              file=str(path)) from exc  # fmt: skip
+        board = load_board(path)  # validated: schema, keys, albedo ranges
+        white = np.asarray(board.albedo_white, dtype=float)
+        black = np.asarray(board.albedo_black, dtype=float)
+        square = float(board.square_m)
         return Target(white, black, detail_m=square, name=path.stem)
     t, b = parse_pair(text, "--target")
     return Target(np.array([t]), np.array([b]), name="pair")
@@ -146,9 +139,10 @@ def summary_lines(report: dict[str, Any]) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     from uwlab.design import CONTRAST_THRESHOLD, SNR_THRESHOLD, posterior_bracket, visibility
     from uwlab.design.report import plot_visibility, visibility_report
-    from uwlab.io.atomic import write_text_atomic
+    from uwlab.io import write_text_atomic
     from uwlab.io.jsonsafe import dumps
-    from uwlab.scene.config import dump_rig, dump_water, load_rig
+    from uwlab.optics import dump_water
+    from uwlab.scene import dump_rig, load_rig
 
     rig_path = Path(args.rig)
     if not rig_path.is_file():
