@@ -403,3 +403,32 @@ def load_tank_rig() -> Rig:
     from uwlab.scene import load_rig
 
     return load_rig(Path(__file__).resolve().parents[2] / "calib/examples/tank/rig.toml")
+
+
+def test_cli_board_target(tmp_path: Path, capsys):
+    """A board.toml target: its white and black albedo, and its squares as the chart detail."""
+    (tmp_path / "rig.toml").write_text(RIG_TOML)
+    board = Path(__file__).resolve().parents[2] / "calib/boards/charuco_7x5.toml"
+    argv = [
+        "visibility",
+        str(tmp_path / "rig.toml"),
+        "--water",
+        "jerlov-II",
+        "--target",
+        str(board),
+        "--distances",
+        "1:4:2",
+        "--refine",
+        "0",
+        "--json",
+        "--quiet",
+    ]
+    assert main(argv) == 0
+    rep = json.loads(capsys.readouterr().out)
+    from uwlab.scene import load_board
+
+    b = load_board(board)
+    assert rep["target"]["detail_m"] == pytest.approx(b.square_m)
+    assert rep["target"]["albedo"] == pytest.approx(list(b.albedo_white))
+    # 40 x 30 px at f = 37.5: one pixel covers 27 mm at 1 m, so 40 mm bars resolve there
+    assert rep["channels"]["G"]["chart_resolved_to_m"] == pytest.approx(1.0)
