@@ -316,6 +316,8 @@ def optimize_lights(
         The new rig, the objective before and after with the full model (and with the
         fast model), and the full renders of both rigs in ``images``.
     """
+    if orders is None:  # the scene's, else the rig's [model] orders (issue 10), else the best
+        orders = getattr(scene, "orders", None) or getattr(scene.rig, "orders", None)
     orders = check_orders(orders)
     if objective not in ("contrast", "snr", "uniformity", "restorability"):
         raise InputError(f"unknown objective {objective!r}")

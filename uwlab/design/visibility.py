@@ -380,7 +380,8 @@ def visibility(
     contrast_threshold, snr_threshold : float
         Defaults :data:`CONTRAST_THRESHOLD` (0.02) and :data:`SNR_THRESHOLD` (3).
     orders : {"single", "multiple"} or None
-        Model order (:mod:`uwlab.design.models`); None picks the best available.
+        Model order (:mod:`uwlab.design.models`); None: the rig's ``[model] orders`` when
+        the installed model has it, else the best available.
     refine : int
         Renders added at each channel's interpolated crossing, up to ``refine`` rounds
         (the curves then hold those ranges too).
@@ -390,7 +391,8 @@ def visibility(
     -------
     Visibility
     """
-    orders = check_orders(orders)
+    # None: the rig's [model] orders where the model has them (issue 10), else the best
+    orders = check_orders(orders if orders is not None else getattr(rig, "orders", None))
     target = target or Target(np.array([0.8]), np.array([0.18]))
     nc = water.n_channels
     rho_t, rho_b = target.per_channel(nc)
