@@ -1,8 +1,28 @@
-"""Multiple scattering by similarity: the forward peak of the phase function is taken as
-unscattered light, the rest scatters once (prototype, issue 10)."""
+"""Every order of scattering by two-level similarity (issue 10, ADR 0013).
+
+In forward-peaked water most scatterings turn light by a few degrees: light that took them
+still travels as if unscattered. The model splits the phase function at ``psi_c``:
+
+1. **Forward peak** (psi < psi_c, probability f): treated as no scattering (similarity,
+   as in delta-M scaling). The quasi-direct light of every leg (light -> surface, surface
+   -> camera, light -> scattering point) is attenuated by c1 = a + b (1 - f).
+2. **Wide angles** (the rest, p1 = the phase function with its peak cut to p(psi_c),
+   renormalised; b1 = b (1 - f)): one wide-angle scattering is computed by the existing
+   single-scattering kernels; the light it sends on is attenuated by
+   c2 = a + b1 (1 - kappa g1) (g1 the mean cosine of p1): of its further wide-angle
+   scatterings the part kappa g1 goes on forward and is kept (a similarity closure of
+   the orders beyond the second).
+
+The all-orders image is then direct(c1) + backscatter(b1 p1, c2) + illumination
+scatter(b1 p1, c2) + blur(b1 p1, c2) of the light leaving the surface (direct(c1) +
+illumination scatter); still affine in the albedo. ``psi_c`` and ``kappa`` were chosen
+by measurement against the all-orders path tracer (docs/explanation/validity.md).
+Everything here is a function of (geometry, water), like :mod:`uwlab.model.components`.
+"""
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -11,12 +31,20 @@ from numpy.typing import ArrayLike, NDArray
 from uwlab.optics.phase import PhaseFunction, psi_from_mu
 from uwlab.optics.water import Water
 
+#: truncation angle of the forward peak [rad]
+PSI_C = 0.5
+#: share of the mean cosine of the wide-angle part kept forward by once-scattered light
+KAPPA = 0.9
+
+ORDERS = ("single", "multiple")
+
 _GX, _GW = np.polynomial.legendre.leggauss(16)
 
 
 def _tail_probability(phase: PhaseFunction, psi_c: float) -> float:
     """2 pi int_{psi_c}^{pi} p sin psi dpsi (smooth there: composite Gauss-Legendre)."""
     edges = np.unique(np.concatenate([np.geomspace(psi_c, 0.5, 24), np.linspace(0.5, np.pi, 24)]))
+    edges = edges[edges >= psi_c]
     lo, hi = edges[:-1, None], edges[1:, None]
     half = 0.5 * (hi - lo)
     x = (lo + half * (1.0 + _GX[None, :])).ravel()
@@ -27,17 +55,39 @@ def _tail_probability(phase: PhaseFunction, psi_c: float) -> float:
 class TruncatedPhase(PhaseFunction):
     """The phase function with its forward peak psi < psi_c cut to p(psi_c), renormalised.
 
-    ``fraction`` is the probability removed, f = P(psi < psi_c) - 2 pi p(psi_c)(1 - cos psi_c).
+    Parameters
+    ----------
+    base : PhaseFunction
+    psi_c : float
+        Truncation angle [rad], 0 < psi_c < pi.
+
+    Attributes
+    ----------
+    fraction : float
+        f = P(psi < psi_c) - 2 pi p(psi_c) (1 - cos psi_c), the probability removed.
+
+    Notes
+    -----
+    p1(psi) = min-cap(p)(psi) / (1 - f): b1 p1 = b p at every psi >= psi_c, so the
+    volume scattering function at wide angles is unchanged.
+
+    Examples
+    --------
+    >>> from uwlab.optics import HenyeyGreenstein
+    >>> round(TruncatedPhase(HenyeyGreenstein(0.9), 0.5).fraction, 4)
+    0.7304
     """
 
     model = "truncated"
 
     def __init__(self, base: PhaseFunction, psi_c: float):
+        if not 0.0 < psi_c < np.pi:
+            raise ValueError(f"`psi_c` must be in (0, pi), got {psi_c}")
         self.base = base
         self.psi_c = float(psi_c)
         self.p_c = float(base.at_angle(np.array(self.psi_c)))
         cap = 2.0 * np.pi * self.p_c * (1.0 - np.cos(self.psi_c))
-        self.fraction = 1.0 - _tail_probability(base, self.psi_c) - cap
+        self.fraction = float(1.0 - _tail_probability(base, self.psi_c) - cap)
 
     def params(self) -> dict[str, Any]:
         return {"base": repr(self.base), "psi_c": self.psi_c}
@@ -54,61 +104,75 @@ class TruncatedPhase(PhaseFunction):
         return self.at_angle(psi_from_mu(mu))
 
 
-def scaled_water(water: Water, psi_c: float) -> Water:
-    """The similar water: b' = b (1 - f), c' = a + b', phase truncated at ``psi_c``."""
-    tp = TruncatedPhase(water.phase, psi_c)
-    return Water(water.absorption, water.scattering * (1.0 - tp.fraction), tp, water.channels)
-
-
-# ----------------------------------------------------------------------------- prototype
-from dataclasses import dataclass, field, replace  # noqa: E402
-
-
 @dataclass(frozen=True)
 class EffectiveWater(Water):
-    """A water whose extinction is given (the legs of once-scattered light)."""
+    """A water with a given extinction: the legs of light that scattered at a wide angle.
+
+    ``extinction`` returns ``attenuation`` (c2), not a + b; ``scattering`` is b1 and
+    ``phase`` p1. It may be below b1 (the closure keeps part of the scattered light).
+    """
 
     attenuation: NDArray[np.float64] = field(default_factory=lambda: np.zeros(1))
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        att = np.atleast_1d(np.asarray(self.attenuation, dtype=np.float64))
+        if att.shape != self.absorption.shape or not np.all(np.isfinite(att)) or np.any(att < 0):
+            raise ValueError(f"`attenuation` must be (C,) finite and >= 0, got {att.tolist()}")
+        object.__setattr__(self, "attenuation", att)
 
     @property
     def extinction(self) -> NDArray[np.float64]:
         return np.asarray(self.attenuation, dtype=np.float64)
 
 
-def similar_waters(water: Water, psi_c: float, kappa: float) -> tuple[Water, Water]:
-    sw = scaled_water(water, psi_c)
-    g2 = sw.phase.mean_cosine()
-    att = sw.absorption + sw.scattering * (1.0 - kappa * g2)
-    w2 = EffectiveWater(sw.absorption, sw.scattering, sw.phase, sw.channels, attenuation=att)
-    return sw, w2
+@dataclass(frozen=True)
+class SimilarWaters:
+    """The two waters of the all-orders model (see the module docstring).
+
+    Attributes
+    ----------
+    direct : Water
+        a, b1 = b (1 - f), p1: its extinction c1 = a + b1 attenuates quasi-direct light.
+    scattered : EffectiveWater
+        b1, p1, extinction c2 = a + b1 (1 - kappa g1): one wide-angle scattering and the
+        legs after it.
+    """
+
+    direct: Water
+    scattered: EffectiveWater
+
+    @classmethod
+    def of(cls, water: Water, *, psi_c: float = PSI_C, kappa: float = KAPPA) -> SimilarWaters:
+        """The similar waters of ``water``.
+
+        Examples
+        --------
+        >>> from uwlab.optics import HenyeyGreenstein, Water
+        >>> sw = SimilarWaters.of(Water([0.2], [0.5], HenyeyGreenstein(0.9), ("G",)))
+        >>> [round(float(x), 4) for x in (sw.direct.extinction[0], sw.scattered.extinction[0])]
+        [0.3348, 0.2534]
+        """
+        tp = TruncatedPhase(water.phase, psi_c)
+        b1 = water.scattering * (1.0 - tp.fraction)
+        w1 = Water(water.absorption, b1, tp, water.channels)
+        c2 = water.absorption + b1 * (1.0 - kappa * tp.mean_cosine())
+        w2 = EffectiveWater(water.absorption, b1, tp, water.channels, attenuation=c2)
+        return cls(w1, w2)
 
 
-def similar_components(scene, psi_c: float, kappa: float):  # type: ignore[no-untyped-def]
-    from uwlab.model import components as comp
-    from uwlab.model.geometry import trace
-    from uwlab.model.render import _outside_hits, make_blur_operator
+def scaled_water(water: Water, psi_c: float = PSI_C) -> Water:
+    """The similar water of one truncation: b' = b (1 - f), c' = a + b', phase truncated."""
+    tp = TruncatedPhase(water.phase, psi_c)
+    return Water(water.absorption, water.scattering * (1.0 - tp.fraction), tp, water.channels)
 
-    w1, w2 = similar_waters(scene.water, psi_c, kappa)
-    s1 = replace(scene, water=w1)
-    s2 = replace(scene, water=w2)
-    geom = trace(s1)
-    alb = geom.hit.albedo
-    e1 = geom.irradiance(w1.extinction)
-    out = {}
-    out["direct"] = alb * comp.direct_gain(geom, w1) + comp.emission_direct(geom, w1)
-    out["backscatter"] = comp.backscatter(geom, w2)
-    esc = comp.scatter_irradiance(geom, w2)
-    d = np.where(geom.valid, geom.range, 0.0)
-    att = np.exp(-d[:, None] * w1.extinction[None, :])  # return leg of surface light: c'
-    out["illumination_scatter"] = alb * esc / np.pi * att * geom.valid[:, None]
-    op = make_blur_operator(s2, geom)
-    lout = alb * (e1 + esc) / np.pi + geom.hit.emission
-    lout[~geom.valid] = 0.0
-    outside = outside_range = None
-    if op.enabled and op.extend == "none":
-        hits = [_outside_hits(s1, r) for r in op.outside_rays()]
-        outside = [h[0] for h in hits]
-        outside_range = [h[1] for h in hits]
-    out["blur"] = op.forward(lout * geom.solid_angle[:, None], outside, outside_range)
-    h, w = geom.shape
-    return {k: v.reshape(h, w, -1) for k, v in out.items()}
+
+__all__ = [
+    "KAPPA",
+    "ORDERS",
+    "PSI_C",
+    "EffectiveWater",
+    "SimilarWaters",
+    "TruncatedPhase",
+    "scaled_water",
+]
