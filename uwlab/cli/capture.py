@@ -96,7 +96,7 @@ def _camera(spec: str, plan: Any, lights: Any, quality: str) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
-    from uwlab.capture.session import load_plan, run_session
+    from uwlab.capture import load_plan, run_session
 
     plan = load_plan(args.plan)  # validated before any device is touched
     if args.dry_run:
@@ -113,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
 
     with ExitStack() as stack:
         if args.sim:
-            from uwlab.capture.firmware import ControllerModel, Firmware, PtyServer
+            from uwlab.capture import ControllerModel, Firmware, PtyServer
 
             n = max(4, max(plan.channels.values()) + 1)
             server: PtyServer = stack.enter_context(
