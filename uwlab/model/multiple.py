@@ -22,14 +22,21 @@ Everything here is a function of (geometry, water), like :mod:`uwlab.model.compo
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from functools import cached_property
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from uwlab.model import components as comp
+from uwlab.model.assembly import ModelAssembly, OutsideSources, make_blur_operator, outside_hits
+from uwlab.model.blur import BlurOperator
+from uwlab.model.components import Quadrature
+from uwlab.model.geometry import Geometry
 from uwlab.optics.phase import PhaseFunction, psi_from_mu
 from uwlab.optics.water import Water
+from uwlab.scene.scene import Scene
 
 #: truncation angle of the forward peak [rad]
 PSI_C = 0.5
@@ -167,8 +174,99 @@ def scaled_water(water: Water, psi_c: float = PSI_C) -> Water:
     return Water(water.absorption, water.scattering * (1.0 - tp.fraction), tp, water.channels)
 
 
+def multiple_direct_gain(geom: Geometry, water: Water) -> NDArray[np.float64]:
+    """Gamma_dir of every order (N, C): E(c1) / pi * exp(-c1 D), c1 = a + b (1 - f)."""
+    return comp.direct_gain(geom, SimilarWaters.of(water).direct)
+
+
+def multiple_scatter_irradiance(
+    geom: Geometry, water: Water, *, quad: Quadrature | None = None
+) -> NDArray[np.float64]:
+    """Irradiance (N, C) [W/m^2] at each pixel's surface point from light that scattered
+    at a wide angle (once, with the closure of the higher orders)."""
+    q = Quadrature() if quad is None else quad
+    return comp.scatter_irradiance(geom, SimilarWaters.of(water).scattered, quad=q)
+
+
+@dataclass
+class AllOrdersAssembly(ModelAssembly):
+    """The parts of the all-orders model (every order of scattering), like
+    :class:`~uwlab.model.assembly.ModelAssembly` for single scattering and with the same
+    attributes, so :func:`uwlab.model.render` and :func:`uwlab.model.build_operator` use
+    either. ``scene`` keeps the true water; the parts use :class:`SimilarWaters`.
+
+    - ``direct_gain``: E(c1) / pi * exp(-c1 D) (the forward peak taken as unscattered);
+    - ``scatter_gain``: E_sc(b1 p1, c2) / pi * exp(-c1 D);
+    - ``backscatter``: backscatter(b1 p1, c2);
+    - ``blur``: the blur operator of the scattered water (b1 p1, c2), whose source is all
+      the light leaving the surface, albedo (E(c1) + E_sc) / pi (+ emission).
+    """
+
+    @cached_property
+    def waters(self) -> SimilarWaters:
+        return SimilarWaters.of(self.scene.water)
+
+    @cached_property
+    def direct_gain(self) -> NDArray[np.float64]:
+        return comp.direct_gain(self.geom, self.waters.direct)
+
+    @cached_property
+    def emission_direct(self) -> NDArray[np.float64]:
+        return comp.emission_direct(self.geom, self.waters.direct)
+
+    @cached_property
+    def scatter_irradiance(self) -> NDArray[np.float64]:
+        """E_sc (N, C) of the scattered water at each pixel's surface point."""
+        return comp.scatter_irradiance(self.geom, self.waters.scattered, quad=self.quad)
+
+    @cached_property
+    def scatter_gain(self) -> NDArray[np.float64]:
+        geom = self.geom
+        d = np.where(geom.valid, geom.range, 0.0)
+        g = self.scatter_irradiance / np.pi * np.exp(-d[:, None] * self.waters.direct.extinction)
+        g[~geom.valid] = 0.0
+        return g
+
+    @cached_property
+    def backscatter(self) -> NDArray[np.float64]:
+        return comp.backscatter(self.geom, self.waters.scattered, quad=self.quad)
+
+    @cached_property
+    def blur(self) -> BlurOperator:
+        return make_blur_operator(replace(self.scene, water=self.waters.scattered), self.geom)
+
+    @cached_property
+    def outside(self) -> OutsideSources | None:
+        blur = self.blur
+        if not (blur.enabled and blur.extend == "none"):
+            return None
+        lit = replace(self.scene, water=self.waters.direct)
+        hits = [outside_hits(lit, r) for r in blur.outside_rays()]
+        return [h[0] for h in hits], [h[1] for h in hits]
+
+    @cached_property
+    def irradiance(self) -> NDArray[np.float64]:
+        """All the irradiance at each pixel's surface point: E(c1) + E_sc."""
+        e = self.geom.irradiance(self.waters.direct.extinction) + self.scatter_irradiance
+        e[~self.geom.valid] = 0.0
+        return e
+
+
+def assembly(scene: Scene, geom: Geometry, quad: comp.Quadrature, orders: str) -> ModelAssembly:
+    """The model's parts for ``orders`` ("single": the paper's; "multiple": every order)."""
+    if orders == "single":
+        return ModelAssembly(scene, geom, quad)
+    if orders == "multiple":
+        return AllOrdersAssembly(scene, geom, quad)
+    raise ValueError(f"`orders` must be one of {', '.join(ORDERS)}, got {orders!r}")
+
+
 __all__ = [
     "KAPPA",
+    "AllOrdersAssembly",
+    "assembly",
+    "multiple_direct_gain",
+    "multiple_scatter_irradiance",
     "ORDERS",
     "PSI_C",
     "EffectiveWater",

@@ -13,9 +13,11 @@ from uwlab.model import components as comp
 from uwlab.model.assembly import ModelAssembly, has_depth_map, surface_radiance
 from uwlab.model.exact import exact_blur
 from uwlab.model.geometry import Geometry, trace
+from uwlab.model.multiple import AllOrdersAssembly
 from uwlab.model.tables import LightTable
-from uwlab.scene.scene import Scene
+from uwlab.scene.scene import ORDERS, Scene
 
+#: the single-scattering components (model.md); "multiple" adds every higher order
 COMPONENTS = ("direct", "blur", "backscatter", "illumination_scatter")
 
 Progress = Callable[[str], None]
@@ -80,6 +82,21 @@ def _supersampled(
     return direct, bs
 
 
+def _multiple_term(
+    single: ModelAssembly, every: AllOrdersAssembly, single_blur: NDArray[np.float64] | None
+) -> NDArray[np.float64]:
+    """Every order beyond the first (N, C): the all-orders model minus single scattering,
+    both on the pixels' centre rays (the difference is smooth; edges need no supersampling)."""
+    albedo = single.geom.hit.albedo
+    gain = every.direct_gain + every.scatter_gain - single.direct_gain - single.scatter_gain
+    out = albedo * gain + every.emission_direct - single.emission_direct
+    out += every.backscatter - single.backscatter
+    if single_blur is None:
+        single_blur = single.blur_of_scene()
+    out += every.blur_of_scene() - single_blur
+    return out
+
+
 def render(
     scene: Scene,
     *,
@@ -87,8 +104,9 @@ def render(
     quality: str = "fast",
     progress: Progress | None = None,
     timings: dict[str, float] | None = None,
+    orders: str | None = None,
 ) -> dict[str, NDArray[np.float32]]:
-    """Render the single-scattering components of ``scene``.
+    """Render the components of ``scene``: single scattering, and every higher order.
 
     Parameters
     ----------
@@ -105,6 +123,12 @@ def render(
         Called with the name of each component as it starts.
     timings : dict, optional
         Filled with the seconds each step took.
+    orders : {"single", "multiple"}, optional
+        Default: ``scene.model_orders`` (the ``[model]`` table, else "multiple"). With
+        "multiple" the component ``multiple`` (every order beyond the first: the
+        all-orders model of :mod:`uwlab.model.multiple` minus the four single-scattering
+        components, on the pixels' centre rays) is added when ``components`` is None or
+        names it.
 
     Returns
     -------
@@ -112,10 +136,18 @@ def render(
         The requested components and ``total`` (their sum), mean radiance per pixel
         [W m^-2 sr^-1].
     """
-    wanted = list(COMPONENTS if components is None else components)
+    orders = scene.model_orders if orders is None else orders
+    if orders not in ORDERS:
+        raise InputError(f"`orders` must be one of {', '.join(ORDERS)}, got {orders!r}")
+    names = (*COMPONENTS, "multiple")
+    wanted = list(
+        (names if orders == "multiple" else COMPONENTS) if components is None else components
+    )
     for name in wanted:
-        if name not in COMPONENTS:
-            raise InputError(f"unknown component {name!r}; choose from {', '.join(COMPONENTS)}")
+        if name not in names:
+            raise InputError(f"unknown component {name!r}; choose from {', '.join(names)}")
+    if "multiple" in wanted and orders != "multiple":
+        raise InputError('component "multiple" needs orders = "multiple"')
     quad = comp.Quadrature.named(quality)
     t_all = time.perf_counter()
     tick = {"t": t_all}
@@ -169,6 +201,12 @@ def render(
         else:
             out["blur"] = parts.blur_of_scene()
         lap("blur")
+    if "multiple" in wanted:
+        say("multiple")
+        every = AllOrdersAssembly(scene, geom, quad)
+        fast_blur = out.get("blur") if quality == "fast" else None
+        out["multiple"] = _multiple_term(parts, every, fast_blur)
+        lap("multiple")
     result = {k: v.reshape(h, w, nc).astype(np.float32) for k, v in out.items()}
     total = np.zeros((h, w, nc), dtype=np.float32)
     for v in result.values():

@@ -28,7 +28,7 @@ from uwlab.scene.lights import (
     SpotProfile,
     TabulatedProfile,
 )
-from uwlab.scene.scene import Rig
+from uwlab.scene.scene import ORDERS, Rig
 from uwlab.sensor.params import SensorParams
 
 __all__ = ["BAYER_PATTERNS", "RIG_SCHEMA", "dump_rig", "load_rig", "read_rig_table", "rig_to_table"]
@@ -144,6 +144,7 @@ def read_rig_table(r: TableReader, base: Path, *, schema_required: bool) -> Rig:
     sensor_r = r.sub("sensor", None)
     sensor = None if sensor_r is None else _sensor(sensor_r, camera, base)
     lights = [_light(lr, i) for i, lr in enumerate(r.tables("lights", []))]
+    orders = read_model_table(r)
     r.finish()
     names = [light.name for light in lights]
     for i, name in enumerate(names):
@@ -162,7 +163,17 @@ def read_rig_table(r: TableReader, base: Path, *, schema_required: bool) -> Rig:
             "sensor.k",
             f"has {sensor.k.size} channels, the lights have {sizes.pop()}: {sensor.k.tolist()}",
         )
-    return Rig(camera=camera, lights=lights, sensor=sensor)
+    return Rig(camera=camera, lights=lights, sensor=sensor, orders=orders)
+
+
+def read_model_table(r: TableReader) -> str | None:
+    """``[model] orders = "single" | "multiple"`` of a rig or scene table (None if absent)."""
+    mr = r.sub("model", None)
+    if mr is None:
+        return None
+    orders: str | None = mr.string("orders", None, choices=ORDERS)
+    mr.finish()
+    return orders
 
 
 def load_rig(source: Source, *, file: str | os.PathLike[str] | None = None) -> Rig:
@@ -237,6 +248,8 @@ def rig_to_table(rig: Rig, *, flat_field: str | None = None, schema: bool = True
     ]
     if not out["lights"]:
         del out["lights"]
+    if rig.orders is not None:
+        out["model"] = {"orders": rig.orders}
     return out
 
 

@@ -16,6 +16,16 @@ from uwlab.scene.surfaces import Plane, Surface
 if TYPE_CHECKING:
     from uwlab.sensor.params import SensorParams
 
+#: scattering orders the model computes (``[model] orders``): the paper's single
+#: scattering, or every order (issue 10, ADR 0013)
+ORDERS = ("single", "multiple")
+DEFAULT_ORDERS = "multiple"
+
+
+def _check_orders(orders: str | None, key: str) -> None:
+    if orders is not None and orders not in ORDERS:
+        raise ConfigError(f"must be one of {', '.join(ORDERS)}; got {orders!r}", key=key)
+
 
 @dataclass
 class Rig:
@@ -24,6 +34,11 @@ class Rig:
     camera: Camera
     lights: list[Light]
     sensor: SensorParams | None = None
+    #: ``[model] orders`` of rig.toml; None: not given (the scene's or the default applies)
+    orders: str | None = None
+
+    def __post_init__(self) -> None:
+        _check_orders(self.orders, "model.orders")
 
 
 @dataclass
@@ -33,8 +48,11 @@ class Scene:
     rig: Rig
     water: Water
     surfaces: list[Surface] = field(default_factory=list)
+    #: ``[model] orders`` of scene.toml; None: the rig's, else :data:`DEFAULT_ORDERS`
+    orders: str | None = None
 
     def __post_init__(self) -> None:
+        _check_orders(self.orders, "model.orders")
         nc = self.water.n_channels
         for light in self.rig.lights:
             if light.intensity.size != nc:
@@ -59,6 +77,11 @@ class Scene:
     @property
     def lights(self) -> list[Light]:
         return self.rig.lights
+
+    @property
+    def model_orders(self) -> str:
+        """The scattering orders to compute: the scene's, else the rig's, else "multiple"."""
+        return self.orders or self.rig.orders or DEFAULT_ORDERS
 
     @property
     def n_channels(self) -> int:

@@ -39,7 +39,7 @@ from uwlab.io.toml import read_toml, write_toml
 from uwlab.optics.water_toml import read_water_table, water_to_table
 from uwlab.scene.camera import Camera
 from uwlab.scene.lights import Light
-from uwlab.scene.rig_toml import read_rig_table, rig_to_table
+from uwlab.scene.rig_toml import read_model_table, read_rig_table, rig_to_table
 from uwlab.scene.scene import Scene
 from uwlab.scene.surfaces import DepthMap, Plane, Surface
 
@@ -278,6 +278,7 @@ def load_scene(source: Source, *, file: str | os.PathLike[str] | None = None) ->
     surfaces = [
         _surface(sr, i, base, rig.camera, nc) for i, sr in enumerate(r.tables("surfaces", []))
     ]
+    orders = read_model_table(r)
     r.finish()
     names = [s.name for s in surfaces]
     for i, n in enumerate(names):
@@ -286,7 +287,7 @@ def load_scene(source: Source, *, file: str | os.PathLike[str] | None = None) ->
     # geometry first with file names, then the Scene's own checks
     _check_geometry(rig.camera, rig.lights, surfaces, file=name)
     try:
-        return Scene(rig, water, surfaces)
+        return Scene(rig, water, surfaces, orders=orders)
     except ConfigError as exc:  # pragma: no cover - validated above
         raise rekey(exc, file=name, prefix="") from exc
 
@@ -354,6 +355,8 @@ def scene_to_table(
     }
     if not out["surfaces"]:
         del out["surfaces"]
+    if scene.orders is not None:
+        out["model"] = {"orders": scene.orders}
     return out
 
 
