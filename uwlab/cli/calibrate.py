@@ -11,7 +11,6 @@ Sub-commands
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import time
@@ -89,6 +88,7 @@ def _add_camera(sub: Any) -> None:
 
 
 def expand_images(items: list[str]) -> list[Path]:
+    """Image paths from files and folders (a folder: its images, sorted)."""
     out: list[Path] = []
     for item in items:
         p = Path(item)
@@ -121,6 +121,7 @@ def run_camera(args: argparse.Namespace) -> int:
         read_image,
         write_opencv_yaml,
     )
+    from uwlab.io.jsonsafe import dumps as json_dumps
     from uwlab.scene.board_file import load_board
 
     if args.min_corners < 4:
@@ -190,7 +191,7 @@ def run_camera(args: argparse.Namespace) -> int:
             "yaml": None if yaml is None else str(yaml),
             "seconds": elapsed,
         }
-        print(json.dumps(doc, indent=2))
+        print(json_dumps(doc, indent=2))
     else:
         print(cal.table())
         print()
