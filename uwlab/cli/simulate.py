@@ -1,7 +1,9 @@
 """`uwlab simulate SCENE.toml --out DIR`: render the model's components of a scene.
 
 Writes (formats.md) DIR/{direct,blur,backscatter,illumination_scatter,total}.npy as float32
-(H, W, C) mean radiance per pixel [W m^-2 sr^-1], DIR/image.png (16-bit, through the sensor
+(H, W, C) mean radiance per pixel [W m^-2 sr^-1], with ``orders = "multiple"`` (the
+default; ``[model]`` table or ``--orders``) also DIR/multiple.npy (every order beyond the
+first, included in total.npy), DIR/image.png (16-bit, through the sensor
 model when the rig has [sensor], else a linear scaling recorded in meta.json) and
 DIR/meta.json (scene, versions, timing).
 """
@@ -22,19 +24,28 @@ from uwlab import __version__
 from uwlab.errors import InputError
 from uwlab.io.atomic import save_npy_atomic, write_text_atomic
 
-OUTPUTS = ("direct", "blur", "backscatter", "illumination_scatter")
+OUTPUTS = ("direct", "blur", "backscatter", "illumination_scatter", "multiple")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser(
-        "simulate", help="render a scene with the single-scattering model", description=__doc__
+        "simulate", help="render a scene with the image-formation model", description=__doc__
     )
     p.add_argument("scene", help="scene file (uwlab.scene/1)")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument(
         "--components",
-        default=",".join(OUTPUTS),
-        help="comma-separated subset of: " + ", ".join(OUTPUTS) + " (default: all)",
+        default=None,
+        help="comma-separated subset of: "
+        + ", ".join(OUTPUTS)
+        + " (default: all; multiple only with orders = multiple)",
+    )
+    p.add_argument(
+        "--orders",
+        choices=("single", "multiple"),
+        default=None,
+        help="scattering orders: single (the paper) or multiple (every order); "
+        "default: the scene's [model] table, else multiple",
     )
     p.add_argument(
         "--quality",
@@ -70,16 +81,22 @@ def run(args: argparse.Namespace) -> int:
     from uwlab.scene import load_scene, rig_to_table, water_to_table
     from uwlab.sensor.io import write_png16
 
-    wanted = [c.strip() for c in args.components.split(",") if c.strip()]
-    bad = [c for c in wanted if c not in OUTPUTS]
-    if bad or not wanted:
-        raise InputError(
-            f"--components: unknown {', '.join(bad) or '(empty)'}; choose from {', '.join(OUTPUTS)}"
-        )
     scene_path = Path(args.scene)
     if not scene_path.is_file():
         raise InputError(f"scene file not found: {scene_path}")
     scene = load_scene(scene_path)  # validated before anything is written
+    orders = args.orders or scene.model_orders
+    allowed = OUTPUTS if orders == "multiple" else OUTPUTS[:-1]
+    if args.components is None:
+        wanted = list(allowed)
+    else:
+        wanted = [c.strip() for c in args.components.split(",") if c.strip()]
+    bad = [c for c in wanted if c not in allowed]
+    if bad or not wanted:
+        raise InputError(
+            f"--components: unknown {', '.join(bad) or '(empty)'} for orders = {orders}; "
+            f"choose from {', '.join(allowed)}"
+        )
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out} exists and is not a directory")
@@ -106,17 +123,27 @@ def run(args: argparse.Namespace) -> int:
 
     timings: dict[str, float] = {}
     result = render(
-        scene, components=wanted, quality=args.quality, progress=progress, timings=timings
+        scene,
+        components=wanted,
+        quality=args.quality,
+        progress=progress,
+        timings=timings,
+        orders=orders,
     )
     for name in wanted:
         save_npy_atomic(out / f"{name}.npy", result[name])
     save_npy_atomic(out / "total.npy", result["total"])
     image, image_meta = to_image(result["total"], scene, seed=args.seed, noise=not args.no_noise)
     write_png16(out / "image.png", image)
-    resolved = {"rig": rig_to_table(scene.rig), "water": water_to_table(scene.water)}
+    resolved = {
+        "rig": rig_to_table(scene.rig),
+        "water": water_to_table(scene.water),
+        "model": {"orders": orders},
+    }
     meta = {
         "scene": str(scene_path.resolve()),
         "components": wanted,
+        "orders": orders,
         "quality": args.quality,
         "shape": list(result["total"].shape),
         "channels": list(scene.water.channels),

@@ -15,7 +15,8 @@ from uwlab.model import components as comp
 from uwlab.model.assembly import ModelAssembly
 from uwlab.model.blur import BlurOperator
 from uwlab.model.geometry import Geometry, trace
-from uwlab.scene.scene import Scene
+from uwlab.model.multiple import assembly
+from uwlab.scene.scene import ORDERS, Scene
 
 
 @dataclass
@@ -73,18 +74,28 @@ class AffineOperator:
         return self.blur.forward(x.reshape(n, -1) * self.source_gain).reshape(self.shape)
 
 
-def build_operator(scene: Scene, *, quality: str = "fast") -> AffineOperator:
+def build_operator(
+    scene: Scene, *, quality: str = "fast", orders: str | None = None
+) -> AffineOperator:
     """The affine model of ``scene`` (its surfaces' albedo is ignored: it is the unknown).
 
     Surfaces outside the field of view (plane surfaces seen by the blur's extended grid)
     contribute to the offset with their scene albedo; depth-map scenes extend the albedo
     beyond the image by replicating the border (linear in the albedo).
+
+    ``orders`` (default ``scene.model_orders``): "single" is the paper's model; "multiple"
+    (every order, :class:`uwlab.model.multiple.AllOrdersAssembly`) has the same form:
+    its diagonal, blur and source gain hold light scattered any number of times on the
+    way to and from the surface, its offset the multiply scattered backscatter.
     """
+    orders = scene.model_orders if orders is None else orders
+    if orders not in ORDERS:
+        raise ValueError(f"`orders` must be one of {', '.join(ORDERS)}, got {orders!r}")
     quad = comp.Quadrature.named(quality)
     geom = trace(scene)
     h, w = geom.shape
     nc = scene.n_channels
-    parts = ModelAssembly(scene, geom, quad)
+    parts: ModelAssembly = assembly(scene, geom, quad, orders)
     diag = parts.direct_gain + parts.scatter_gain
     blur = parts.blur
     blur.precompute_near()  # the operator is applied many times: store the near-field taps
