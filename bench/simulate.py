@@ -8,6 +8,10 @@ spot lights, textured plane), as ratios against baselines run in this same proce
   on the same scene; found on a reduced-resolution copy of the scene and scaled by the
   pixel count (Mitsuba's cost is linear in pixels x samples). Needs the `reference` extra.
 
+Each size also prints the cost of the multiple-scattering term (issue 10): render time
+and operator build time with ``orders = "single"`` and ``"multiple"``, same run, and
+their ratio (target: at most 1.5).
+
 Usage: python bench/simulate.py [--sizes 640x480,1280x800] [--repeat 3] [--no-mitsuba]
 """
 
@@ -19,7 +23,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from uwlab.model import COMPONENTS, render
+from uwlab.model import COMPONENTS, build_operator, render
 from uwlab.scene import Camera, Rig, Scene, load_scene
 
 TARGET_S = 2.0  # issue 2: all four components of 1280x800 RGB in at most 2 s
@@ -44,15 +48,36 @@ def unit_workload(width: int, height: int) -> float:
     return time.perf_counter() - t0
 
 
-def time_render(scene: Scene, repeat: int) -> dict[str, float]:
-    render(scene)  # compile the kernels, warm caches
+def time_render(scene: Scene, repeat: int, orders: str = "single") -> dict[str, float]:
+    render(scene, orders=orders)  # compile the kernels, warm caches
     best: dict[str, float] = {}
     for _ in range(repeat):
         tm: dict[str, float] = {}
-        render(scene, timings=tm)
+        render(scene, timings=tm, orders=orders)
         for k, v in tm.items():
             best[k] = min(best.get(k, np.inf), v)
     return best
+
+
+def time_operator(scene: Scene, repeat: int, orders: str) -> float:
+    build_operator(scene, orders=orders)
+    best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        build_operator(scene, orders=orders)
+        best = min(best, time.perf_counter() - t0)
+    return float(best)
+
+
+def multiple_cost(scene: Scene, repeat: int, single: dict[str, float]) -> None:
+    """Single vs multiple scattering: render and operator build, same process."""
+    multi = time_render(scene, repeat, orders="multiple")
+    op_s = time_operator(scene, repeat, "single")
+    op_m = time_operator(scene, repeat, "multiple")
+    print("  orders            single  multiple  ratio (target <= 1.5)")
+    r = multi["total"] / single["total"]
+    print(f"  render     {single['total']:>12.3f}{multi['total']:>10.3f}{r:>7.2f}")
+    print(f"  operator   {op_s:>12.3f}{op_m:>10.3f}{op_m / op_s:>7.2f}")
 
 
 def mitsuba_time(scene: Scene) -> dict[str, float] | None:
@@ -99,6 +124,7 @@ def main() -> None:
             if k in best:
                 print(f"  {k:<22}{best[k]:>9.3f}{best[k] / unit:>9.1f}")
         print(f"  total / target ({TARGET_S:.0f} s): {best['total'] / TARGET_S:.2f}")
+        multiple_cost(scene, args.repeat, best)
         if not args.no_mitsuba:
             mt = mitsuba_time(scene)
             if mt is None:

@@ -65,16 +65,14 @@ def test_outputs_follow_formats_md(tmp_path):
     out = tmp_path / "out"
     assert main(["simulate", str(scene), "--out", str(out), "--quiet"]) == 0
     parts = {}
-    for name in ("direct", "blur", "backscatter", "illumination_scatter", "total"):
+    names = ("direct", "blur", "backscatter", "illumination_scatter", "multiple")
+    for name in (*names, "total"):
         arr = np.load(out / f"{name}.npy")
         assert arr.dtype == np.float32 and arr.shape == (36, 48, 3), name
         assert np.all(np.isfinite(arr)) and np.all(arr >= 0), name
         parts[name] = arr
-    np.testing.assert_allclose(
-        parts["total"],
-        sum(parts[n] for n in ("direct", "blur", "backscatter", "illumination_scatter")),
-        rtol=1e-5,
-    )
+    # orders = "multiple" by default: total.npy includes multiple.npy
+    np.testing.assert_allclose(parts["total"], sum(parts[n] for n in names), rtol=1e-5)
     img = cv2.imread(str(out / "image.png"), cv2.IMREAD_UNCHANGED)
     assert img.dtype == np.uint16 and img.shape == (36, 48, 3)
     meta = json.loads((out / "meta.json").read_text())

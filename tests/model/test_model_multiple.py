@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+from uwlab.model import build_operator, render
+from uwlab.model.linops import dottest
 from uwlab.model.multiple import TruncatedPhase, scaled_water
 from uwlab.optics import FournierForand, HenyeyGreenstein, Water
 from uwlab.optics.phase import Petzold
+from uwlab.scene import Camera, Light, Plane, Rig, Scene, SpotProfile, load_scene
 
 
 def hg_forward_probability(g: float, psi: float) -> float:
@@ -37,3 +42,76 @@ def test_truncated_phase_is_normalised_and_keeps_the_wide_angles(phase):
     sw = scaled_water(water, 0.2)
     np.testing.assert_allclose(sw.scattering, water.scattering * (1 - tp.fraction))
     np.testing.assert_allclose(sw.absorption, water.absorption)
+
+
+# --------------------------------------------------------------------------- the model term
+
+FIXTURES = Path(__file__).resolve().parents[2] / "fixtures" / "multiple"
+BLOCK = 8
+#: issue 10: total image vs all orders on 8x8 block means (median, 90th percentile)
+TARGETS = {1.0: (0.03, 0.08), 3.0: (0.05, 0.12)}
+
+
+def _block_means(img: np.ndarray) -> np.ndarray:
+    h, w = img.shape[:2]
+    t = img[: h // BLOCK * BLOCK, : w // BLOCK * BLOCK].astype(np.float64)
+    return t.reshape(h // BLOCK, BLOCK, w // BLOCK, BLOCK, -1).mean(axis=(1, 3))
+
+
+def _reference(name: str) -> tuple[np.ndarray, np.ndarray]:
+    """reftrace block means (all orders, single-scattering tags 1-4) of a fixture scene."""
+    tags = np.load(FIXTURES / name / "blocks.npy").astype(np.float64).mean(axis=0)
+    return tags.sum(axis=2), tags[:, :, 1:5].sum(axis=2)
+
+
+def _small_scene(water: Water, *, orders: str | None = None) -> Scene:
+    cam = Camera(24, 18, 22.0, 22.0, 11.5, 8.5)
+    light = Light([0.2, 0.0, 0.0], [-0.1, 0.0, 1.0], [10.0, 10.0], SpotProfile(0.5, 0.7))
+    plane = Plane([0.0, 0.0, 1.2], [1, 0, 0], [0, 1, 0], (3.0, 3.0), albedo=[0.6, 0.3])
+    return Scene(Rig(cam, [light]), water, [plane], orders=orders)
+
+
+def test_no_scattering_no_multiple_term():
+    water = Water([0.3, 0.5], [0.0, 0.0], HenyeyGreenstein(0.9), ("G", "B"))
+    r = render(_small_scene(water))
+    assert np.all(r["multiple"] == 0.0)
+
+
+def test_orders_single_is_the_paper_model_and_multiple_adds_light():
+    water = Water([0.2, 0.3], [0.5, 0.4], FournierForand(1.10, 3.5835), ("G", "B"))
+    single = render(_small_scene(water, orders="single"))
+    assert "multiple" not in single
+    every = render(_small_scene(water))  # default: multiple
+    for k in ("direct", "blur", "backscatter", "illumination_scatter"):
+        np.testing.assert_array_equal(every[k], single[k])
+    np.testing.assert_allclose(every["total"], single["total"] + every["multiple"], rtol=1e-5)
+    assert np.all(every["multiple"] > 0)
+
+
+@pytest.mark.parametrize("orders", ["single", "multiple"])
+def test_operator_is_the_renderer_and_passes_the_dot_test(orders):
+    water = Water([0.2, 0.3], [0.5, 0.4], Petzold(), ("G", "B"))
+    scene = _small_scene(water, orders=orders)
+    op = build_operator(scene)
+    albedo = np.broadcast_to(np.array([0.6, 0.3]), op.shape).copy()
+    np.testing.assert_allclose(op.apply(albedo), render(scene)["total"], rtol=1e-4)
+    dottest(op.forward, op.adjoint, op.shape)
+
+
+@pytest.mark.parametrize(
+    "name",
+    ["fronto-hg-tau1", "fronto-ff-tau1", "tilted-hg-tau1", "fronto-hg-tau3", "tank-petzold-tau3"],
+)
+def test_total_matches_every_order_of_the_path_tracer(name):
+    """uwlab's total against reftrace's all orders (fixtures/multiple, independent code)."""
+    scene = load_scene(FIXTURES / name / "scene.toml")
+    ref_all, ref_single = _reference(name)
+    r = render(scene)
+    err = np.abs(_block_means(r["total"]) / ref_all - 1)
+    median_tol, p90_tol = TARGETS[float(name.rsplit("tau", 1)[1])]
+    assert np.median(err) <= median_tol
+    assert np.percentile(err, 90) <= p90_tol
+    # the single-scattering model alone is far off there (what the term is for)
+    single = _block_means(r["total"] - r["multiple"])
+    assert np.median(np.abs(single / ref_all - 1)) > 0.3
+    assert np.median(np.abs(single / ref_single - 1)) < 0.03
