@@ -12,7 +12,7 @@ from uwlab.model.linops import dottest
 from uwlab.model.multiple import TruncatedPhase, scaled_water
 from uwlab.optics import FournierForand, HenyeyGreenstein, Water
 from uwlab.optics.phase import Petzold
-from uwlab.scene import Camera, Light, Plane, Rig, Scene, SpotProfile, load_scene
+from uwlab.scene import Camera, DepthMap, Light, Plane, Rig, Scene, SpotProfile, load_scene
 
 
 def hg_forward_probability(g: float, psi: float) -> float:
@@ -100,7 +100,14 @@ def test_operator_is_the_renderer_and_passes_the_dot_test(orders):
 
 @pytest.mark.parametrize(
     "name",
-    ["fronto-hg-tau1", "fronto-ff-tau1", "tilted-hg-tau1", "fronto-hg-tau3", "tank-petzold-tau3"],
+    [
+        "fronto-ff-tau1",
+        pytest.param("fronto-hg-tau1", marks=pytest.mark.slow),
+        pytest.param("tilted-hg-tau1", marks=pytest.mark.slow),
+        pytest.param("fronto-hg-tau3", marks=pytest.mark.slow),
+        pytest.param("tilted-ff-tau3", marks=pytest.mark.slow),
+        pytest.param("tank-petzold-tau3", marks=pytest.mark.slow),
+    ],
 )
 def test_total_matches_every_order_of_the_path_tracer(name):
     """uwlab's total against reftrace's all orders (fixtures/multiple, independent code)."""
@@ -115,3 +122,23 @@ def test_total_matches_every_order_of_the_path_tracer(name):
     single = _block_means(r["total"] - r["multiple"])
     assert np.median(np.abs(single / ref_all - 1)) > 0.3
     assert np.median(np.abs(single / ref_single - 1)) < 0.03
+
+
+def test_depth_map_of_a_tilted_plane_gets_the_plane_multiple_term():
+    """The same tilted plane as a depth map: the multiple term (smooth) agrees with the
+    plane's away from the image border (where the depth map's replicated albedo and the
+    plane's traced out-of-view surface differ)."""
+    cam = Camera(32, 24, 30.0, 30.0, 15.5, 11.5)
+    light = Light([0.2, 0.0, 0.0], [-0.1, 0.0, 1.0], [10.0], SpotProfile(0.6, 0.8))
+    water = Water([0.2], [0.5], FournierForand(1.10, 3.5835), ("G",))
+    a = np.radians(30.0)
+    plane = Plane([0, 0, 1.5], [np.cos(a), 0, np.sin(a)], [0, 1, 0], (8.0, 8.0), albedo=[0.5])
+    r_plane = render(Scene(Rig(cam, [light]), water, [plane]))
+    rays = cam.rays()
+    t = (plane.center @ plane.normal) / (rays @ plane.normal)
+    depth = t * rays[..., 2]
+    dm = DepthMap(depth, rays, albedo=[0.5])
+    r_dm = render(Scene(Rig(cam, [light]), water, [dm]))
+    inner = (slice(6, -6), slice(8, -8))
+    m_plane, m_dm = r_plane["multiple"][inner], r_dm["multiple"][inner]
+    assert np.median(np.abs(m_dm / m_plane - 1)) < 0.03

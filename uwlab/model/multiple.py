@@ -1,4 +1,4 @@
-"""Every order of scattering by two-level similarity (issue 10, ADR 0013).
+"""Every order of scattering by two-level similarity (issue 10, ADR 0006).
 
 In forward-peaked water most scatterings turn light by a few degrees: light that took them
 still travels as if unscattered. The model splits the phase function at ``psi_c``:

@@ -17,7 +17,7 @@ if TYPE_CHECKING:
     from uwlab.sensor.params import SensorParams
 
 #: scattering orders the model computes (``[model] orders``): the paper's single
-#: scattering, or every order (issue 10, ADR 0013)
+#: scattering, or every order (issue 10, ADR 0006)
 ORDERS = ("single", "multiple")
 DEFAULT_ORDERS = "multiple"
 
