@@ -137,14 +137,19 @@ def plot(rows: list[dict], path: Path) -> None:  # type: ignore[type-arg]
         if j == 0:
             ax.legend(fontsize=8, title="reftrace (o), uwlab (x)", title_fontsize=8)
         ax = axes[1, j]
-        for key, style, lab in (("single", "s-", "single model"), ("multiple", "o-", "multiple")):
-            ax.plot(tau, [r[key]["bias"] for r in sel], style, label=f"{lab}: median")
-            ax.fill_between(
-                tau, [-r[key]["p90"] for r in sel], [r[key]["p90"] for r in sel], alpha=0.15
-            )
+        ax.plot(tau, [r["single"]["bias"] for r in sel], "s-", label="single model: median")
+        ax.plot(tau, [r["multiple"]["bias"] for r in sel], "o-", label="multiple model: median")
+        ax.fill_between(
+            tau,
+            [-r["multiple"]["p90"] for r in sel],
+            [r["multiple"]["p90"] for r in sel],
+            color="tab:orange",
+            alpha=0.2,
+            label="multiple model: p90 |.|",
+        )
         ax.axhline(0, color="k", lw=0.5)
         ax.set_xlabel("optical depth on the axis (green)")
-        ax.set_ylabel("model / all orders - 1 (band: p90 |.|)")
+        ax.set_ylabel("model / all orders - 1 (8x8 blocks)")
         ax.set_ylim(-1, 0.3)
         if j == 0:
             ax.legend(fontsize=8)
