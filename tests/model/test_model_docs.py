@@ -93,7 +93,7 @@ def test_tutorial_runs_and_its_numbers_hold(tmp_path, monkeypatch, capsys):
 
     # every command of the tutorial produced the files it says
     for folder in ("out", "out-jerlov-II"):
-        for name in ("direct", "blur", "backscatter", "illumination_scatter", "total"):
+        for name in ("direct", "blur", "backscatter", "illumination_scatter", "multiple", "total"):
             arr = np.load(tmp_path / folder / f"{name}.npy")
             assert arr.shape == (SMALL[1], SMALL[0], 3) and arr.dtype == np.float32
             assert np.all(np.isfinite(arr)) and np.all(arr >= 0)
