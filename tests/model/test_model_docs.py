@@ -181,6 +181,8 @@ MODEL_DOCS = [
     "decisions/0003-smooth-fields-on-coarse-grids.md",
     "decisions/0004-what-exact-means.md",
     "decisions/0005-operator-offset-and-out-of-view-surfaces.md",
+    "decisions/0006-multiple-scattering-by-similarity.md",
+    "explanation/validity.md",
 ]
 
 
