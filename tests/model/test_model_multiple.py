@@ -142,3 +142,24 @@ def test_depth_map_of_a_tilted_plane_gets_the_plane_multiple_term():
     inner = (slice(6, -6), slice(8, -8))
     m_plane, m_dm = r_plane["multiple"][inner], r_dm["multiple"][inner]
     assert np.median(np.abs(m_dm / m_plane - 1)) < 0.03
+
+
+def test_model_table_selects_orders_scene_over_rig(tmp_path):
+    import tomllib
+
+    from uwlab.errors import ConfigError
+    from uwlab.scene.config import dump_scene
+
+    path = FIXTURES / "fronto-hg-tau1" / "scene.toml"
+    table = tomllib.loads(path.read_text())
+    assert load_scene(table, file=path).model_orders == "multiple"  # the default
+    table["rig"]["model"] = {"orders": "single"}
+    assert load_scene(table, file=path).model_orders == "single"  # the rig's
+    table["model"] = {"orders": "multiple"}
+    scene = load_scene(table, file=path)
+    assert scene.model_orders == "multiple"  # the scene's wins
+    back = load_scene(dump_scene(scene, tmp_path / "scene.toml"))
+    assert (back.orders, back.rig.orders) == ("multiple", "single")
+    table["model"] = {"orders": "double"}
+    with pytest.raises(ConfigError, match="model.orders"):
+        load_scene(table, file=path)
