@@ -96,7 +96,9 @@ def test_tutorial_runs_and_its_numbers_hold(tmp_path, monkeypatch, capsys):
         for name in ("direct", "blur", "backscatter", "illumination_scatter", "multiple", "total"):
             arr = np.load(tmp_path / folder / f"{name}.npy")
             assert arr.shape == (SMALL[1], SMALL[0], 3) and arr.dtype == np.float32
-            assert np.all(np.isfinite(arr)) and np.all(arr >= 0)
+            assert np.all(np.isfinite(arr))
+            # the multiple term can be negative next to sharp edges (ADR 0006)
+            assert name == "multiple" or np.all(arr >= 0)
         assert (tmp_path / folder / "image.png").is_file()
         assert (tmp_path / folder / "meta.json").is_file()
     assert sorted(p.name for p in (tmp_path / "out-haze").iterdir()) == [
