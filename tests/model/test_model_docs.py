@@ -93,10 +93,12 @@ def test_tutorial_runs_and_its_numbers_hold(tmp_path, monkeypatch, capsys):
 
     # every command of the tutorial produced the files it says
     for folder in ("out", "out-jerlov-II"):
-        for name in ("direct", "blur", "backscatter", "illumination_scatter", "total"):
+        for name in ("direct", "blur", "backscatter", "illumination_scatter", "multiple", "total"):
             arr = np.load(tmp_path / folder / f"{name}.npy")
             assert arr.shape == (SMALL[1], SMALL[0], 3) and arr.dtype == np.float32
-            assert np.all(np.isfinite(arr)) and np.all(arr >= 0)
+            assert np.all(np.isfinite(arr))
+            # the multiple term can be negative next to sharp edges (ADR 0006)
+            assert name == "multiple" or np.all(arr >= 0)
         assert (tmp_path / folder / "image.png").is_file()
         assert (tmp_path / folder / "meta.json").is_file()
     assert sorted(p.name for p in (tmp_path / "out-haze").iterdir()) == [
@@ -181,6 +183,8 @@ MODEL_DOCS = [
     "decisions/0003-smooth-fields-on-coarse-grids.md",
     "decisions/0004-what-exact-means.md",
     "decisions/0005-operator-offset-and-out-of-view-surfaces.md",
+    "decisions/0006-multiple-scattering-by-similarity.md",
+    "explanation/validity.md",
 ]
 
 

@@ -1,0 +1,165 @@
+"""The multiple-scattering term: similarity truncation (closed forms) and all orders (reftrace)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uwlab.model import build_operator, render
+from uwlab.model.linops import dottest
+from uwlab.model.multiple import TruncatedPhase, scaled_water
+from uwlab.optics import FournierForand, HenyeyGreenstein, Water
+from uwlab.optics.phase import Petzold
+from uwlab.scene import Camera, DepthMap, Light, Plane, Rig, Scene, SpotProfile, load_scene
+
+
+def hg_forward_probability(g: float, psi: float) -> float:
+    """P(scattering angle < psi) for Henyey-Greenstein, in closed form."""
+    return (1 - g * g) / (2 * g) * (1 / (1 - g) - 1 / np.sqrt(1 + g * g - 2 * g * np.cos(psi)))
+
+
+@pytest.mark.parametrize("g,psi_c", [(0.9, 0.05), (0.9, 0.2), (0.8, 0.4), (0.95, 0.1)])
+def test_truncated_fraction_matches_hg_closed_form(g, psi_c):
+    hg = HenyeyGreenstein(g)
+    cap = 2 * np.pi * float(hg.at_angle(np.array(psi_c))) * (1 - np.cos(psi_c))
+    assert TruncatedPhase(hg, psi_c).fraction == pytest.approx(
+        hg_forward_probability(g, psi_c) - cap, rel=1e-9
+    )
+
+
+@pytest.mark.parametrize("phase", [HenyeyGreenstein(0.9), FournierForand(1.10, 3.5835), Petzold()])
+def test_truncated_phase_is_normalised_and_keeps_the_wide_angles(phase):
+    tp = TruncatedPhase(phase, 0.2)
+    assert tp.normalisation() == pytest.approx(1.0, abs=2e-5)  # table knots of Petzold
+    psi = np.array([0.3, 1.0, 2.0, 3.0])
+    # b' p' = b p beyond the cut: the wide-angle volume scattering function is unchanged
+    np.testing.assert_allclose(
+        (1 - tp.fraction) * tp.at_angle(psi), phase.at_angle(psi), rtol=1e-12
+    )
+    water = Water([0.1, 0.2], [0.5, 0.3], phase, ("G", "B"))
+    sw = scaled_water(water, 0.2)
+    np.testing.assert_allclose(sw.scattering, water.scattering * (1 - tp.fraction))
+    np.testing.assert_allclose(sw.absorption, water.absorption)
+
+
+# --------------------------------------------------------------------------- the model term
+
+FIXTURES = Path(__file__).resolve().parents[2] / "fixtures" / "multiple"
+BLOCK = 8
+#: issue 10: total image vs all orders on 8x8 block means (median, 90th percentile)
+TARGETS = {1.0: (0.03, 0.08), 3.0: (0.05, 0.12)}
+
+
+def _block_means(img: np.ndarray) -> np.ndarray:
+    h, w = img.shape[:2]
+    t = img[: h // BLOCK * BLOCK, : w // BLOCK * BLOCK].astype(np.float64)
+    return t.reshape(h // BLOCK, BLOCK, w // BLOCK, BLOCK, -1).mean(axis=(1, 3))
+
+
+def _reference(name: str) -> tuple[np.ndarray, np.ndarray]:
+    """reftrace block means (all orders, single-scattering tags 1-4) of a fixture scene."""
+    tags = np.load(FIXTURES / name / "blocks.npy").astype(np.float64).mean(axis=0)
+    return tags.sum(axis=2), tags[:, :, 1:5].sum(axis=2)
+
+
+def _small_scene(water: Water, *, orders: str | None = None) -> Scene:
+    cam = Camera(24, 18, 22.0, 22.0, 11.5, 8.5)
+    light = Light([0.2, 0.0, 0.0], [-0.1, 0.0, 1.0], [10.0, 10.0], SpotProfile(0.5, 0.7))
+    plane = Plane([0.0, 0.0, 1.2], [1, 0, 0], [0, 1, 0], (3.0, 3.0), albedo=[0.6, 0.3])
+    return Scene(Rig(cam, [light]), water, [plane], orders=orders)
+
+
+def test_no_scattering_no_multiple_term():
+    water = Water([0.3, 0.5], [0.0, 0.0], HenyeyGreenstein(0.9), ("G", "B"))
+    r = render(_small_scene(water))
+    assert np.all(r["multiple"] == 0.0)
+
+
+def test_orders_single_is_the_paper_model_and_multiple_adds_light():
+    water = Water([0.2, 0.3], [0.5, 0.4], FournierForand(1.10, 3.5835), ("G", "B"))
+    single = render(_small_scene(water, orders="single"))
+    assert "multiple" not in single
+    every = render(_small_scene(water))  # default: multiple
+    for k in ("direct", "blur", "backscatter", "illumination_scatter"):
+        np.testing.assert_array_equal(every[k], single[k])
+    np.testing.assert_allclose(every["total"], single["total"] + every["multiple"], rtol=1e-5)
+    assert np.all(every["multiple"] > 0)
+
+
+@pytest.mark.parametrize("orders", ["single", "multiple"])
+def test_operator_is_the_renderer_and_passes_the_dot_test(orders):
+    water = Water([0.2, 0.3], [0.5, 0.4], Petzold(), ("G", "B"))
+    scene = _small_scene(water, orders=orders)
+    op = build_operator(scene)
+    albedo = np.broadcast_to(np.array([0.6, 0.3]), op.shape).copy()
+    np.testing.assert_allclose(op.apply(albedo), render(scene)["total"], rtol=1e-4)
+    dottest(op.forward, op.adjoint, op.shape)
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        "fronto-ff-tau1",
+        pytest.param("fronto-hg-tau1", marks=pytest.mark.slow),
+        pytest.param("tilted-hg-tau1", marks=pytest.mark.slow),
+        pytest.param("fronto-hg-tau3", marks=pytest.mark.slow),
+        pytest.param("tilted-ff-tau3", marks=pytest.mark.slow),
+        pytest.param("tank-petzold-tau3", marks=pytest.mark.slow),
+    ],
+)
+def test_total_matches_every_order_of_the_path_tracer(name):
+    """uwlab's total against reftrace's all orders (fixtures/multiple, independent code)."""
+    scene = load_scene(FIXTURES / name / "scene.toml")
+    ref_all, ref_single = _reference(name)
+    r = render(scene)
+    err = np.abs(_block_means(r["total"]) / ref_all - 1)
+    median_tol, p90_tol = TARGETS[float(name.rsplit("tau", 1)[1])]
+    assert np.median(err) <= median_tol
+    assert np.percentile(err, 90) <= p90_tol
+    # the single-scattering model alone is far off there (what the term is for)
+    single = _block_means(r["total"] - r["multiple"])
+    assert np.median(np.abs(single / ref_all - 1)) > 0.3
+    assert np.median(np.abs(single / ref_single - 1)) < 0.03
+
+
+def test_depth_map_of_a_tilted_plane_gets_the_plane_multiple_term():
+    """The same tilted plane as a depth map: the multiple term (smooth) agrees with the
+    plane's away from the image border (where the depth map's replicated albedo and the
+    plane's traced out-of-view surface differ)."""
+    cam = Camera(32, 24, 30.0, 30.0, 15.5, 11.5)
+    light = Light([0.2, 0.0, 0.0], [-0.1, 0.0, 1.0], [10.0], SpotProfile(0.6, 0.8))
+    water = Water([0.2], [0.5], FournierForand(1.10, 3.5835), ("G",))
+    a = np.radians(30.0)
+    plane = Plane([0, 0, 1.5], [np.cos(a), 0, np.sin(a)], [0, 1, 0], (8.0, 8.0), albedo=[0.5])
+    r_plane = render(Scene(Rig(cam, [light]), water, [plane]))
+    rays = cam.rays()
+    t = (plane.center @ plane.normal) / (rays @ plane.normal)
+    depth = t * rays[..., 2]
+    dm = DepthMap(depth, rays, albedo=[0.5])
+    r_dm = render(Scene(Rig(cam, [light]), water, [dm]))
+    inner = (slice(6, -6), slice(8, -8))
+    m_plane, m_dm = r_plane["multiple"][inner], r_dm["multiple"][inner]
+    assert np.median(np.abs(m_dm / m_plane - 1)) < 0.03
+
+
+def test_model_table_selects_orders_scene_over_rig(tmp_path):
+    import tomllib
+
+    from uwlab.errors import ConfigError
+    from uwlab.scene.config import dump_scene
+
+    path = FIXTURES / "fronto-hg-tau1" / "scene.toml"
+    table = tomllib.loads(path.read_text())
+    assert load_scene(table, file=path).model_orders == "multiple"  # the default
+    table["rig"]["model"] = {"orders": "single"}
+    assert load_scene(table, file=path).model_orders == "single"  # the rig's
+    table["model"] = {"orders": "multiple"}
+    scene = load_scene(table, file=path)
+    assert scene.model_orders == "multiple"  # the scene's wins
+    back = load_scene(dump_scene(scene, tmp_path / "scene.toml"))
+    assert (back.orders, back.rig.orders) == ("multiple", "single")
+    table["model"] = {"orders": "double"}
+    with pytest.raises(ConfigError, match="model.orders"):
+        load_scene(table, file=path)

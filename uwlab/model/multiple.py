@@ -1,0 +1,276 @@
+"""Every order of scattering by two-level similarity (issue 10, ADR 0006).
+
+In forward-peaked water most scatterings turn light by a few degrees: light that took them
+still travels as if unscattered. The model splits the phase function at ``psi_c``:
+
+1. **Forward peak** (psi < psi_c, probability f): treated as no scattering (similarity,
+   as in delta-M scaling). The quasi-direct light of every leg (light -> surface, surface
+   -> camera, light -> scattering point) is attenuated by c1 = a + b (1 - f).
+2. **Wide angles** (the rest, p1 = the phase function with its peak cut to p(psi_c),
+   renormalised; b1 = b (1 - f)): one wide-angle scattering is computed by the existing
+   single-scattering kernels; the light it sends on is attenuated by
+   c2 = a + b1 (1 - kappa g1) (g1 the mean cosine of p1): of its further wide-angle
+   scatterings the part kappa g1 goes on forward and is kept (a similarity closure of
+   the orders beyond the second).
+
+The all-orders image is then direct(c1) + backscatter(b1 p1, c2) + illumination
+scatter(b1 p1, c2) + blur(b1 p1, c2) of the light leaving the surface (direct(c1) +
+illumination scatter); still affine in the albedo. ``psi_c`` and ``kappa`` were chosen
+by measurement against the all-orders path tracer (docs/explanation/validity.md).
+Everything here is a function of (geometry, water), like :mod:`uwlab.model.components`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from uwlab.model import components as comp
+from uwlab.model.assembly import ModelAssembly, OutsideSources, make_blur_operator, outside_hits
+from uwlab.model.blur import BlurOperator
+from uwlab.model.components import Quadrature
+from uwlab.model.geometry import Geometry
+from uwlab.optics.phase import PhaseFunction, psi_from_mu
+from uwlab.optics.water import Water
+from uwlab.scene.scene import Scene
+
+#: truncation angle of the forward peak [rad]
+PSI_C = 0.5
+#: share of the mean cosine of the wide-angle part kept forward by once-scattered light
+KAPPA = 0.9
+
+ORDERS = ("single", "multiple")
+
+_GX, _GW = np.polynomial.legendre.leggauss(16)
+
+
+def _tail_probability(phase: PhaseFunction, psi_c: float) -> float:
+    """2 pi int_{psi_c}^{pi} p sin psi dpsi (smooth there: composite Gauss-Legendre)."""
+    edges = np.unique(np.concatenate([np.geomspace(psi_c, 0.5, 24), np.linspace(0.5, np.pi, 24)]))
+    edges = edges[edges >= psi_c]
+    lo, hi = edges[:-1, None], edges[1:, None]
+    half = 0.5 * (hi - lo)
+    x = (lo + half * (1.0 + _GX[None, :])).ravel()
+    w = (half * _GW[None, :]).ravel()
+    return float(2.0 * np.pi * np.sum(w * np.sin(x) * phase.at_angle(x)))
+
+
+class TruncatedPhase(PhaseFunction):
+    """The phase function with its forward peak psi < psi_c cut to p(psi_c), renormalised.
+
+    Parameters
+    ----------
+    base : PhaseFunction
+    psi_c : float
+        Truncation angle [rad], 0 < psi_c < pi.
+
+    Attributes
+    ----------
+    fraction : float
+        f = P(psi < psi_c) - 2 pi p(psi_c) (1 - cos psi_c), the probability removed.
+
+    Notes
+    -----
+    p1(psi) = min-cap(p)(psi) / (1 - f): b1 p1 = b p at every psi >= psi_c, so the
+    volume scattering function at wide angles is unchanged.
+
+    Examples
+    --------
+    >>> from uwlab.optics import HenyeyGreenstein
+    >>> round(TruncatedPhase(HenyeyGreenstein(0.9), 0.5).fraction, 4)
+    0.7304
+    """
+
+    model = "truncated"
+
+    def __init__(self, base: PhaseFunction, psi_c: float):
+        if not 0.0 < psi_c < np.pi:
+            raise ValueError(f"`psi_c` must be in (0, pi), got {psi_c}")
+        self.base = base
+        self.psi_c = float(psi_c)
+        self.p_c = float(base.at_angle(np.array(self.psi_c)))
+        cap = 2.0 * np.pi * self.p_c * (1.0 - np.cos(self.psi_c))
+        self.fraction = float(1.0 - _tail_probability(base, self.psi_c) - cap)
+
+    def params(self) -> dict[str, Any]:
+        return {"base": repr(self.base), "psi_c": self.psi_c}
+
+    def _breakpoints(self) -> NDArray[np.float64]:
+        return np.array([self.psi_c])
+
+    def at_angle(self, psi: ArrayLike) -> NDArray[np.float64]:
+        x = np.asarray(psi, dtype=np.float64)
+        p = np.where(x < self.psi_c, self.p_c, self.base.at_angle(np.maximum(x, self.psi_c)))
+        return np.asarray(p / (1.0 - self.fraction), dtype=np.float64)
+
+    def __call__(self, mu: ArrayLike) -> NDArray[np.float64]:
+        return self.at_angle(psi_from_mu(mu))
+
+
+@dataclass(frozen=True)
+class EffectiveWater(Water):
+    """A water with a given extinction: the legs of light that scattered at a wide angle.
+
+    ``extinction`` returns ``attenuation`` (c2), not a + b; ``scattering`` is b1 and
+    ``phase`` p1. It may be below b1 (the closure keeps part of the scattered light).
+    """
+
+    attenuation: NDArray[np.float64] = field(default_factory=lambda: np.zeros(1))
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        att = np.atleast_1d(np.asarray(self.attenuation, dtype=np.float64))
+        if att.shape != self.absorption.shape or not np.all(np.isfinite(att)) or np.any(att < 0):
+            raise ValueError(f"`attenuation` must be (C,) finite and >= 0, got {att.tolist()}")
+        object.__setattr__(self, "attenuation", att)
+
+    @property
+    def extinction(self) -> NDArray[np.float64]:
+        return np.asarray(self.attenuation, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class SimilarWaters:
+    """The two waters of the all-orders model (see the module docstring).
+
+    Attributes
+    ----------
+    direct : Water
+        a, b1 = b (1 - f), p1: its extinction c1 = a + b1 attenuates quasi-direct light.
+    scattered : EffectiveWater
+        b1, p1, extinction c2 = a + b1 (1 - kappa g1): one wide-angle scattering and the
+        legs after it.
+    """
+
+    direct: Water
+    scattered: EffectiveWater
+
+    @classmethod
+    def of(cls, water: Water, *, psi_c: float = PSI_C, kappa: float = KAPPA) -> SimilarWaters:
+        """The similar waters of ``water``.
+
+        Examples
+        --------
+        >>> from uwlab.optics import HenyeyGreenstein, Water
+        >>> sw = SimilarWaters.of(Water([0.2], [0.5], HenyeyGreenstein(0.9), ("G",)))
+        >>> [round(float(x), 4) for x in (sw.direct.extinction[0], sw.scattered.extinction[0])]
+        [0.3348, 0.2534]
+        """
+        tp = TruncatedPhase(water.phase, psi_c)
+        b1 = water.scattering * (1.0 - tp.fraction)
+        w1 = Water(water.absorption, b1, tp, water.channels)
+        c2 = water.absorption + b1 * (1.0 - kappa * tp.mean_cosine())
+        w2 = EffectiveWater(water.absorption, b1, tp, water.channels, attenuation=c2)
+        return cls(w1, w2)
+
+
+def scaled_water(water: Water, psi_c: float = PSI_C) -> Water:
+    """The similar water of one truncation: b' = b (1 - f), c' = a + b', phase truncated."""
+    tp = TruncatedPhase(water.phase, psi_c)
+    return Water(water.absorption, water.scattering * (1.0 - tp.fraction), tp, water.channels)
+
+
+def multiple_direct_gain(geom: Geometry, water: Water) -> NDArray[np.float64]:
+    """Gamma_dir of every order (N, C): E(c1) / pi * exp(-c1 D), c1 = a + b (1 - f)."""
+    return comp.direct_gain(geom, SimilarWaters.of(water).direct)
+
+
+def multiple_scatter_irradiance(
+    geom: Geometry, water: Water, *, quad: Quadrature | None = None
+) -> NDArray[np.float64]:
+    """Irradiance (N, C) [W/m^2] at each pixel's surface point from light that scattered
+    at a wide angle (once, with the closure of the higher orders)."""
+    q = Quadrature() if quad is None else quad
+    return comp.scatter_irradiance(geom, SimilarWaters.of(water).scattered, quad=q)
+
+
+@dataclass
+class AllOrdersAssembly(ModelAssembly):
+    """The parts of the all-orders model (every order of scattering), like
+    :class:`~uwlab.model.assembly.ModelAssembly` for single scattering and with the same
+    attributes, so :func:`uwlab.model.render` and :func:`uwlab.model.build_operator` use
+    either. ``scene`` keeps the true water; the parts use :class:`SimilarWaters`.
+
+    - ``direct_gain``: E(c1) / pi * exp(-c1 D) (the forward peak taken as unscattered);
+    - ``scatter_gain``: E_sc(b1 p1, c2) / pi * exp(-c1 D);
+    - ``backscatter``: backscatter(b1 p1, c2);
+    - ``blur``: the blur operator of the scattered water (b1 p1, c2), whose source is all
+      the light leaving the surface, albedo (E(c1) + E_sc) / pi (+ emission).
+    """
+
+    @cached_property
+    def waters(self) -> SimilarWaters:
+        return SimilarWaters.of(self.scene.water)
+
+    @cached_property
+    def direct_gain(self) -> NDArray[np.float64]:
+        return comp.direct_gain(self.geom, self.waters.direct)
+
+    @cached_property
+    def emission_direct(self) -> NDArray[np.float64]:
+        return comp.emission_direct(self.geom, self.waters.direct)
+
+    @cached_property
+    def scatter_irradiance(self) -> NDArray[np.float64]:
+        """E_sc (N, C) of the scattered water at each pixel's surface point."""
+        return comp.scatter_irradiance(self.geom, self.waters.scattered, quad=self.quad)
+
+    @cached_property
+    def scatter_gain(self) -> NDArray[np.float64]:
+        geom = self.geom
+        d = np.where(geom.valid, geom.range, 0.0)
+        g = self.scatter_irradiance / np.pi * np.exp(-d[:, None] * self.waters.direct.extinction)
+        g[~geom.valid] = 0.0
+        return g
+
+    @cached_property
+    def backscatter(self) -> NDArray[np.float64]:
+        return comp.backscatter(self.geom, self.waters.scattered, quad=self.quad)
+
+    @cached_property
+    def blur(self) -> BlurOperator:
+        return make_blur_operator(replace(self.scene, water=self.waters.scattered), self.geom)
+
+    @cached_property
+    def outside(self) -> OutsideSources | None:
+        blur = self.blur
+        if not (blur.enabled and blur.extend == "none"):
+            return None
+        lit = replace(self.scene, water=self.waters.direct)
+        hits = [outside_hits(lit, r) for r in blur.outside_rays()]
+        return [h[0] for h in hits], [h[1] for h in hits]
+
+    @cached_property
+    def irradiance(self) -> NDArray[np.float64]:
+        """All the irradiance at each pixel's surface point: E(c1) + E_sc."""
+        e = self.geom.irradiance(self.waters.direct.extinction) + self.scatter_irradiance
+        e[~self.geom.valid] = 0.0
+        return e
+
+
+def assembly(scene: Scene, geom: Geometry, quad: comp.Quadrature, orders: str) -> ModelAssembly:
+    """The model's parts for ``orders`` ("single": the paper's; "multiple": every order)."""
+    if orders == "single":
+        return ModelAssembly(scene, geom, quad)
+    if orders == "multiple":
+        return AllOrdersAssembly(scene, geom, quad)
+    raise ValueError(f"`orders` must be one of {', '.join(ORDERS)}, got {orders!r}")
+
+
+__all__ = [
+    "KAPPA",
+    "AllOrdersAssembly",
+    "assembly",
+    "multiple_direct_gain",
+    "multiple_scatter_irradiance",
+    "ORDERS",
+    "PSI_C",
+    "EffectiveWater",
+    "SimilarWaters",
+    "TruncatedPhase",
+    "scaled_water",
+]
