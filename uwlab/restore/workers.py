@@ -1,0 +1,57 @@
+"""Worker processes that die with their parent.
+
+A :class:`concurrent.futures.ProcessPoolExecutor` worker blocks in its task; when the batch
+process is killed (``SIGKILL``, the OOM killer, a lost terminal) nothing tells the worker,
+and it runs on, holding memory and CPU, possibly writing outputs nobody waits for.
+:func:`die_with_parent` is the pool's ``initializer``: on Linux it asks the kernel to send
+the worker ``SIGKILL`` when its parent exits (``prctl(PR_SET_PDEATHSIG)``), and everywhere
+it starts a daemon thread that exits the worker as soon as its parent process id changes
+(the worker has been re-parented, i.e. orphaned).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+import signal
+import sys
+import threading
+
+__all__ = ["die_with_parent"]
+
+_PR_SET_PDEATHSIG = 1
+
+
+def _pdeathsig() -> bool:
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        return int(libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)) == 0
+    except (OSError, AttributeError):  # pragma: no cover - no libc / no prctl
+        return False
+
+
+def die_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
+    """Make this (worker) process exit when process ``parent_pid`` is gone.
+
+    Parameters
+    ----------
+    parent_pid : int
+        Process id of the parent, taken in the parent (``os.getpid()`` when the pool is
+        made) and passed through ``initargs``.
+    poll_s : float
+        Interval of the watchdog thread (s).
+    """
+    _pdeathsig()
+    if os.getppid() != parent_pid:  # the parent died before we got here
+        os._exit(1)
+
+    def watch() -> None:
+        while True:
+            threading.Event().wait(poll_s)
+            if os.getppid() != parent_pid:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="uwlab-parent-watchdog", daemon=True).start()
