@@ -6,8 +6,8 @@ and exit status 2, never a traceback, a runaway allocation or a file written:
 
 - config files (TOML): at most :data:`MAX_CONFIG_BYTES`, no NUL or other control bytes
   (binary files), valid UTF-8, tables and arrays nested at most :data:`MAX_NESTING` deep;
-- numbers: finite and representable as a float (a 400-digit integer is refused, not
-  overflowed);
+- numbers: finite, representable as a float (a 400-digit integer is refused, not
+  overflowed) and at most :data:`MAX_MAGNITUDE` in size unless a key says otherwise;
 - images (camera, textures, depth maps, flat fields): at most :data:`MAX_IMAGE_PIXELS`
   pixels and :data:`MAX_IMAGE_SIDE` per side, read from the file header before the pixels;
 - session plans: at most :data:`MAX_FRAMES` frames, counted before the frames are built.
@@ -41,6 +41,7 @@ __all__ = [
     "MAX_FRAMES",
     "MAX_IMAGE_PIXELS",
     "MAX_IMAGE_SIDE",
+    "MAX_MAGNITUDE",
     "MAX_NESTING",
     "as_float",
     "check_frame_count",
@@ -62,6 +63,8 @@ MAX_CONFIG_BYTES = 4 * 1024 * 1024
 MAX_NESTING = 32
 #: most frames a capture plan may expand to
 MAX_FRAMES = 100_000
+#: largest magnitude of any number in a config file (keys may have tighter ranges)
+MAX_MAGNITUDE = 1e12
 
 _CONTROL = frozenset(range(0x20)) - {0x09, 0x0A, 0x0D}
 
