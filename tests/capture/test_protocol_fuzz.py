@@ -47,7 +47,7 @@ def oracle_body(line: bytes) -> str | None:
 
 def fr(body: str) -> bytes:
     """Frame ``body`` by hand (no validation: the body may be hostile)."""
-    raw = body.encode("latin-1")
+    raw = body.encode("utf-8")
     x = 0
     for b in raw:
         x ^= b
@@ -275,12 +275,12 @@ def fuzz(n_replies: int, seed: int) -> dict[str, int]:
                 f"{op}: reply {line!r} raised untyped {type(exc).__name__}: {exc}"
             ) from exc
         finally:
-            if ctl._n_channels is None:
-                ctl._firmware, ctl._n_channels = "UWLC-TEST", 4
+            identity = (ctl._firmware, ctl._n_channels)
+            ctl._firmware, ctl._n_channels = "UWLC-TEST", 4  # for the next operation
         # accepted: the line must be well framed per the page, and the values in range
         got = oracle_body(line)
         assert got is not None, f"{op}: badly framed reply {line!r} accepted as {result!r}"
-        check_result(op, result, 4, got)
+        check_result(op, result if op != "identify" else identity, 4, got)
         counts["accepted"] += 1
     return counts
 
