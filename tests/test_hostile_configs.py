@@ -51,6 +51,7 @@ def _loaders() -> dict[str, Callable[[Path], Any]]:
     except ImportError:  # before the module split of issue 8
         from uwlab.calibrate.board import load_board
         from uwlab.capture.session import load_plan
+
         from uwlab.scene.config import load_rig, load_scene, load_water
 
     return {
@@ -201,7 +202,17 @@ _NUMBER = re.compile(r"(?<![\w.\"-])-?\d+(?:\.\d+)?(?:[eE][+-]?\d+)?(?![\w.\"])"
 _VALUE_LINE = re.compile(r"^(\s*[A-Za-z_][\w-]*\s*=\s*)(.+)$", re.M)
 
 #: numbers no file may accept anywhere (not finite, or out of any physical range)
-NEVER_VALID = ("inf", "-inf", "nan", "+nan", "1e308", "-1e308", "9" * 400, "-" + "9" * 400)
+NEVER_VALID = (
+    "inf",
+    "-inf",
+    "nan",
+    "+nan",
+    "1e308",
+    "-1e308",
+    "9" * 400,
+    "-" + "9" * 400,
+    "9" * 5000,
+)
 #: numbers that are valid somewhere and invalid elsewhere
 SOMETIMES = ("0", "-1", "0.0", "1e-308", "1e15", "-1e15", "123456789", "1.0", "2", "4294967297")
 
@@ -296,7 +307,7 @@ def nav_mutation(draw: st.DrawFn) -> tuple[bytes, bool]:
     if choice == 1:
         value = draw(st.sampled_from(("abc", "", "0", "-2", "1_0", "0x10", "90", "-90", "1e5")))
         cell = draw(st.sampled_from(("2.0", "3.0", "-2.0")))
-        must = value in ("abc", "", "0", "-2", "0x10", "1_0")
+        must = value in ("abc", "", "0x10", "1_0") or (cell == "2.0" and value in ("0", "-2"))
         return text.replace(cell, value, 1).encode(), must
     if choice == 2:
         raw = text.encode()
@@ -434,7 +445,7 @@ def test_camera_size_bounded_before_allocating(base: Path, side: int) -> None:
     assert time.perf_counter() - t0 < 5.0
     assert peak < 64 * 2**20
     if side * side > MAX_IMAGE_PIXELS:
-        assert "MP" in str(err) or "maximum" in str(err)
+        assert "MP" in str(err) or "<= 100000" in str(err), err
 
 
 def test_water_coefficients_bounded(base: Path) -> None:

@@ -6,6 +6,15 @@ catch either (``except ConfigError`` or ``except ValueError``).
 
 from __future__ import annotations
 
+#: longest message of an input error: the CLI prints it as one line on stderr
+MAX_MESSAGE = 500
+
+
+def one_line(text: str, limit: int = MAX_MESSAGE) -> str:
+    """``text`` on one line (newlines as spaces), cut to ``limit`` characters."""
+    flat = " ".join(text.splitlines())
+    return flat if len(flat) <= limit else flat[: limit - 3] + "..."
+
 
 class UwlabError(Exception):
     """Base of every error uwlab raises on purpose."""
@@ -27,13 +36,18 @@ class ConfigError(UwlabError, ValueError):
             where = f"{file}: "
         if key is not None:
             where += f"{key}: "
-        super().__init__(where + message)
+        super().__init__(one_line(where + message))
 
 
 class InputError(UwlabError, ValueError):
     """An input array, image or file is missing, malformed or inconsistent."""
 
     exit_code = 2
+
+    def __init__(self, *args: object) -> None:
+        if args and isinstance(args[0], str):
+            args = (one_line(args[0]), *args[1:])
+        super().__init__(*args)
 
 
 class GeometryError(InputError):

@@ -17,6 +17,7 @@ from typing import Any
 
 from uwlab.capture.cameras import TargetPose
 from uwlab.errors import ConfigError
+from uwlab.io.limits import as_float, check_frame_count
 from uwlab.optics.water import Water
 from uwlab.scene.board import Board
 from uwlab.scene.board_file import board_from_dict, load_board
@@ -130,24 +131,37 @@ class SessionPlan:
 
 def _sub_source(value: Any, base: Path, key: str, file: str) -> tuple[Any, Path | None]:
     if isinstance(value, str):
-        p = (base / value).resolve()
-        if not p.is_file():
+        try:
+            p = (base / value).resolve()
+            found = p.is_file()
+        except (OSError, ValueError):  # a name too long, a NUL byte
+            found = False
+        if not found:
             raise ConfigError(
-                f"file {value!r} not found (relative to the plan)", file=file, key=key
+                f"file {_short(value)} not found (relative to the plan)", file=file, key=key
             )
         return p, p
     if isinstance(value, dict):
         return value, None
-    raise ConfigError(f"must be a file path or an inline table, got {value!r}", file=file, key=key)
+    raise ConfigError(
+        f"must be a file path or an inline table, got {_short(value)}", file=file, key=key
+    )
+
+
+def _short(v: Any) -> str:
+    text = repr(v)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def _number(v: Any, *, file: str, key: str, lo: float, hi: float, open_lo: bool = False) -> float:
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(float(v)):
-        raise ConfigError(f"must be a number, got {v!r}", file=file, key=key)
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(as_float(v)):
+        raise ConfigError(f"must be a finite number, got {_short(v)}", file=file, key=key)
     x = float(v)
     if x < lo or x > hi or (open_lo and x == lo):
         raise ConfigError(
-            f"must be in {'(' if open_lo else '['}{lo:g}, {hi:g}], got {v!r}", file=file, key=key
+            f"must be in {'(' if open_lo else '['}{lo:g}, {hi:g}], got {_short(v)}",
+            file=file,
+            key=key,
         )
     return x
 
@@ -172,7 +186,7 @@ def load_plan(path: str | os.PathLike[str]) -> SessionPlan:
         )
     if data.get("schema") != PLAN_SCHEMA:
         raise ConfigError(
-            f'must be "{PLAN_SCHEMA}", got {data.get("schema")!r}', file=file, key="schema"
+            f'must be "{PLAN_SCHEMA}", got {_short(data.get("schema"))}', file=file, key="schema"
         )
     for k in ("rig", "lights", "steps"):
         if k not in data:
@@ -209,7 +223,7 @@ def load_plan(path: str | os.PathLike[str]) -> SessionPlan:
             )
         if isinstance(c, bool) or not isinstance(c, int) or not 0 <= c < 16:
             raise ConfigError(
-                f"must be a channel number 0..15, got {c!r}", file=file, key=f"lights.{n}"
+                f"must be a channel number 0..15, got {_short(c)}", file=file, key=f"lights.{n}"
             )
         channels[n] = c
     missing = [n for n in names if n not in channels]
@@ -222,10 +236,14 @@ def load_plan(path: str | os.PathLike[str]) -> SessionPlan:
 
     fmt = data.get("frame_format", "png")
     if fmt not in ("png", "tiff"):
-        raise ConfigError(f'must be "png" or "tiff", got {fmt!r}', file=file, key="frame_format")
+        raise ConfigError(
+            f'must be "png" or "tiff", got {_short(fmt)}', file=file, key="frame_format"
+        )
     seed = data.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ConfigError(f"must be an integer >= 0, got {seed!r}", file=file, key="seed")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
+        raise ConfigError(
+            f"must be an integer 0..2^63-1, got {_short(seed)}", file=file, key="seed"
+        )
     settle = _number(
         data.get("settle_timeout_s", 5.0),
         file=file,
@@ -251,20 +269,20 @@ def load_plan(path: str | os.PathLike[str]) -> SessionPlan:
             )
         sname = str(st.get("name", f"step{si}"))
         if sname in seen_names:
-            raise ConfigError(f"duplicate step name {sname!r}", file=file, key=f"{key}.name")
+            raise ConfigError(f"duplicate step name {_short(sname)}", file=file, key=f"{key}.name")
         seen_names.add(sname)
         target = None
         if "target" in st:
             t = st["target"]
             if not isinstance(t, dict) or set(t) != {"rvec", "tvec"}:
                 raise ConfigError(
-                    f"must be {{ rvec = [...], tvec = [...] }}, got {t!r}",
+                    f"must be {{ rvec = [...], tvec = [...] }}, got {_short(t)}",
                     file=file,
                     key=f"{key}.target",
                 )
             try:
                 target = TargetPose(tuple(t["rvec"]), tuple(t["tvec"]))
-            except (TypeError, ValueError, ConfigError) as exc:
+            except (TypeError, ValueError, OverflowError, ConfigError) as exc:
                 raise ConfigError(str(exc), file=file, key=f"{key}.target") from None
             if target.tvec[2] <= 0:
                 raise ConfigError(
@@ -274,7 +292,9 @@ def load_plan(path: str | os.PathLike[str]) -> SessionPlan:
                 )
         prompt = st.get("prompt")
         if prompt is not None and not isinstance(prompt, str):
-            raise ConfigError(f"must be a string, got {prompt!r}", file=file, key=f"{key}.prompt")
+            raise ConfigError(
+                f"must be a string, got {_short(prompt)}", file=file, key=f"{key}.prompt"
+            )
         if "target" in st and board is None:
             raise ConfigError(
                 "a target pose needs `board` at the top of the plan", file=file, key=f"{key}.target"
@@ -290,7 +310,7 @@ def load_plan(path: str | os.PathLike[str]) -> SessionPlan:
         for li, s in enumerate(settings):
             if not isinstance(s, dict):
                 raise ConfigError(
-                    f"must be a table light = level, got {s!r}",
+                    f"must be a table light = level, got {_short(s)}",
                     file=file,
                     key=f"{key}.lights[{li}]",
                 )
@@ -322,11 +342,15 @@ def load_plan(path: str | os.PathLike[str]) -> SessionPlan:
         repeats = st.get("repeats", 1)
         if isinstance(repeats, bool) or not isinstance(repeats, int) or not 1 <= repeats <= 10000:
             raise ConfigError(
-                f"must be an integer 1..10000, got {repeats!r}", file=file, key=f"{key}.repeats"
+                f"must be an integer 1..10000, got {_short(repeats)}",
+                file=file,
+                key=f"{key}.repeats",
             )
         gain = _number(
             st.get("gain", 1.0), file=file, key=f"{key}.gain", lo=0.0, hi=1e6, open_lo=True
         )
+        # counted before building: a plan of 10^7 frames must not allocate them first
+        check_frame_count(len(frames) + len(resolved) * len(exposures) * repeats, file=file)
         for lights in resolved:
             for e in exposures:
                 for r in range(repeats):

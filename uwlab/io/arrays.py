@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uwlab.errors import InputError
+from uwlab.io.limits import check_image_file, check_image_shape
 
 #: file suffixes the readers understand
 TEXTURE_SUFFIXES = (".png", ".npy", ".tif", ".tiff")
@@ -27,34 +28,51 @@ DEPTH_SUFFIXES = (".png", ".npy", ".tif", ".tiff")
 
 
 def _read_raw(path: Path) -> NDArray[np.generic]:
-    """The stored array of a PNG / TIFF / NPY file, channel-last, colour in RGB order."""
+    """The stored array of a PNG / TIFF / NPY file, channel-last, colour in RGB order.
+
+    The header is read first: an image over :data:`uwlab.io.limits.MAX_IMAGE_PIXELS` is
+    refused before its pixels are allocated, and any reader failure is an InputError.
+    """
     suffix = path.suffix.lower()
     if not path.is_file():
         raise InputError(f"{path}: file not found")
+    if suffix not in (".npy", ".tif", ".tiff", ".png"):
+        raise InputError(f"{path}: unsupported file type {suffix!r}; use one of .png, .npy, .tif")
+    check_image_file(path)
+    try:
+        arr = _decode(path, suffix)
+    except InputError:
+        raise
+    except (ValueError, OSError, EOFError, MemoryError, KeyError, IndexError, TypeError) as exc:
+        raise InputError(f"{path}: cannot be read ({type(exc).__name__}: {exc})"[:300]) from None
+    if arr.dtype.kind not in "uif":
+        raise InputError(f"{path}: unsupported dtype {arr.dtype}")
+    if arr.ndim not in (2, 3) or 0 in arr.shape:
+        raise InputError(f"{path}: must be an (H, W) or (H, W, C) image, got shape {arr.shape}")
+    check_image_shape(arr.shape[0], arr.shape[1], what="image", file=str(path))
+    return arr
+
+
+def _decode(path: Path, suffix: str) -> NDArray[np.generic]:
     if suffix == ".npy":
-        try:
-            arr = np.load(path, allow_pickle=False)
-        except ValueError as exc:
-            raise InputError(f"{path}: not a plain .npy array ({exc})") from exc
+        arr = np.load(path, allow_pickle=False)
         return np.asarray(arr)
     if suffix in (".tif", ".tiff"):
         import tifffile
 
         return np.asarray(tifffile.imread(path))
-    if suffix == ".png":
-        arr = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if arr is None:
-            raise InputError(f"{path}: cannot be read as a PNG image")
-        if arr.ndim == 3:
-            if arr.shape[2] == 4:
-                raise InputError(
-                    f"{path}: PNG with an alpha channel is not supported; "
-                    "save it as grey or RGB (or as .npy)"
-                )
-            if arr.shape[2] == 3:
-                arr = arr[..., ::-1]
-        return np.ascontiguousarray(arr)
-    raise InputError(f"{path}: unsupported file type {suffix!r}; use one of .png, .npy, .tif")
+    arr = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if arr is None:
+        raise InputError(f"{path}: cannot be read as a PNG image")
+    if arr.ndim == 3:
+        if arr.shape[2] == 4:
+            raise InputError(
+                f"{path}: PNG with an alpha channel is not supported; "
+                "save it as grey or RGB (or as .npy)"
+            )
+        if arr.shape[2] == 3:
+            arr = arr[..., ::-1]
+    return np.ascontiguousarray(arr)
 
 
 def read_texture(path: str | Path, *, channels: int | None = None) -> NDArray[np.float64]:

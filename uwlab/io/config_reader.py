@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from uwlab.errors import ConfigError
+from uwlab.io.limits import MAX_MAGNITUDE, as_float
 from uwlab.io.toml import read_toml
 
 __all__ = [
@@ -123,7 +124,7 @@ class TableReader:
                 )
         elif not is_number(value):
             raise self.error(k, f"must be a number, got {type_name(value)} {fmt_value(value)}")
-        _check_range(self, k, float(value), value, lo=lo, hi=hi, lo_open=lo_open)
+        _check_range(self, k, as_float(value), value, lo=lo, hi=hi, lo_open=lo_open)
         return int(value) if integer else float(value)
 
     def vector(
@@ -156,10 +157,9 @@ class TableReader:
             raise self.error(k, f"must have {want} elements, got {len(value)}: {fmt_value(value)}")
         if len(value) < min_length:
             raise self.error(k, f"must have at least {min_length} elements, got {fmt_value(value)}")
-        arr = np.asarray(value, dtype=np.float64)
         for i, item in enumerate(value):
-            _check_range(self, f"{k}[{i}]", float(item), item, lo=lo, hi=hi, lo_open=lo_open)
-        return arr
+            _check_range(self, f"{k}[{i}]", as_float(item), item, lo=lo, hi=hi, lo_open=lo_open)
+        return np.asarray(value, dtype=np.float64)
 
     def string(
         self, k: str, default: Any = _MISSING, *, choices: tuple[str, ...] | None = None
@@ -170,7 +170,7 @@ class TableReader:
         if not isinstance(value, str):
             raise self.error(k, f"must be a string, got {type_name(value)} {fmt_value(value)}")
         if choices is not None and value not in choices:
-            raise self.error(k, f"must be one of {', '.join(choices)}; got {value!r}")
+            raise self.error(k, f"must be one of {', '.join(choices)}; got {fmt_value(value)}")
         return value
 
     def strings(self, k: str, default: Any = _MISSING) -> Any:
@@ -226,8 +226,14 @@ class TableReader:
         p = Path(value)
         if not p.is_absolute():
             p = base / p
-        if not p.is_file():
-            raise self.error(k, f"file not found: {value!r} (looked for {p})")
+        try:
+            found = p.is_file()
+        except (OSError, ValueError):  # a name too long, a NUL byte
+            found = False
+        if not found:
+            raise self.error(
+                k, f"file not found: {fmt_value(value)} (looked for {fmt_value(str(p))})"
+            )
         return p
 
     def schema(self, expected: str, *, required: bool = True) -> None:
@@ -236,7 +242,7 @@ class TableReader:
             return
         value = self.string("schema")
         if value != expected:
-            raise self.error("schema", f"must be {expected!r}, got {value!r}")
+            raise self.error("schema", f"must be {expected!r}, got {fmt_value(value)}")
 
 
 def _check_range(
@@ -250,7 +256,11 @@ def _check_range(
     lo_open: bool,
 ) -> None:
     if not math.isfinite(x):
+        if isinstance(shown, int) and not isinstance(shown, bool):
+            raise r.error(k, f"is out of range ({len(str(abs(shown)))} digits)")
         raise r.error(k, f"must be finite, got {fmt_value(shown)}")
+    if abs(x) > MAX_MAGNITUDE:
+        raise r.error(k, f"must be within +-{MAX_MAGNITUDE:g}, got {fmt_value(shown)}")
     if lo is not None and (x < lo or (lo_open and x == lo)):
         raise r.error(k, f"must be {'>' if lo_open else '>='} {lo:g}, got {fmt_value(shown)}")
     if hi is not None and x > hi:

@@ -103,6 +103,8 @@ def parse_toml_bytes(data: bytes, *, file: str | None = None) -> dict[str, Any]:
         table = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"not valid TOML: {exc}", file=file) from None
+    except ValueError as exc:  # an integer of more than 4300 digits
+        raise ConfigError(f"not valid TOML: {str(exc)[:80]}", file=file) from None
     except RecursionError:  # pragma: no cover - the text check stops this first
         raise ConfigError(f"nested deeper than {MAX_NESTING} levels", file=file) from None
     check_nesting(table, file=file)
@@ -201,7 +203,7 @@ def as_float(value: Any) -> float:
     try:
         return float(value)
     except OverflowError:
-        return math.copysign(math.inf, value)
+        return -math.inf if value < 0 else math.inf
 
 
 def check_image_shape(

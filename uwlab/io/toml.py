@@ -13,31 +13,25 @@ import json
 import math
 import os
 import re
-import tomllib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from uwlab.errors import ConfigError
 from uwlab.io.atomic import write_atomic
+from uwlab.io.limits import load_toml_file
 
 __all__ = ["dumps_toml", "read_toml", "write_toml"]
 
 
 def read_toml(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Parse a TOML file; syntax errors become :class:`ConfigError` naming the file."""
-    p = Path(path)
-    if not p.is_file():
-        raise ConfigError("file not found", file=str(p))
-    try:
-        with p.open("rb") as fh:
-            return tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"not valid TOML: {exc}", file=str(p)) from exc
-    except UnicodeDecodeError as exc:
-        raise ConfigError(f"not valid UTF-8 TOML: {exc}", file=str(p)) from exc
+    """Parse a TOML file within the bounds of :mod:`uwlab.io.limits`.
+
+    A missing file, a file over 4 MiB, a binary file, invalid UTF-8, invalid TOML or arrays
+    nested more than 32 deep are :class:`ConfigError` naming the file (never a traceback).
+    """
+    return load_toml_file(path)
 
 
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")

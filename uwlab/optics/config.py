@@ -20,6 +20,8 @@ from typing import Any
 import numpy as np
 
 from uwlab.errors import ConfigError
+from uwlab.io.config_reader import fmt_value
+from uwlab.io.limits import MAX_MAGNITUDE, as_float
 from uwlab.optics.phase import (
     FournierForand,
     HenyeyGreenstein,
@@ -44,11 +46,15 @@ PHASE_MODELS: dict[str, tuple[frozenset[str], frozenset[str]]] = {
 def _number(table: Mapping[str, Any], key: str, *, file: str | None, prefix: str) -> float:
     value = table[key]
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError(f"must be a number, got {value!r}", file=file, key=f"{prefix}.{key}")
-    value = float(value)
-    if not np.isfinite(value):
-        raise ConfigError(f"must be finite, got {value!r}", file=file, key=f"{prefix}.{key}")
-    return value
+        raise ConfigError(
+            f"must be a number, got {fmt_value(value)}", file=file, key=f"{prefix}.{key}"
+        )
+    x = as_float(value)
+    if not np.isfinite(x) or abs(x) > MAX_MAGNITUDE:
+        raise ConfigError(
+            f"must be finite, got {fmt_value(value)}", file=file, key=f"{prefix}.{key}"
+        )
+    return x
 
 
 def _numbers(table: Mapping[str, Any], key: str, *, file: str | None, prefix: str) -> list[float]:
@@ -57,9 +63,14 @@ def _numbers(table: Mapping[str, Any], key: str, *, file: str | None, prefix: st
         isinstance(v, bool) or not isinstance(v, int | float) for v in value
     ):
         raise ConfigError(
-            f"must be a list of numbers, got {value!r}", file=file, key=f"{prefix}.{key}"
+            f"must be a list of numbers, got {fmt_value(value)}", file=file, key=f"{prefix}.{key}"
         )
-    return [float(v) for v in value]
+    out = [as_float(v) for v in value]
+    if not all(np.isfinite(x) and abs(x) <= MAX_MAGNITUDE for x in out):
+        raise ConfigError(
+            f"must be finite numbers, got {fmt_value(value)}", file=file, key=f"{prefix}.{key}"
+        )
+    return out
 
 
 def _strip(e: ConfigError) -> str:
@@ -103,7 +114,7 @@ def phase_from_config(
     """
     if not isinstance(table, Mapping):
         raise ConfigError(
-            f'must be a table like {{ model = "hg", g = 0.9 }}, got {table!r}',
+            f'must be a table like {{ model = "hg", g = 0.9 }}, got {fmt_value(table)}',
             file=file,
             key=prefix,
         )
@@ -114,7 +125,7 @@ def phase_from_config(
     model = table["model"]
     if not isinstance(model, str) or model not in PHASE_MODELS:
         raise ConfigError(
-            f"unknown model {model!r} (one of {sorted(PHASE_MODELS)})",
+            f"unknown model {fmt_value(model)} (one of {sorted(PHASE_MODELS)})",
             file=file,
             key=f"{prefix}.model",
         )

@@ -36,6 +36,10 @@ __all__ = [
 
 WATER_SCHEMA = "uwlab.water/1"
 
+#: largest absorption or scattering coefficient a water file may give [1/m] (the most
+#: turbid natural waters stay below ~50 1/m; beyond this the model's exponentials underflow)
+MAX_COEFFICIENT = 1000.0
+
 
 def _phase(r: TableReader, k: str) -> PhaseFunction:
     """The ``phase`` inline table (models and checks of :mod:`uwlab.optics.config`)."""
@@ -84,8 +88,8 @@ def read_water_table(
                 raise rekey(exc, file=r.file, prefix=r.key("preset")) from exc
             raise rekey(exc, file=r.file, prefix=r.prefix) from exc
         return water, None if posterior is None else dict(posterior)
-    absorption = r.vector("absorption", lo=0.0)
-    scattering = r.vector("scattering", lo=0.0, length=absorption.size)
+    absorption = r.vector("absorption", lo=0.0, hi=MAX_COEFFICIENT)
+    scattering = r.vector("scattering", lo=0.0, hi=MAX_COEFFICIENT, length=absorption.size)
     phase = _phase(r, "phase")
     r.finish()
     if channels is not None:

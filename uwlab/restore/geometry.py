@@ -8,6 +8,8 @@ batch restoration").
 from __future__ import annotations
 
 import csv
+import io
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -113,42 +115,77 @@ class NavRecord:
     pitch_deg: float
 
 
+#: largest navigation CSV read [bytes]
+MAX_NAV_BYTES = 64 * 1024 * 1024
+#: highest altitude accepted [m]
+MAX_ALTITUDE_M = 10_000.0
+_CSV_NUMBER = re.compile(r"[-+]?([0-9]+(\.[0-9]*)?|\.[0-9]+)([eE][-+]?[0-9]{1,3})?")
+
+
+def _nav_number(text: str, *, where: str, column: str) -> float:
+    if not _CSV_NUMBER.fullmatch(text):
+        raise InputError(f"{where}: {column} {text[:40]!r} is not a number")
+    return float(text)
+
+
 def read_nav(path: str | Path) -> dict[str, NavRecord]:
     """Navigation CSV -> records keyed by image file name and by stem.
 
     Raises
     ------
     InputError
-        Missing columns, non-numeric or non-positive altitude, duplicate images.
+        Unreadable, binary or non-UTF-8 file, missing columns, a value that is not a plain
+        decimal number (``inf``, ``nan``, ``1_0`` are not), altitude outside
+        (0, :data:`MAX_ALTITUDE_M`], roll or pitch not within (-90, 90) degrees, an image
+        listed twice.
     """
     p = Path(path)
     need = ("image", "altitude_m", "roll_deg", "pitch_deg")
     out: dict[str, NavRecord] = {}
-    with p.open(newline="") as fh:
-        reader = csv.DictReader(fh)
-        cols = [c.strip() for c in (reader.fieldnames or [])]
-        missing = [c for c in need if c not in cols]
+    try:
+        if p.stat().st_size > MAX_NAV_BYTES:
+            raise InputError(f"{p}: larger than {MAX_NAV_BYTES} bytes")
+        data = p.read_bytes()
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read ({exc.strerror or exc})") from None
+    nul = data.find(b"\x00")
+    if nul >= 0:
+        raise InputError(f"{p}: not a text file (NUL byte at {nul})")
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{p}: not valid UTF-8 (byte {exc.start})") from None
+    rows = csv.reader(io.StringIO(text, newline=""))
+    try:
+        header = [c.strip() for c in next(rows, [])]
+        missing = [c for c in need if c not in header]
         if missing:
             raise InputError(f"{p}: missing column(s) {missing}; need {list(need)}")
-        for lineno, row in enumerate(reader, start=2):
-            row = {(k or "").strip(): (v or "").strip() for k, v in row.items()}
-            try:
-                rec = NavRecord(
-                    row["image"],
-                    float(row["altitude_m"]),
-                    float(row["roll_deg"]),
-                    float(row["pitch_deg"]),
+        col = {c: header.index(c) for c in need}
+        for lineno, fields in enumerate(rows, start=2):
+            if not fields or all(not f.strip() for f in fields):
+                continue
+            if len(fields) != len(header):
+                raise InputError(
+                    f"{p}:{lineno}: {len(fields)} fields, the header has {len(header)}"
                 )
-            except ValueError as exc:
-                raise InputError(f"{p}:{lineno}: {exc}") from exc
-            vals = (rec.altitude_m, rec.roll_deg, rec.pitch_deg)
-            if not all(np.isfinite(vals)) or rec.altitude_m <= 0:
-                raise InputError(f"{p}:{lineno}: altitude_m must be > 0 and angles finite")
+            cells = {c: fields[i].strip() for c, i in col.items()}
+            where = f"{p}:{lineno}"
+            alt, roll, pitch = (_nav_number(cells[c], where=where, column=c) for c in need[1:])
+            if not 0 < alt <= MAX_ALTITUDE_M:
+                raise InputError(f"{where}: altitude_m must be in (0, {MAX_ALTITUDE_M:g}]")
+            if not (abs(roll) < 90 and abs(pitch) < 90):
+                raise InputError(f"{where}: roll_deg and pitch_deg must lie within (-90, 90)")
+            if not cells["image"]:
+                raise InputError(f"{where}: empty image name")
+            rec = NavRecord(cells["image"], alt, roll, pitch)
             name = Path(rec.image).name
             for key in {name, image_stem(name)}:
                 if key in out and out[key] != rec:
-                    raise InputError(f"{p}:{lineno}: image {rec.image!r} listed twice")
+                    raise InputError(f"{where}: image {rec.image[:80]!r} listed twice")
                 out[key] = rec
+    except csv.Error as exc:
+        raise InputError(f"{p}: not a valid CSV file ({exc})") from None
     return out
 
 

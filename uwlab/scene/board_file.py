@@ -5,11 +5,14 @@ The board itself (geometry, albedo classes, texture) is :class:`uwlab.scene.boar
 
 from __future__ import annotations
 
-import tomllib
+import math
 from pathlib import Path
 from typing import Any
 
 from uwlab.errors import ConfigError
+from uwlab.io.config_reader import fmt_value, is_number
+from uwlab.io.limits import as_float
+from uwlab.io.toml import read_toml
 from uwlab.scene.board import SCHEMA, Board
 
 __all__ = ["board_from_dict", "load_board"]
@@ -25,6 +28,11 @@ _KEYS_REQUIRED = (
     "albedo_black",
 )
 _KEYS_OPTIONAL = ("legacy_pattern",)
+
+#: most squares along either side of a board
+MAX_SQUARES = 200
+#: longest square side [m]
+MAX_SQUARE_M = 10.0
 
 
 def board_from_dict(data: dict[str, Any], *, source: str | None = None) -> Board:
@@ -43,10 +51,14 @@ def board_from_dict(data: dict[str, Any], *, source: str | None = None) -> Board
     if missing:
         raise ConfigError("missing key", file=f, key=missing[0])
     if data["schema"] != SCHEMA:
-        raise ConfigError(f'must be "{SCHEMA}", got {data["schema"]!r}', file=f, key="schema")
+        raise ConfigError(
+            f'must be "{SCHEMA}", got {fmt_value(data["schema"])}', file=f, key="schema"
+        )
     if data["type"] != "charuco":
         raise ConfigError(
-            f'only "charuco" boards are supported, got {data["type"]!r}', file=f, key="type"
+            f'only "charuco" boards are supported, got {fmt_value(data["type"])}',
+            file=f,
+            key="type",
         )
     sq = data["squares"]
     if (
@@ -55,15 +67,29 @@ def board_from_dict(data: dict[str, Any], *, source: str | None = None) -> Board
         or not all(isinstance(s, int) and not isinstance(s, bool) for s in sq)
     ):
         raise ConfigError(
-            f"must be [squaresX, squaresY] (integers), got {sq!r}", file=f, key="squares"
+            f"must be [squaresX, squaresY] (integers), got {fmt_value(sq)}", file=f, key="squares"
         )
+    if not all(2 <= s <= MAX_SQUARES for s in sq):
+        raise ConfigError(
+            f"must be two integers in 2..{MAX_SQUARES}, got {fmt_value(sq)}", file=f, key="squares"
+        )
+    for key in ("square_m", "marker_m"):
+        val = data[key]
+        if is_number(val) and not (0 < as_float(val) <= MAX_SQUARE_M):
+            raise ConfigError(
+                f"must be a length in (0, {MAX_SQUARE_M:g}] m, got {fmt_value(val)}",
+                file=f,
+                key=key,
+            )
     for key in ("albedo_white", "albedo_black"):
         val = data[key]
         if not isinstance(val, list) or not all(
-            isinstance(v, int | float) and not isinstance(v, bool) for v in val
+            is_number(v) and math.isfinite(as_float(v)) for v in val
         ):
             raise ConfigError(
-                f"must be a list of numbers (one per channel), got {val!r}", file=f, key=key
+                f"must be a list of finite numbers (one per channel), got {fmt_value(val)}",
+                file=f,
+                key=key,
             )
     return Board(
         squares=(sq[0], sq[1]),
@@ -84,13 +110,7 @@ def load_board(path: str | Path) -> Board:
     ------
     ConfigError
         Unknown or missing key, wrong type or range (names file, key and value).
-    FileNotFoundError
-        No such file.
+        Also a missing, binary, non-UTF-8 or too deeply nested file (:mod:`uwlab.io.limits`).
     """
     p = Path(path)
-    try:
-        with p.open("rb") as fh:
-            data = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"not valid TOML: {exc}", file=str(p)) from None
-    return board_from_dict(data, source=str(p))
+    return board_from_dict(read_toml(p), source=str(p))

@@ -18,6 +18,7 @@ from uwlab.errors import ConfigError, InputError
 from uwlab.io.arrays import read_texture
 from uwlab.io.atomic import save_npy_atomic
 from uwlab.io.config_reader import Source, TableReader, fmt_value, rekey, table_source
+from uwlab.io.limits import MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE
 from uwlab.io.toml import write_toml
 from uwlab.scene.camera import Camera
 from uwlab.scene.lights import (
@@ -36,6 +37,10 @@ __all__ = ["BAYER_PATTERNS", "RIG_SCHEMA", "dump_rig", "load_rig", "read_rig_tab
 RIG_SCHEMA = "uwlab.rig/1"
 
 BAYER_PATTERNS = ("RGGB", "BGGR", "GRBG", "GBRG")
+
+#: focal lengths (and principal-point offsets) a camera may have [px]
+MIN_FOCAL_PX = 0.01
+MAX_FOCAL_PX = 1e6
 
 
 def _profile(r: TableReader) -> Profile:
@@ -80,12 +85,18 @@ def _light(r: TableReader, index: int) -> Light:
 
 
 def _camera(r: TableReader) -> Camera:
-    width = r.number("width", integer=True, lo=1)
-    height = r.number("height", integer=True, lo=1)
-    fx = r.number("fx", lo=0.0, lo_open=True)
-    fy = r.number("fy", lo=0.0, lo_open=True)
-    cx = r.number("cx")
-    cy = r.number("cy")
+    width = r.number("width", integer=True, lo=1, hi=MAX_IMAGE_SIDE)
+    height = r.number("height", integer=True, lo=1, hi=MAX_IMAGE_SIDE)
+    if width * height > MAX_IMAGE_PIXELS:
+        raise r.error(
+            "width",
+            f"{width} x {height} = {width * height / 1e6:.0f} MP exceeds the maximum of "
+            f"{MAX_IMAGE_PIXELS // 1_000_000} MP",
+        )
+    fx = r.number("fx", lo=MIN_FOCAL_PX, hi=MAX_FOCAL_PX)
+    fy = r.number("fy", lo=MIN_FOCAL_PX, hi=MAX_FOCAL_PX)
+    cx = r.number("cx", lo=-MAX_FOCAL_PX, hi=MAX_FOCAL_PX)
+    cy = r.number("cy", lo=-MAX_FOCAL_PX, hi=MAX_FOCAL_PX)
     dist = r.vector("dist", None, length=(4, 5, 8, 12, 14))
     r.finish()
     try:
