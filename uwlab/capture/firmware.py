@@ -28,6 +28,7 @@ from uwlab.capture.protocol import (
     encode_ok,
     parse_command,
 )
+from uwlab.capture.wire import wire_float, wire_int
 from uwlab.errors import ProtocolError
 
 FIRMWARE_VERSION = "UWLC-SIM-1.0"
@@ -232,8 +233,8 @@ class Firmware:
             return encode_ok(kw, ch.pulse_width_us, ch.pulse_delay_us)
         _nargs(args, 2)
         try:
-            w, d = int(args[0]), int(args[1])
-        except ValueError:
+            w, d = wire_int(args[0], what="width"), wire_int(args[1], what="delay")
+        except ProtocolError:
             raise _Refuse(ErrorCode.BAD_ARGUMENT, f"expected integers, got {args}") from None
         if not (0 <= w <= 1_000_000 and 0 <= d <= 1_000_000):
             raise _Refuse(
@@ -257,8 +258,8 @@ def _nargs(args: tuple[str, ...], n: int) -> None:
 def _float(args: tuple[str, ...], lo: float, hi: float) -> float:
     _nargs(args, 1)
     try:
-        v = float(args[0])
-    except ValueError:
+        v = wire_float(args[0], what="argument")
+    except ProtocolError:
         raise _Refuse(ErrorCode.BAD_ARGUMENT, f"not a number: {args[0]}") from None
     if not (math.isfinite(v) and lo <= v <= hi):
         raise _Refuse(ErrorCode.OUT_OF_RANGE, f"{args[0]} not in [{lo:g}, {hi:g}]")

@@ -9,6 +9,8 @@ protocol: it is the behavioural simulator the conformance suite compares against
 
 from __future__ import annotations
 
+import re
+
 import serial
 
 from uwlab.capture.devices import ChannelStatus, LightController
@@ -21,7 +23,12 @@ from uwlab.capture.protocol import (
     parse_reply,
 )
 from uwlab.capture.transport import SerialTransport
+from uwlab.capture.wire import MAX_CHANNELS, TEMPERATURE_RANGE_C, wire_float, wire_int
 from uwlab.errors import DeviceFaultError, ProtocolError, StaleReply
+
+#: longest pulse width or delay on the wire (us)
+MAX_TIME_US = 1_000_000
+_FAULT = re.compile(r"[A-Z][A-Z0-9_]{0,31}")
 
 
 class SerialLightController(LightController):
@@ -87,25 +94,27 @@ class SerialLightController(LightController):
     # hooks ----------------------------------------------------------------------------
     def _do_identify(self) -> tuple[str, int]:
         r = self.query("ID?")
-        if len(r.values) != 3 or r.values[0] != "UWLC" or not r.values[2].isdigit():
+        if len(r.values) != 3 or r.values[0] != "UWLC":
             raise ProtocolError(f"not a UWLC controller: ID? answered {r.values}")
-        return r.values[1], int(r.values[2])
+        n = wire_int(r.values[2], what="channel count in reply to ID?", lo=1, hi=MAX_CHANNELS)
+        return r.values[1], n
 
     def _do_set_intensity(self, channel: int, level: float) -> float:
-        (got,) = self.query(f"I{channel}", round(level, 4), echo=True).floats(1)
+        (got,) = self.query(f"I{channel}", round(level, 4), echo=True).floats(1, lo=0.0, hi=1.0)
         return got
 
     def _do_set_enabled(self, channel: int, enabled: bool) -> None:
         self.query(f"O{channel}", int(enabled), echo=True)
 
     def _do_set_pulse(self, channel: int, width_us: int, delay_us: int) -> tuple[float, float]:
-        w, d = self.query(f"PW{channel}", width_us, delay_us, echo=True).floats(2)
+        r = self.query(f"PW{channel}", width_us, delay_us, echo=True)
+        w, d = r.ints(2, hi=MAX_TIME_US)
         return w * 1e-6, d * 1e-6
 
     def _do_trigger(self) -> int:
-        (n,) = self.query("TRIG", retry=False).floats(1)
-        self._last_pulse_count = int(n)
-        return int(n)
+        (n,) = self.query("TRIG", retry=False).ints(1)
+        self._last_pulse_count = n
+        return n
 
     def _do_channel_status(self, channel: int) -> ChannelStatus:
         r = self.query(f"ST{channel}?")
@@ -113,11 +122,22 @@ class SerialLightController(LightController):
             raise ProtocolError(
                 f"ST{channel}? answered {len(r.values)} values, expected 7: {r.values}"
             )
-        on, setpoint, level, temp, w, d = (float(v) for v in _numeric(r, r.values[:6]))
-        fault = r.values[6]
+        on_s, setpoint_s, level_s, temp_s, w_s, d_s, fault = r.values
+        what = f"in reply to ST{channel}?"
+        if on_s not in ("0", "1"):
+            raise ProtocolError(f"on/off state {on_s!r} {what} is not 0 or 1")
+        on = on_s == "1"
+        setpoint = wire_float(setpoint_s, what=f"setpoint {what}", lo=0.0, hi=1.0)
+        level = wire_float(level_s, what=f"level {what}", lo=0.0, hi=1.0)
+        lo_t, hi_t = TEMPERATURE_RANGE_C
+        temp = wire_float(temp_s, what=f"temperature {what}", lo=lo_t, hi=hi_t)
+        w = wire_int(w_s, what=f"pulse width {what}", hi=MAX_TIME_US)
+        d = wire_int(d_s, what=f"pulse delay {what}", hi=MAX_TIME_US)
+        if not _FAULT.fullmatch(fault):
+            raise ProtocolError(f"fault {fault!r} {what} is not NONE or a fault name")
         return ChannelStatus(
             channel=channel,
-            enabled=bool(on),
+            enabled=on,
             setpoint=setpoint,
             level=level,
             temperature_c=temp,
@@ -128,7 +148,8 @@ class SerialLightController(LightController):
 
     def temperatures(self) -> list[float]:
         """LED temperatures (deg C) of every channel, one exchange."""
-        return list(self.query("T?").floats(self.n_channels))
+        lo, hi = TEMPERATURE_RANGE_C
+        return list(self.query("T?").floats(self.n_channels, lo=lo, hi=hi))
 
     def _do_clear_faults(self) -> None:
         self.query("CLR")
@@ -138,13 +159,6 @@ class SerialLightController(LightController):
 
     def _do_close(self) -> None:
         self.transport.close()
-
-
-def _numeric(r: Reply, values: tuple[str, ...]) -> tuple[float, ...]:
-    try:
-        return tuple(float(v) for v in values)
-    except ValueError:
-        raise ProtocolError(f"reply to {r.keyword} has a non-numeric value: {r.values}") from None
 
 
 class SimulatedLightController(LightController):

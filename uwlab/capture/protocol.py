@@ -21,6 +21,7 @@ import re
 from dataclasses import dataclass
 from enum import IntEnum
 
+from uwlab.capture.wire import wire_float, wire_int
 from uwlab.errors import DeviceFaultError, DeviceRefusal, ProtocolError, StaleReply
 
 __all__ = [
@@ -50,6 +51,8 @@ MAX_LINE = 120
 
 _KEYWORD = re.compile(r"^[A-Z][A-Z0-9?]{0,11}$")
 _TOKEN = re.compile(r"^[\x21-\x29\x2b-\x7e]+$")  # printable, no space, no '*'
+_HEX2 = re.compile(rb"[0-9A-F]{2}")
+_CODE = re.compile(r"[0-9]{1,3}")
 
 
 class ErrorCode(IntEnum):
@@ -112,17 +115,16 @@ def unframe(line: bytes) -> str:
         raise ProtocolError(f"line longer than {MAX_LINE} bytes: {line[:40]!r}...")
     if any(b < 0x20 or b > 0x7E for b in raw):
         raise ProtocolError(f"non-printable bytes in line {line!r}")
-    star = raw.rfind(b"*")
+    star = raw.find(b"*")
     if star < 0 or len(raw) - star != 3:
-        raise ProtocolError(f"no '*XX' checksum in line {line!r}")
+        what = "'*' inside the body" if 0 <= star < len(raw) - 3 else "no '*XX' checksum"
+        raise ProtocolError(f"{what} in line {line!r}")
     body, given = raw[:star], raw[star + 1 :]
     if not body:
         raise ProtocolError(f"empty body in line {line!r}")
-    try:
-        want = int(given, 16)
-    except ValueError:
-        raise ProtocolError(f"checksum {given!r} is not hex in line {line!r}") from None
-    if given != given.upper() or want != checksum(body):
+    if not _HEX2.fullmatch(given):
+        raise ProtocolError(f"checksum {given!r} is not hex (two upper-case digits): {line!r}")
+    if int(given, 16) != checksum(body):
         raise ProtocolError(
             f"bad checksum in line {line!r}: says {given.decode()}, body gives {checksum(body):02X}"
         )
@@ -187,19 +189,30 @@ class Reply:
     keyword: str
     values: tuple[str, ...]
 
-    def floats(self, n: int | None = None) -> tuple[float, ...]:
-        """The values as floats, checking there are ``n`` of them."""
-        if n is not None and len(self.values) != n:
+    def count(self, n: int) -> tuple[str, ...]:
+        """The values, checking there are ``n`` of them."""
+        if len(self.values) != n:
             raise ProtocolError(
                 f"reply to {self.keyword} has {len(self.values)} values, "
                 f"expected {n}: {self.values}"
             )
-        try:
-            return tuple(float(v) for v in self.values)
-        except ValueError:
-            raise ProtocolError(
-                f"reply to {self.keyword} has a non-numeric value: {self.values}"
-            ) from None
+        return self.values
+
+    def floats(
+        self, n: int | None = None, *, lo: float | None = None, hi: float | None = None
+    ) -> tuple[float, ...]:
+        """The values as plain decimals (:func:`uwlab.capture.wire.wire_float`) in [lo, hi].
+
+        ``inf``, ``nan``, ``1_0``, ``1e3`` are not numbers on the wire: ProtocolError.
+        """
+        values = self.values if n is None else self.count(n)
+        what = f"value in reply to {self.keyword}"
+        return tuple(wire_float(v, what=what, lo=lo, hi=hi) for v in values)
+
+    def ints(self, n: int, *, lo: int = 0, hi: int | None = None) -> tuple[int, ...]:
+        """The values as decimal integers (:func:`uwlab.capture.wire.wire_int`) in lo..hi."""
+        what = f"value in reply to {self.keyword}"
+        return tuple(wire_int(v, what=what, lo=lo, hi=hi) for v in self.count(n))
 
 
 def encode_ok(keyword: str, *values: object) -> bytes:
@@ -248,7 +261,7 @@ def parse_reply(line: bytes, *, expect: str | None = None) -> Reply:
             raise StaleReply(f"reply {line!r} answers {parts[1]}, not {expect}", keyword=parts[1])
         return Reply(parts[1], tuple(parts[2:]))
     if parts[0] == "ER":
-        if len(parts) < 3 or not parts[1].isdigit():
+        if len(parts) < 3 or not _CODE.fullmatch(parts[1]):
             raise ProtocolError(f"malformed ER reply {line!r}")
         code_num = int(parts[1])
         keyword = parts[2]
