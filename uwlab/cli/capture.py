@@ -17,6 +17,7 @@ from contextlib import ExitStack
 from typing import Any
 
 from uwlab.errors import ConfigError
+from uwlab.io.staged import check_output_dir
 
 
 def add_parser(subparsers: Any) -> None:
@@ -104,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if not args.out:
         raise ConfigError("--out DIR is required (except with --dry-run)")
+    check_output_dir(args.out)  # before any device is touched
     if not args.sim and not args.port:
         raise ConfigError("give --sim, or --port PORT with --camera SPEC")
     camera_spec = args.camera or ("sim" if args.sim else None)

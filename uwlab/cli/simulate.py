@@ -9,7 +9,6 @@ DIR/meta.json (scene, versions, timing).
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import sys
 import time
@@ -20,7 +19,8 @@ import numpy as np
 
 from uwlab import __version__
 from uwlab.errors import InputError
-from uwlab.io.atomic import save_npy_atomic, write_text_atomic
+from uwlab.io import jsonsafe
+from uwlab.io.staged import StagedOutputs, check_output_dir
 
 OUTPUTS = ("direct", "blur", "backscatter", "illumination_scatter")
 
@@ -47,6 +47,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=run)
+
+
+def _check_finite(name: str, arr: np.ndarray) -> None:
+    """A result with NaN or inf is an error before anything is written."""
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        where = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise InputError(
+            f"the model gives non-finite radiance in {name} ({int(bad.sum())} values, "
+            f"first at {where}); check the scene's values (nothing was written)"
+        )
 
 
 def to_image(
@@ -79,10 +90,8 @@ def run(args: argparse.Namespace) -> int:
     scene_path = Path(args.scene)
     if not scene_path.is_file():
         raise InputError(f"scene file not found: {scene_path}")
+    out = check_output_dir(args.out)
     scene = load_scene(scene_path)  # validated before anything is written
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out} exists and is not a directory")
     targets = [out / f"{c}.npy" for c in wanted] + [
         out / "total.npy",
         out / "image.png",
@@ -91,7 +100,6 @@ def run(args: argparse.Namespace) -> int:
     existing = [str(t) for t in targets if t.exists()]
     if existing and not args.overwrite:
         raise InputError(f"{existing[0]} exists (use --overwrite)")
-    out.mkdir(parents=True, exist_ok=True)
     show = not args.quiet and sys.stderr.isatty()
     t0 = time.perf_counter()
     steps = {"n": 0}
@@ -108,11 +116,9 @@ def run(args: argparse.Namespace) -> int:
     result = render(
         scene, components=wanted, quality=args.quality, progress=progress, timings=timings
     )
-    for name in wanted:
-        save_npy_atomic(out / f"{name}.npy", result[name])
-    save_npy_atomic(out / "total.npy", result["total"])
+    for name in [*wanted, "total"]:
+        _check_finite(name, result[name])
     image, image_meta = to_image(result["total"], scene, seed=args.seed, noise=not args.no_noise)
-    write_png16(out / "image.png", image)
     resolved = {"rig": rig_to_table(scene.rig), "water": water_to_table(scene.water)}
     meta = {
         "scene": str(scene_path.resolve()),
@@ -130,7 +136,13 @@ def run(args: argparse.Namespace) -> int:
         },
         "resolved": resolved,
     }
-    write_text_atomic(out / "meta.json", json.dumps(meta, indent=2))
+    text = jsonsafe.dumps(meta, indent=2)
+    # every file is staged and published together: a failure leaves none of them
+    with StagedOutputs(out, overwrite=args.overwrite) as staged:
+        for name in [*wanted, "total"]:
+            staged.save_npy(f"{name}.npy", result[name])
+        staged.write_with("image.png", lambda tmp: write_png16(tmp, image))
+        staged.write_text("meta.json", text)
     if not args.quiet:
         print(
             f"wrote {len(wanted) + 3} files to {out} in {time.perf_counter() - t0:.1f} s",

@@ -112,7 +112,7 @@ class StagedOutputs:
             raise InputError(f"{target} exists (use --overwrite)")
         return target
 
-    def write_with(self, name: str, write: Callable[[str], None]) -> Path:
+    def write_with(self, name: str, write: Callable[[str], object]) -> Path:
         """Stage ``name`` by calling ``write(temporary_path)``; returns the final path."""
         target = self._target(name)
         self.dir.mkdir(parents=True, exist_ok=True)
