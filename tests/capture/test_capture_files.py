@@ -11,16 +11,12 @@ from pathlib import Path
 import pytest
 
 from uwlab.capture.cameras import SimulatedCamera
-from uwlab.capture.firmware import PtyServer
+from uwlab.capture.firmware_server import PtyServer
 from uwlab.capture.lights import SerialLightController
+from uwlab.capture.plan import load_plan
+from uwlab.capture.runner import run_session
 from uwlab.cli.main import main
 from uwlab.errors import UwlabError
-
-try:
-    from uwlab.capture.plan import load_plan
-    from uwlab.capture.runner import run_session
-except ImportError:  # before the module split of issue 8
-    from uwlab.capture.session import load_plan, run_session
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -32,6 +32,7 @@ from uwlab.capture.plan import PlannedFrame, SessionPlan
 from uwlab.errors import ConfigError, InputError
 from uwlab.io.atomic import write_atomic
 from uwlab.io.jsonsafe import dumps
+from uwlab.io.staged import check_output_dir, file_in, refuse_symlinks
 from uwlab.scene.scene import Rig
 
 __all__ = [
@@ -172,6 +173,9 @@ class SessionStore:
         """Create or check the session directory; return the manifest to continue."""
         out, plan = self.out, self.plan
         session_file = out / "session.json"
+        check_output_dir(out)
+        if out.is_dir():  # resume and --overwrite delete in here: never through a symlink
+            refuse_symlinks(out, (*_SETUP_FILES, "session.json", "manifest.json"), deep="frames")
         if out.exists() and any(out.iterdir()):
             if session_file.exists():
                 try:
@@ -243,7 +247,7 @@ class SessionStore:
         for e in self.manifest["frames"]:
             ok = True
             for k in ("file", "sidecar"):
-                p = self.out / e[k]
+                p = file_in(self.out, e[k], sub="frames", listed_in=f"{self.out}/manifest.json")
                 if not p.is_file() or file_sha256(p) != e[f"{k}_sha256"]:
                     ok = False
             if ok:

@@ -30,7 +30,7 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from types import TracebackType
 from typing import Self
@@ -40,7 +40,7 @@ from numpy.typing import NDArray
 
 from uwlab.errors import InputError
 
-__all__ = ["StagedOutputs", "check_output_dir"]
+__all__ = ["StagedOutputs", "check_output_dir", "file_in", "refuse_symlinks"]
 
 
 def _umask() -> int:
@@ -65,6 +65,37 @@ def check_output_dir(path: str | os.PathLike[str], *, option: str = "--out") -> 
                 raise InputError(f"{option} {p} exists and is not a directory{what}")
             break
     return p
+
+
+def refuse_symlinks(folder: Path, names: Iterable[str], *, deep: str | None = None) -> None:
+    """Raise InputError if ``folder/name`` (or an entry of ``folder/deep``) is a symlink.
+
+    Used before a command deletes or replaces files in a folder it owns (a capture session
+    being resumed): through a symlink it would reach files outside that folder.
+    """
+    suspects = [folder / n for n in names]
+    if deep is not None:
+        sub = folder / deep
+        suspects.append(sub)
+        if sub.is_dir() and not sub.is_symlink():
+            suspects += sorted(sub.iterdir())
+    for p in suspects:
+        if p.is_symlink():
+            raise InputError(
+                f"{p} is a symlink; {folder} may hold only its own files "
+                "(refusing to delete or replace anything through it)"
+            )
+
+
+def file_in(folder: Path, rel: object, *, sub: str, listed_in: str) -> Path:
+    """``folder/sub/NAME`` for a recorded path ``rel`` = ``"sub/NAME"``; InputError otherwise.
+
+    A path read from a file (a manifest) must not lead out of its folder (``../x``, ``/x``).
+    """
+    parts = str(rel).split("/")
+    if len(parts) != 2 or parts[0] != sub or parts[1] in ("", ".", "..") or "\\" in parts[1]:
+        raise InputError(f"{listed_in}: entry {str(rel)[:80]!r} is not a file in {sub}/")
+    return folder / sub / parts[1]
 
 
 class StagedOutputs:
