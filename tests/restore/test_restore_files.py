@@ -196,6 +196,7 @@ def _alive(pid: int) -> bool:
     return stat.rsplit(")", 1)[1].split()[0] != "Z"
 
 
+@pytest.mark.slow  # ~20 s on 2 cores: two spawned workers import uwlab
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="needs /proc (Linux)")
 def test_workers_die_with_their_parent(survey, tmp_path):
     """SIGKILL the batch process while both workers are busy: they must exit too."""

@@ -65,6 +65,7 @@ def run(args: argparse.Namespace) -> int:
         run_batch,
         summary_table,
     )
+    from uwlab.restore.outputs import check_outputs
     from uwlab.scene import load_rig, load_water_file
 
     if args.workers < 1:
@@ -96,6 +97,8 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         output_format=args.output_format,
     )
+    # no file of the user's replaced, no two inputs sharing outputs: before anything is written
+    check_outputs(args.images, args.out, args.output_format, overwrite=args.overwrite)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     write_text_atomic(out / "restore-config.json", json.dumps(config_dict(cfg), indent=2))

@@ -7,15 +7,17 @@ Per image ``<stem>`` the outputs in ``out_dir`` are::
     <stem>.albedo_std.npy             per-pixel std over posterior draws (``draws`` >= 2)
     <stem>.json                       sidecar: inputs, parameters, iterations, residual, timing
 
-The sidecar is written last, so its presence marks a finished image (resumable runs skip
-it unless ``overwrite``). Every file is written to a temporary name and renamed. A
+The sidecar (:mod:`uwlab.restore.outputs`) marks the files as ours and records the
+fingerprint of the options and inputs that made them: a finished image is skipped only when
+the fingerprint matches (unless ``overwrite``), and a file at an output name that no
+sidecar accounts for is never replaced without ``overwrite``. An image's files are staged
+and published together (:class:`uwlab.io.staged.StagedOutputs`), so a failure leaves none. A
 failure of one image (bad file, missing geometry, solver failure) is reported in its row
 and the batch goes on.
 """
 
 from __future__ import annotations
 
-import json
 import multiprocessing
 import os
 import time
@@ -30,13 +32,17 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uwlab.errors import InputError, SolverError, UwlabError
-from uwlab.io.atomic import atomic_path, save_npy_atomic, write_text_atomic
+from uwlab.io.atomic import write_text_atomic
 from uwlab.io.jsonsafe import dumps, is_jsonable
+from uwlab.io.limits import check_image_file
+from uwlab.io.staged import StagedOutputs
 from uwlab.model import build_operator
 from uwlab.restore import geometry as geo
+from uwlab.restore import outputs as out_files
 from uwlab.restore.noise import sensor_noise_variance
 from uwlab.restore.solvers import restore
 from uwlab.restore.uncertainty import albedo_std, draw_waters
+from uwlab.restore.workers import die_with_parent
 from uwlab.scene.config import load_rig, load_water_file
 from uwlab.scene.scene import Scene
 from uwlab.sensor import SensorParams, load_radiance
@@ -115,47 +121,48 @@ def srgb_preview(albedo: NDArray[np.floating]) -> NDArray[np.uint8]:
     return np.round(s * 255.0).astype(np.uint8)
 
 
-def _save_png(path: Path, rgb: NDArray[np.uint8]) -> None:
+def _stage_albedo(staged: StagedOutputs, name: str, arr: NDArray[np.float32], fmt: str) -> None:
+    if fmt == "npy":
+        staged.save_npy(name, arr)
+        return
+    import tifffile
+
+    photometric = "rgb" if arr.shape[-1] == 3 else "minisblack"
+    staged.write_with(name, lambda tmp: tifffile.imwrite(tmp, arr, photometric=photometric))
+
+
+def _png_bytes(name: str, rgb: NDArray[np.uint8]) -> bytes:
     import cv2
 
     ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
     if not ok:
-        raise SolverError(f"cannot encode {path.name}")
-    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-        fh.write(buf.tobytes())
-
-
-def _save_albedo(path: Path, arr: NDArray[np.float32], fmt: str) -> None:
-    if fmt == "npy":
-        save_npy_atomic(path, arr)
-        return
-    import tifffile
-
-    with atomic_path(path) as tmp:
-        tifffile.imwrite(tmp, arr, photometric="rgb" if arr.shape[-1] == 3 else "minisblack")
+        raise SolverError(f"cannot encode {name}")
+    return bytes(buf.tobytes())
 
 
 def outputs_of(image: str | Path, cfg: BatchConfig) -> dict[str, Path]:
-    """Output paths of one image."""
-    stem = geo.image_stem(image)
-    out = Path(cfg.out_dir)
-    ext = "npy" if cfg.output_format == "npy" else "tif"
-    return {
-        "albedo": out / f"{stem}.albedo.{ext}",
-        "preview": out / f"{stem}.preview.png",
-        "std": out / f"{stem}.albedo_std.npy",
-        "sidecar": out / f"{stem}.json",
-    }
+    """Output paths of one image (:func:`uwlab.restore.outputs.outputs_of`)."""
+    return out_files.outputs_of(image, cfg.out_dir, cfg.output_format)
 
 
-def _finished(paths: dict[str, Path]) -> bool:
-    side = paths["sidecar"]
-    if not (side.is_file() and paths["albedo"].is_file()):
-        return False
-    try:
-        return json.loads(side.read_text()).get("status") == "ok"
-    except (OSError, ValueError):
-        return False
+def fingerprint_of(image: str | Path, cfg: BatchConfig) -> str:
+    """What decides the outputs of ``image``: method, options, rig, water, geometry."""
+    geometry = cfg.nav
+    if cfg.depth_dir is not None:
+        try:
+            geometry = str(geo.find_depth_file(image, cfg.depth_dir))
+        except InputError:
+            geometry = None
+    return out_files.fingerprint(
+        method=cfg.method,
+        options=cfg.options,
+        draws=cfg.draws,
+        seed=cfg.seed,
+        output_format=cfg.output_format,
+        rig=cfg.rig,
+        water=cfg.water,
+        geometry=geometry,
+    )
 
 
 def restore_one(image: str, cfg: BatchConfig) -> dict[str, Any]:
@@ -170,7 +177,7 @@ def restore_one(image: str, cfg: BatchConfig) -> dict[str, Any]:
     t0 = time.perf_counter()
     row: dict[str, Any] = {"image": str(image), "status": "failed", "method": cfg.method}
     paths = outputs_of(image, cfg)
-    if not cfg.overwrite and _finished(paths):
+    if not cfg.overwrite and out_files.finished(paths, fingerprint_of(image, cfg)):
         row.update(status="skipped", seconds=0.0)
         return row
     try:
@@ -219,6 +226,7 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
     rig = load_rig(cfg.rig)
     water, posterior = load_water_file(cfg.water)
     sensor = rig.sensor if rig.sensor is not None else SensorParams()
+    check_image_file(image, what="image")  # the header, before the pixels are allocated
     if str(image).lower().endswith(".npy"):  # already radiance (e.g. `uwlab simulate`)
         radiance, saturated = _load_npy_radiance(image)
         image_format = "npy-radiance"
@@ -246,8 +254,9 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
     t_load = time.perf_counter() - t0
     res = run(water)
     side: dict[str, Any] = {
-        "schema": "uwlab.restore-result/1",
+        "schema": out_files.SIDECAR_SCHEMA,
         "status": "ok",
+        "fingerprint": fingerprint_of(image, cfg),
         "inputs": {
             "image": str(Path(image).resolve()),
             "rig": str(Path(cfg.rig).resolve()),
@@ -277,15 +286,23 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
         },
         "outputs": {"albedo": paths["albedo"].name, "preview": paths["preview"].name},
     }
-    if cfg.draws >= 2:
-        if posterior is None:
-            raise InputError(f"{cfg.water}: --draws needs a [posterior] table in the water file")
-        waters = draw_waters(water, posterior, cfg.draws, rng=cfg.seed)
-        _, std = albedo_std(lambda w: run(w).albedo, waters)
-        save_npy_atomic(paths["std"], std)
-        side["outputs"]["albedo_std"] = paths["std"].name
-    _save_albedo(paths["albedo"], res.albedo, cfg.output_format)
-    _save_png(paths["preview"], srgb_preview(res.albedo))
+    # every output of the image is staged, then published together: a failure leaves none
+    out = Path(cfg.out_dir)
+    with StagedOutputs(out, overwrite=True) as staged:
+        if cfg.draws >= 2:
+            if posterior is None:
+                raise InputError(
+                    f"{cfg.water}: --draws needs a [posterior] table in the water file"
+                )
+            waters = draw_waters(water, posterior, cfg.draws, rng=cfg.seed)
+            _, std = albedo_std(lambda w: run(w).albedo, waters)
+            staged.save_npy(paths["std"].name, std)
+            side["outputs"]["albedo_std"] = paths["std"].name
+        _stage_albedo(staged, paths["albedo"].name, res.albedo, cfg.output_format)
+        name = paths["preview"].name
+        staged.write_bytes(name, _png_bytes(name, srgb_preview(res.albedo)))
+        # claim the names before they are replaced: a crash now leaves files known as ours
+        write_text_atomic(paths["sidecar"], dumps({**side, "status": "started"}, indent=2))
     side["timing_s"] = {
         "load": round(t_load, 4),
         "solve": round(res.seconds, 4),
@@ -318,6 +335,7 @@ def run_batch(
     """
     if workers < 1:
         raise InputError(f"`workers` must be >= 1, got {workers}")
+    out_files.check_outputs(images, cfg.out_dir, cfg.output_format, overwrite=cfg.overwrite)
     Path(cfg.out_dir).mkdir(parents=True, exist_ok=True)
     rows: dict[int, dict[str, Any]] = {}
     for i, row in _iter_rows(images, cfg, workers, scheduler, progress):
@@ -367,7 +385,12 @@ def _iter_rows(
         else:
             # "spawn": forking a process whose numba/OpenMP threads already ran is unsafe
             ctx = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            with ProcessPoolExecutor(
+                max_workers=workers,
+                mp_context=ctx,
+                initializer=die_with_parent,  # a killed batch takes its workers with it
+                initargs=(os.getpid(),),
+            ) as pool:
                 pf = {pool.submit(restore_one, im, cfg): i for i, im in enumerate(images)}
                 for f in as_completed(pf):
                     i = pf[f]
