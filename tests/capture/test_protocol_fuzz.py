@@ -112,7 +112,7 @@ class ReplyPort(serial.SerialBase):
 
 def controller(n_channels: int = 4) -> tuple[SerialLightController, ReplyPort]:
     port = ReplyPort()
-    ctl = SerialLightController(SerialTransport(port, timeout_s=0.002, retries=0))
+    ctl = SerialLightController(SerialTransport(port, timeout_s=0.001, retries=0))
     ctl._firmware, ctl._n_channels = "UWLC-TEST", n_channels  # identified already
     return ctl, port
 

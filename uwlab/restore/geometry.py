@@ -119,6 +119,7 @@ class NavRecord:
 MAX_NAV_BYTES = 64 * 1024 * 1024
 #: highest altitude accepted [m]
 MAX_ALTITUDE_M = 10_000.0
+_CONTROL = re.compile(rb"[\x00-\x08\x0b\x0c\x0e-\x1f\x7f]")
 _CSV_NUMBER = re.compile(r"[-+]?([0-9]+(\.[0-9]*)?|\.[0-9]+)([eE][-+]?[0-9]{1,3})?")
 
 
@@ -148,9 +149,9 @@ def read_nav(path: str | Path) -> dict[str, NavRecord]:
         data = p.read_bytes()
     except OSError as exc:
         raise InputError(f"{p}: cannot read ({exc.strerror or exc})") from None
-    nul = data.find(b"\x00")
-    if nul >= 0:
-        raise InputError(f"{p}: not a text file (NUL byte at {nul})")
+    ctrl = _CONTROL.search(data)
+    if ctrl is not None:
+        raise InputError(f"{p}: not a text file (control byte 0x{data[ctrl.start()]:02x})")
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
