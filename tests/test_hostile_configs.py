@@ -481,6 +481,14 @@ def test_plan_400_digit_numbers(base: Path) -> None:
     assert "gain" in str(_assert_clean("plan", p, must_fail=True))
 
 
+@pytest.mark.parametrize("pose", ["rvec = [1e308, 0.0, 0.0]", "tvec = [-0.14, 1e308, 0.6]"])
+def test_plan_target_pose_bounded(base: Path, pose: str) -> None:
+    part = pose.split(" ")[0]
+    old = {"rvec": "rvec = [0.0, 0.0, 0.0]", "tvec": "tvec = [-0.14, -0.10, 0.6]"}[part]
+    p = _write(base, "pose.plan.toml", PLAN.replace(old, pose))
+    assert f"target.{part}" in str(_assert_clean("plan", p, must_fail=True))
+
+
 def test_board_absurd_squares(base: Path) -> None:
     p = _write(base, "sq.board.toml", BOARD.replace("squares = [7, 5]", "squares = [100000, 5]"))
     assert "squares" in str(_assert_clean("board", p, must_fail=True))

@@ -49,6 +49,10 @@ _PLAN_KEYS = {
 }
 _STEP_KEYS = {"name", "target", "prompt", "lights", "exposures_s", "repeats", "gain"}
 
+#: largest target pose components a plan may give: rotation vector [rad], translation [m]
+MAX_ROTATION_RAD = 100.0
+MAX_DISTANCE_M = 1000.0
+
 
 @dataclass(frozen=True)
 class PlannedFrame:
@@ -290,6 +294,13 @@ def load_plan(path: str | os.PathLike[str]) -> SessionPlan:
                     file=file,
                     key=f"{key}.target.tvec",
                 )
+            for part, bound in (("rvec", MAX_ROTATION_RAD), ("tvec", MAX_DISTANCE_M)):
+                if any(abs(x) > bound for x in getattr(target, part)):
+                    raise ConfigError(
+                        f"components must lie within +-{bound:g}, got {_short(t[part])}",
+                        file=file,
+                        key=f"{key}.target.{part}",
+                    )
         prompt = st.get("prompt")
         if prompt is not None and not isinstance(prompt, str):
             raise ConfigError(
