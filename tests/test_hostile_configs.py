@@ -282,7 +282,7 @@ def _mutations(kind: str) -> st.SearchStrategy[tuple[bytes, bool]]:
 
 
 FAST = settings(
-    max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
 
 

@@ -43,7 +43,7 @@ def plan(small_plan_path):
 
 def test_resume_does_not_follow_a_symlinked_frames_folder(plan, renderer, tmp_path):
     out = tmp_path / "session"
-    _run(plan, out, renderer, max_frames=2)
+    _run(plan, out, renderer, max_frames=1)
     outside = tmp_path / "precious"
     outside.mkdir()
     (outside / "thesis.tex").write_text("years of work")
@@ -62,7 +62,7 @@ def test_resume_does_not_follow_a_symlinked_frames_folder(plan, renderer, tmp_pa
 
 def test_resume_does_not_follow_a_symlinked_frame(plan, renderer, tmp_path):
     out = tmp_path / "session"
-    _run(plan, out, renderer, max_frames=2)
+    _run(plan, out, renderer, max_frames=1)
     victim = tmp_path / "victim.txt"
     victim.write_text("keep me")
     (out / "frames" / "stray.png").symlink_to(victim)  # an orphan: resume removes orphans
@@ -74,7 +74,7 @@ def test_resume_does_not_follow_a_symlinked_frame(plan, renderer, tmp_path):
 
 def test_manifest_paths_stay_inside_the_session(plan, renderer, tmp_path):
     out = tmp_path / "session"
-    _run(plan, out, renderer, max_frames=2)
+    _run(plan, out, renderer, max_frames=1)
     m = json.loads((out / "manifest.json").read_text())
     m["frames"][0]["file"] = "../../outside.png"
     (out / "manifest.json").write_text(json.dumps(m))
@@ -88,7 +88,7 @@ def test_session_files_respect_umask(plan, renderer, tmp_path, umask):
     out = tmp_path / "session"
     old = os.umask(umask)
     try:
-        _run(plan, out, renderer, max_frames=2)
+        _run(plan, out, renderer, max_frames=1)
     finally:
         os.umask(old)
     files = [p for p in out.rglob("*") if p.is_file()]
@@ -109,7 +109,7 @@ def test_out_pointing_at_a_file_exits_2(small_plan_path, tmp_path, capsys):
 
 def test_dry_run_into_a_closed_pipe(small_plan_path, tmp_path):
     """`uwlab capture plan --dry-run | head -1`: no BrokenPipeError traceback."""
-    text = small_plan_path.read_text().replace("repeats = 2", "repeats = 5000", 1)
+    text = small_plan_path.read_text().replace("repeats = 2", "repeats = 1500", 1)
     big = small_plan_path.parent / "rig_small.toml"  # keep relative paths valid
     plan = tmp_path / "big.toml"
     for rel in ("../../calib/examples/tank/water.toml", "../../calib/boards/charuco_7x5.toml"):

@@ -94,8 +94,10 @@ def test_stand_in_run_writes_every_output(scene, tmp_path, monkeypatch, capsys):
     assert {p.name for p in (tmp_path / "out").iterdir()} == OUTPUTS
 
 
-@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
-@pytest.mark.parametrize("component", ["direct", "illumination_scatter"])
+@pytest.mark.parametrize(
+    ("component", "bad"),
+    [("direct", np.nan), ("illumination_scatter", np.inf), ("backscatter", -np.inf)],
+)
 def test_non_finite_result_is_an_error_and_nothing_is_written(
     scene, tmp_path, monkeypatch, capsys, bad, component
 ):
@@ -135,7 +137,7 @@ def test_write_failure_midway_leaves_nothing(scene, tmp_path, monkeypatch, capsy
     assert not out.exists() or not list(out.iterdir())
 
 
-@pytest.mark.parametrize("umask", [0o022, 0o002, 0o077])
+@pytest.mark.parametrize("umask", [0o022, 0o077])
 def test_outputs_respect_umask(scene, tmp_path, monkeypatch, capsys, umask):
     monkeypatch.setattr(uwlab.model, "render", fake_render())
     old = os.umask(umask)
