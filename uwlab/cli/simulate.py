@@ -11,7 +11,6 @@ DIR/meta.json (scene, versions, timing).
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import sys
 import time
@@ -22,7 +21,8 @@ import numpy as np
 
 from uwlab import __version__
 from uwlab.errors import InputError
-from uwlab.io.atomic import save_npy_atomic, write_text_atomic
+from uwlab.io import jsonsafe
+from uwlab.io.staged import StagedOutputs, check_output_dir
 
 OUTPUTS = ("direct", "blur", "backscatter", "illumination_scatter", "multiple")
 
@@ -60,6 +60,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     p.set_defaults(func=run)
 
 
+def _check_finite(name: str, arr: np.ndarray) -> None:
+    """A result with NaN or inf is an error before anything is written."""
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        where = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise InputError(
+            f"the model gives non-finite radiance in {name} ({int(bad.sum())} values, "
+            f"first at {where}); check the scene's values (nothing was written)"
+        )
+
+
 def to_image(
     total: np.ndarray, scene, *, seed: int, noise: bool
 ) -> tuple[np.ndarray, dict[str, Any]]:  # type: ignore[no-untyped-def]
@@ -84,6 +95,7 @@ def run(args: argparse.Namespace) -> int:
     scene_path = Path(args.scene)
     if not scene_path.is_file():
         raise InputError(f"scene file not found: {scene_path}")
+    out = check_output_dir(args.out)
     scene = load_scene(scene_path)  # validated before anything is written
     orders = args.orders or scene.model_orders
     allowed = OUTPUTS if orders == "multiple" else OUTPUTS[:-1]
@@ -97,9 +109,6 @@ def run(args: argparse.Namespace) -> int:
             f"--components: unknown {', '.join(bad) or '(empty)'} for orders = {orders}; "
             f"choose from {', '.join(allowed)}"
         )
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out} exists and is not a directory")
     targets = [out / f"{c}.npy" for c in wanted] + [
         out / "total.npy",
         out / "image.png",
@@ -108,7 +117,6 @@ def run(args: argparse.Namespace) -> int:
     existing = [str(t) for t in targets if t.exists()]
     if existing and not args.overwrite:
         raise InputError(f"{existing[0]} exists (use --overwrite)")
-    out.mkdir(parents=True, exist_ok=True)
     show = not args.quiet and sys.stderr.isatty()
     t0 = time.perf_counter()
     steps = {"n": 0}
@@ -130,11 +138,9 @@ def run(args: argparse.Namespace) -> int:
         timings=timings,
         orders=orders,
     )
-    for name in wanted:
-        save_npy_atomic(out / f"{name}.npy", result[name])
-    save_npy_atomic(out / "total.npy", result["total"])
+    for name in [*wanted, "total"]:
+        _check_finite(name, result[name])
     image, image_meta = to_image(result["total"], scene, seed=args.seed, noise=not args.no_noise)
-    write_png16(out / "image.png", image)
     resolved = {
         "rig": rig_to_table(scene.rig),
         "water": water_to_table(scene.water),
@@ -157,7 +163,13 @@ def run(args: argparse.Namespace) -> int:
         },
         "resolved": resolved,
     }
-    write_text_atomic(out / "meta.json", json.dumps(meta, indent=2))
+    text = jsonsafe.dumps(meta, indent=2)
+    # every file is staged and published together: a failure leaves none of them
+    with StagedOutputs(out, overwrite=args.overwrite) as staged:
+        for name in [*wanted, "total"]:
+            staged.save_npy(f"{name}.npy", result[name])
+        staged.write_with("image.png", lambda tmp: write_png16(tmp, image))
+        staged.write_text("meta.json", text)
     if not args.quiet:
         print(
             f"wrote {len(wanted) + 3} files to {out} in {time.perf_counter() - t0:.1f} s",
