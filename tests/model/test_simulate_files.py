@@ -49,7 +49,7 @@ size_m = [3.0, 2.0]
 albedo = [0.5, 0.5, 0.5]
 """
 
-COMPONENTS = ("direct", "blur", "backscatter", "illumination_scatter")
+COMPONENTS = ("direct", "blur", "backscatter", "illumination_scatter", "multiple")
 OUTPUTS = {f"{c}.npy" for c in COMPONENTS} | {"total.npy", "image.png", "meta.json"}
 
 
@@ -65,7 +65,7 @@ def scene(tmp_path: Path) -> Path:
 def fake_render(poison: dict[str, float] | None = None):  # type: ignore[no-untyped-def]
     """A renderer returning constant images, with ``poison`` values in named components."""
 
-    def render(scene, *, components=None, quality="fast", progress=None, timings=None):  # type: ignore[no-untyped-def]
+    def render(scene, *, components=None, quality="fast", progress=None, timings=None, orders=None):  # type: ignore[no-untyped-def]
         h, w = scene.camera.shape
         out = {}
         for i, c in enumerate(components or COMPONENTS):
