@@ -7,6 +7,7 @@ applied through :class:`uwlab.model.blur.BlurOperator`, never as a dense matrix)
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -61,6 +62,15 @@ class AffineOperator:
         yf = yy.reshape(n, -1)
         out = self.diagonal.reshape(n, -1) * yf + self.source_gain * self.blur.adjoint(yf)
         return out.reshape(self.shape)
+
+    @cached_property
+    def unit_response(self) -> NDArray[np.float32]:
+        """Gamma 1 (H, W, C) float32: the radiance of unit albedo less the offset (direct,
+        illumination scatter and blur), computed on first use and kept (restoration's
+        ``direct`` divides by it; TV's step sizes use it)."""
+        out = self.forward(np.ones(self.shape, dtype=np.float32)).astype(np.float32)
+        out.setflags(write=False)
+        return out
 
     def apply(self, albedo: NDArray[np.floating]) -> NDArray[np.float64]:
         """The modelled image: forward(albedo) + offset."""

@@ -124,6 +124,7 @@ class Problem:
     n: int
     tau: float
     clip: tuple[float, float]
+    _gamma1: F32 | None = field(default=None, repr=False)
 
     @property
     def target(self) -> float:
@@ -143,9 +144,27 @@ class Problem:
         return out.astype(np.float32)
 
     def direct(self) -> F32:
-        """(g - b) / diagonal on the mask, 0 elsewhere (unclipped)."""
+        """(g - b) / diagonal on the mask, 0 elsewhere (unclipped; the pre-issue-12 estimate)."""
         out = np.zeros_like(self.y)
         np.divide(self.y, self.diag, out=out, where=self.mask)
+        return out
+
+    def unit_response(self) -> F32:
+        """Gamma 1 (H, W, C) float32: ``op.unit_response`` when the operator caches it,
+        else one forward application (kept on the problem)."""
+        if self._gamma1 is None:
+            cached = getattr(self.op, "unit_response", None)
+            g1 = cached if cached is not None else self.op.forward(np.ones(self.y.shape, np.float32))
+            self._gamma1 = np.asarray(g1, dtype=np.float32)
+        return self._gamma1
+
+    def direct_unit(self) -> F32:
+        """(g - b) / (Gamma 1) on the mask where Gamma 1 > 0, 0 elsewhere (unclipped).
+
+        Exact where the albedo is constant over the blur's reach (ADR 0055)."""
+        g1 = self.unit_response()
+        out = np.zeros_like(self.y)
+        np.divide(self.y, g1, out=out, where=self.mask & (g1 > 0))
         return out
 
 
