@@ -8,9 +8,7 @@ from uwlab.restore.problem import Problem, RestoreResult
 __all__ = ["restore_direct"]
 
 
-def restore_direct(
-    prob: Problem, *, gain: str = "unit", residual: bool = False
-) -> RestoreResult:
+def restore_direct(prob: Problem, *, gain: str = "unit", residual: bool = False) -> RestoreResult:
     """Subtract the backscatter, divide by the gain: x = (g - b) / (Gamma 1) (ADR 0055).
 
     Parameters

@@ -153,8 +153,9 @@ class Problem:
         """Gamma 1 (H, W, C) float32: ``op.unit_response`` when the operator caches it,
         else one forward application (kept on the problem)."""
         if self._gamma1 is None:
-            cached = getattr(self.op, "unit_response", None)
-            g1 = cached if cached is not None else self.op.forward(np.ones(self.y.shape, np.float32))
+            g1 = getattr(self.op, "unit_response", None)
+            if g1 is None:
+                g1 = self.op.forward(np.ones(self.y.shape, dtype=np.float32))
             self._gamma1 = np.asarray(g1, dtype=np.float32)
         return self._gamma1
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -10,9 +11,17 @@ from numpy.typing import NDArray
 from scipy.sparse.linalg import LinearOperator, cg
 
 from uwlab.errors import InputError, SolverError
-from uwlab.restore.problem import F32, AffineOperator, Problem, RestoreResult, divergence, gradient
+from uwlab.restore.problem import (
+    F32,
+    AffineOperator,
+    Problem,
+    RestoreResult,
+    divergence,
+    fill_masked,
+    gradient,
+)
 
-__all__ = ["discrepancy_search", "normal_matvec", "restore_tikhonov"]
+__all__ = ["DiagonalSurrogate", "discrepancy_search", "normal_matvec", "restore_tikhonov"]
 
 
 def discrepancy_search(
@@ -97,6 +106,28 @@ def normal_matvec(
     return mv
 
 
+class DiagonalSurrogate:
+    """Gamma~ = diag(Gamma 1): the operator as it acts on locally constant albedo (ADR 0055).
+
+    Forward and adjoint are the same element-wise product; ``offset`` and ``valid`` are
+    those of the true operator.
+    """
+
+    def __init__(self, gamma1: F32, base: AffineOperator):
+        self.gamma1 = gamma1
+        self.shape = tuple(int(s) for s in gamma1.shape)
+        self.diagonal = gamma1
+        self.unit_response = gamma1
+        self.offset = base.offset
+        self.valid = base.valid
+
+    def forward(self, x: NDArray[np.floating]) -> F32:
+        return self.gamma1 * np.asarray(x, dtype=np.float32)
+
+    def adjoint(self, y: NDArray[np.floating]) -> F32:
+        return self.gamma1 * np.asarray(y, dtype=np.float32)
+
+
 def restore_tikhonov(
     prob: Problem,
     *,
@@ -105,6 +136,9 @@ def restore_tikhonov(
     max_iter: int = 400,
     max_evals: int = 7,
     search_rtol: float = 0.1,
+    surrogate: bool = True,
+    max_outer: int = 8,
+    outer_tol: float = 2e-3,
 ) -> RestoreResult:
     """Gradient-Tikhonov by preconditioned conjugate gradients.
 
@@ -122,12 +156,81 @@ def restore_tikhonov(
         CG stopping rule: relative residual of the normal equations.
     max_iter : int
         CG iterations per solve.
+    surrogate : bool
+        Default: solve with the diagonal surrogate diag(Gamma 1) (:class:`DiagonalSurrogate`,
+        the normal equations cost no operator application) and correct its defect
+        ``(Gamma - diag(Gamma 1)) x`` by an outer fixed-point iteration, one true forward
+        per outer step; the discrepancy search runs on each surrogate problem, warm-started
+        from the previous step's lam and albedo (ADR 0055). The fixed point meets the
+        discrepancy with the true operator. False: CG on the true normal equations (the
+        pre-issue-12 algorithm; every CG step is a forward and an adjoint).
+    max_outer, outer_tol : int, float
+        Outer steps at most, and their stopping rule: relative change of the albedo
+        between two steps below ``outer_tol``.
 
     Notes
     -----
     The gradient (not the identity) is penalised, so flat regions are not pulled to 0;
     grad uses Neumann boundaries (no border artefacts). Masked pixels have w = 0 and are
     filled by the smoothness term (and set to NaN in the output).
+    """
+    if lam is not None and not (np.isfinite(lam) and lam >= 0):
+        raise InputError(f"`lam` must be >= 0, got {lam}")
+    opts = dict(rtol_cg=rtol_cg, max_iter=max_iter, max_evals=max_evals, search_rtol=search_rtol)
+    if not surrogate:
+        x, lam_used, c2, iters, info, reached = _solve(prob, lam, None, None, **opts)
+        info["surrogate"] = False
+        return RestoreResult(
+            prob.finish(x), "tikhonov", iters, c2 / max(prob.n, 1), lam_used, reached, info=info
+        )
+    op = prob.op
+    g1 = prob.unit_response()
+    sur = DiagonalSurrogate(g1, op)
+    x = fill_masked(prob.direct_unit(), prob.mask)
+    lam_k: float | None = lam
+    iters = 0
+    applications = 0
+    steps: list[float] = []
+    reached = True
+    info = {}
+    for outer in range(max_outer + 1):
+        gx = np.asarray(op.forward(x), dtype=np.float32)
+        applications += 1
+        c2 = prob.chi2(x, gx)
+        if outer == max_outer or (steps and steps[-1] < outer_tol):
+            break
+        y_k = np.where(prob.mask, prob.y - (gx - g1 * x), 0.0).astype(np.float32)
+        sub = replace(prob, op=sur, y=y_k, diag=g1, _gamma1=g1)
+        x_new, lam_new, _, it, info, reached = _solve(sub, lam, x, lam_k, **opts)
+        iters += it
+        lam_k = lam_new if lam is None else lam
+        num = float(np.linalg.norm((x_new - x)[prob.mask]))
+        steps.append(num / (float(np.linalg.norm(x_new[prob.mask])) + 1e-30))
+        x = x_new
+    info["surrogate"] = True
+    info["outer_changes"] = steps
+    info["operator_applications"] = applications
+    lam_used = float(lam_k) if lam_k is not None else None
+    converged = reached and bool(steps) and steps[-1] < outer_tol
+    return RestoreResult(
+        prob.finish(x), "tikhonov", iters, c2 / max(prob.n, 1), lam_used, converged, info=info
+    )
+
+
+def _solve(
+    prob: Problem,
+    lam: float | None,
+    x_start: F32 | None,
+    lam_start: float | None,
+    *,
+    rtol_cg: float,
+    max_iter: int,
+    max_evals: int,
+    search_rtol: float,
+) -> tuple[F32, float, float, int, dict[str, Any], bool]:
+    """CG on ``prob``'s normal equations, lam given or by the discrepancy search.
+
+    Returns x (unclipped), lam, chi2, CG iterations, info, discrepancy reached.
     """
     op = prob.op
     shape = prob.y.shape
@@ -144,7 +247,10 @@ def restore_tikhonov(
         def cb(_: Any) -> None:
             count[0] += 1
 
-        start = prob.direct() if x0 is None else x0
+        if x0 is not None:
+            start = x0
+        else:
+            start = prob.direct() if x_start is None else x_start
         sol, info = cg(
             A,
             b,
@@ -160,23 +266,19 @@ def restore_tikhonov(
         return x, prob.chi2(x), count[0]
 
     if lam is not None:
-        if not (np.isfinite(lam) and lam >= 0):
-            raise InputError(f"`lam` must be >= 0, got {lam}")
         x, c2, iters = solve(float(lam), None)
-        info: dict[str, Any] = {"lam_choice": "user"}
-        lam_used = float(lam)
-        reached = True
-    else:
+        return x, float(lam), c2, iters, {"lam_choice": "user"}, True
+    if lam_start is None:
         lam0 = 0.02 * float(np.median(wd2[prob.mask])) if prob.n else 1.0
-        x, lam_used, c2, iters, hist, reached = discrepancy_search(
-            solve, lam0, prob.target, rtol=search_rtol, max_evals=max_evals
-        )
-        info = {
-            "lam_choice": "discrepancy",
-            "target_chi2_per_n": prob.tau,
-            "search": [[float(a), float(r)] for a, r in hist],
-            "discrepancy_reached": reached,
-        }
-    return RestoreResult(
-        prob.finish(x), "tikhonov", iters, c2 / max(prob.n, 1), lam_used, reached, info=info
+    else:
+        lam0 = lam_start
+    x, lam_used, c2, iters, hist, reached = discrepancy_search(
+        solve, lam0, prob.target, rtol=search_rtol, max_evals=max_evals
     )
+    info = {
+        "lam_choice": "discrepancy",
+        "target_chi2_per_n": prob.tau,
+        "search": [[float(a), float(r)] for a, r in hist],
+        "discrepancy_reached": reached,
+    }
+    return x, lam_used, c2, iters, info, reached

@@ -22,6 +22,7 @@ def restore_tv(
     relax: float = 1.9,
     stall: float = 0.3,
     x0: NDArray[np.floating] | None = None,
+    surrogate: bool = True,
 ) -> RestoreResult:
     """Total variation by the (diagonally preconditioned) Chambolle-Pock primal-dual method.
 
@@ -53,7 +54,12 @@ def restore_tv(
         Over-relaxation in (0, 2) of the primal-dual step (Chambolle & Pock 2016); 1.9
         needs about 40 % fewer iterations than 1.
     x0 : (H, W, C) ndarray, optional
-        Starting albedo (default: the direct estimate, clipped).
+        Starting albedo (default: the direct estimate (g - b) / (Gamma 1), clipped).
+    surrogate : bool
+        Iterate with the diagonal surrogate diag(Gamma 1) and correct its defect
+        (Gamma - diag(Gamma 1)) x with one true forward every 10 steps (default, ADR
+        0055: about 20 times fewer operator applications); False: the true operator in
+        every step (forward and adjoint, the pre-issue-12 algorithm).
 
     Notes
     -----
@@ -66,10 +72,9 @@ def restore_tv(
     lo, hi = prob.clip
     s = np.sqrt(prob.w).astype(np.float32)
     sy = s * prob.y
-    ones = np.ones(prob.y.shape, dtype=np.float32)
-    gamma1 = np.asarray(op.forward(ones), dtype=np.float32)
+    gamma1 = prob.unit_response()
     row = s * gamma1
-    col = np.asarray(op.adjoint(s), dtype=np.float32)
+    col = gamma1 * s if surrogate else np.asarray(op.adjoint(s), dtype=np.float32)
     med = float(np.median(col[prob.mask])) if prob.n else 1.0
     if lam is None:
         mu = balance * med / 4.0
@@ -85,9 +90,7 @@ def restore_tv(
     eps = float(np.sqrt(prob.target))
     if x0 is None:
         # (g - b) / (Gamma 1): the direct estimate with the blur's flux accounted for
-        x = np.zeros_like(prob.y)
-        np.divide(prob.y, gamma1, out=x, where=prob.mask & (gamma1 > 0))
-        x = np.clip(fill_masked(x, prob.mask), lo, hi).astype(np.float32)
+        x = np.clip(fill_masked(prob.direct_unit(), prob.mask), lo, hi).astype(np.float32)
     else:
         x = np.clip(np.asarray(x0, dtype=np.float32), lo, hi)
     x = np.ascontiguousarray(x, dtype=np.float32)
@@ -100,13 +103,35 @@ def restore_tv(
     c2 = float("nan")
     q = np.empty_like(x)
     changes: list[float] = []
+    applications = 0
+    s_g1 = s * gamma1
     for k in range(1, max_iter + 1):
+        if surrogate and k % CHECK == 1:
+            # defect correction: the data seen by the diagonal surrogate diag(Gamma 1) is
+            # y - (Gamma - diag(Gamma 1)) x, refreshed with one true forward every CHECK
+            # steps; the same forward gives the true chi2 of the convergence test
+            gx_true = np.asarray(op.forward(x), dtype=np.float32)
+            applications += 1
+            if k > 1:
+                c2 = prob.chi2(x, gx_true)
+                if _stop(changes, tol, stall, c2, prob.target, lam is None):
+                    converged = _met(c2, prob.target, tol, lam is None)
+                    break
+            sy = s * (prob.y - (gx_true - gamma1 * x))
         it = k
         # primal step (prox of the box = clip), extrapolation and over-relaxation
-        at = np.ascontiguousarray(op.adjoint(s * p1), dtype=np.float32)
+        if surrogate:
+            at = s_g1 * p1
+        else:
+            at = np.ascontiguousarray(op.adjoint(s * p1), dtype=np.float32)
+            applications += 1
         tv_kernels.tv_primal_step(x, xbar, at, p2, mu, tau_p, lo, hi, relax)
         # data dual: q = p1 + sig (S Gamma xbar - S y), then the prox of F*
-        gx = np.ascontiguousarray(op.forward(xbar), dtype=np.float32)
+        if surrogate:
+            gx = np.ascontiguousarray(gamma1 * xbar)
+        else:
+            gx = np.ascontiguousarray(op.forward(xbar), dtype=np.float32)
+            applications += 1
         q2 = tv_kernels.data_dual_q(q, p1, s, gx, sy, sig_d)
         if lam is None:  # q - sig proj_ball(q / sig): shrink q by the ball radius
             nz = float(np.sqrt(q2)) / sig_d
@@ -116,27 +141,46 @@ def restore_tv(
         p1 *= np.float32(1.0 - relax)
         p1 += np.float32(relax * shrink) * q
         tv_kernels.tv_dual_step(xbar, p2, sig_t * mu, relax)
-        if k % 10 == 0:
+        if k % CHECK == 0:
             dx = float(np.linalg.norm((x - x_check)[prob.mask]))
             nx = float(np.linalg.norm(x[prob.mask])) + 1e-30
             x_check = x.copy()
             if not np.isfinite(dx):
                 raise SolverError("tv: Chambolle-Pock produced non-finite values")
-            change = dx / (10.0 * nx)
-            changes.append(change)
-            if change < tol:
+            changes.append(dx / (CHECK * nx))
+            if not surrogate and changes[-1] < tol:
                 c2 = prob.chi2(x)
-                if lam is not None or c2 <= prob.target * (1.0 + 10.0 * tol):
-                    converged = True
+                applications += 1
+                if _stop(changes, tol, stall, c2, prob.target, lam is None):
+                    converged = _met(c2, prob.target, tol, lam is None)
                     break
-                if change < stall * tol:
-                    break  # stationary but the discrepancy cannot be met (model mismatch)
-    c2 = prob.chi2(x)
+    else:
+        c2 = prob.chi2(x)
+        applications += 1
     info = {
         "form": "constrained" if lam is None else "penalised",
+        "surrogate": surrogate,
+        "operator_applications": applications,
         "relative_change": changes[-1] if changes else None,
         "target_chi2_per_n": prob.tau,
         "mu": mu,
         "sigma_data": sig_d,
     }
     return RestoreResult(prob.finish(x), "tv", it, c2 / max(prob.n, 1), lam, converged, info=info)
+
+
+#: iterations between convergence checks (and surrogate refreshes)
+CHECK = 10
+
+
+def _met(c2: float, target: float, tol: float, constrained: bool) -> bool:
+    return not constrained or c2 <= target * (1.0 + 10.0 * tol)
+
+
+def _stop(
+    changes: list[float], tol: float, stall: float, c2: float, target: float, constrained: bool
+) -> bool:
+    """Converged (change < tol and the discrepancy met), or stalled above the target."""
+    if not changes or changes[-1] >= tol:
+        return False
+    return _met(c2, target, tol, constrained) or changes[-1] < stall * tol
