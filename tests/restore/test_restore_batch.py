@@ -207,5 +207,5 @@ def test_npy_radiance_input(survey, standin, tmp_path):
     )
     assert rows[0]["status"] == "ok", rows
     got = np.load(tmp / "out" / "IMG_0.albedo.npy")
-    direct = (op.apply(a) - op.offset) / op.diagonal
+    direct = (op.apply(a) - op.offset) / op.forward(np.ones(op.shape, np.float32))  # ADR 0055
     np.testing.assert_allclose(got, np.clip(direct, 0, 1), atol=1e-5)

@@ -195,14 +195,35 @@ def test_cli_with_the_real_operator(tmp_path):
     assert side["solver"]["residual_chi2_per_n"] == pytest.approx(1.0, rel=0.15)
 
 
-def test_direct_rowsum_removes_blur_flux():
+def test_direct_recovers_a_uniform_plane_exactly():
+    """Closed form (ADR 0055): for constant albedo a, g - b = a Gamma 1, so (g - b) / Gamma 1
+    = a whatever the blur; the diagonal-only estimate is biased up by the blur's share."""
+    a = 0.4
+    water = Water(A, TURBID, HenyeyGreenstein(0.9))
+    depth = plane_depth(CAM, NAV)
+    flat = np.full((H, W, 3), a)
+    scene = Scene(Rig(CAM, LIGHTS), water, [DepthMap(depth, CAM.rays(), albedo=flat)])
+    g = render(scene)["total"]  # the renderer, not the operator, makes the image
+    op = build_operator(scene)
+    ok = op.valid
+    unit = restore(g, op, "direct", noise_variance=1e-12)
+    np.testing.assert_allclose(unit.albedo[ok], a, rtol=1e-3)
+    diag = restore(g, op, "direct", noise_variance=1e-12, gain="diagonal")
+    assert float(np.mean(diag.albedo[ok])) > 1.2 * a  # turbid: blur ~ direct
+
+
+def test_direct_unit_gain_beats_diagonal_and_unrestored_on_texture():
     scene, truth, g, sat, sensor, _ = _simulate(TURBID, rng=5)
     op = build_operator(scene)
     var = sensor_noise_variance(g, sensor)
     ok = op.valid
-    diag = restore(g, op, "direct", noise_variance=var, mask=~sat)
-    rows = restore(g, op, "direct", noise_variance=var, mask=~sat, gain="rowsum")
-    assert rmse(rows.albedo, truth, ok) < WIDE * rmse(diag.albedo, truth, ok)
+    diag = restore(g, op, "direct", noise_variance=var, mask=~sat, gain="diagonal")
+    unit = restore(g, op, "direct", noise_variance=var, mask=~sat)
+    assert unit.info["gain"] == "unit"
+    raw = fit_gain(np.where(ok[..., None], g, np.nan), truth, ok)
+    e_unit = rmse(unit.albedo, truth, ok)
+    assert e_unit < WIDE * rmse(diag.albedo, truth, ok)
+    assert e_unit < WIDE * rmse(raw, truth, ok)
 
 
 def test_cli_scheduler_on_local_cluster(tmp_path):

@@ -11,6 +11,7 @@ from numpy.typing import NDArray
 from scipy.sparse.linalg import LinearOperator, cg
 
 from uwlab.errors import InputError, SolverError
+from uwlab.restore import tv_kernels
 from uwlab.restore.problem import (
     F32,
     AffineOperator,
@@ -96,6 +97,13 @@ def normal_matvec(
     Symmetric positive semi-definite.
     """
     shape = tuple(int(s) for s in op.shape)
+    if isinstance(op, DiagonalSurrogate):  # one fused pass, no operator application
+        a = (w * op.gamma1 * op.gamma1).astype(np.float32)
+
+        def mv_diag(v: NDArray[np.float64]) -> NDArray[np.float64]:
+            return tv_kernels.screened_matvec(v.reshape(shape), a, lam).ravel()
+
+        return mv_diag
 
     def mv(v: NDArray[np.float64]) -> NDArray[np.float64]:
         x = v.reshape(shape).astype(np.float32)

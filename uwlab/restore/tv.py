@@ -17,7 +17,7 @@ def restore_tv(
     *,
     lam: float | None = None,
     max_iter: int = 200,
-    tol: float = 1e-3,
+    tol: float | None = None,
     balance: float = 0.02,
     relax: float = 1.9,
     stall: float = 0.3,
@@ -40,9 +40,10 @@ def restore_tv(
         TV weight of the penalised form.
     max_iter : int
         Iteration cap.
-    tol : float
+    tol : float, optional
         Stopping rule: mean relative change ``|x_k - x_{k-10}| / (10 |x_k|) < tol`` and,
         for the constrained form, ``chi2 <= tau N (1 + 10 tol)`` (checked every 10 steps).
+        Default 3e-4 with the surrogate (its steps are cheap), 1e-3 without.
     balance : float
         Scales the TV block against the data block (changes only the convergence speed of
         the constrained form).
@@ -70,6 +71,8 @@ def restore_tv(
     """
     op = prob.op
     lo, hi = prob.clip
+    if tol is None:
+        tol = 3e-4 if surrogate else 1e-3
     s = np.sqrt(prob.w).astype(np.float32)
     sy = s * prob.y
     gamma1 = prob.unit_response()

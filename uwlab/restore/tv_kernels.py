@@ -144,3 +144,38 @@ def data_dual_q(
 ) -> float:
     """out <- p1 + sig (s gx - sy); returns sum(out^2)."""
     return float(_q(_rows(out), _rows(p1), _rows(s), _rows(gx), _rows(sy), float(sig)))
+
+
+@numba.njit(parallel=True, cache=True)
+def _screened(
+    x: NDArray[np.float64],
+    a: NDArray[np.float32],
+    lam: float,
+    c: int,
+    out: NDArray[np.float64],
+) -> None:
+    h, n = x.shape
+    for i in numba.prange(h):
+        for m in range(n):
+            v = x[i, m]
+            d = 0.0
+            if m >= c:
+                d += v - x[i, m - c]
+            if m < n - c:
+                d += v - x[i, m + c]
+            if i > 0:
+                d += v - x[i - 1, m]
+            if i < h - 1:
+                d += v - x[i + 1, m]
+            out[i, m] = a[i, m] * v + lam * d
+
+
+def screened_matvec(
+    x: NDArray[np.float64], a: NDArray[np.float32], lam: float
+) -> NDArray[np.float64]:
+    """a x - lam div(grad x) for x, a (H, W, C): the normal map of Tikhonov with a
+    diagonal operator (a = w gamma^2), in one pass, float64 like CG's vectors."""
+    out = np.empty(x.shape, dtype=np.float64)
+    xx = np.ascontiguousarray(x, dtype=np.float64)
+    _screened(_rows(xx), _rows(np.ascontiguousarray(a)), float(lam), int(x.shape[2]), _rows(out))
+    return out
