@@ -15,6 +15,7 @@ and the batch goes on.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing
 import os
@@ -22,7 +23,7 @@ import time
 import traceback
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -41,7 +42,14 @@ from uwlab.scene.config import load_rig, load_water_file
 from uwlab.scene.scene import Scene
 from uwlab.sensor import SensorParams, load_radiance
 
-__all__ = ["BatchConfig", "restore_one", "run_batch", "summary_table", "srgb_preview"]
+__all__ = [
+    "BatchConfig",
+    "limit_threads",
+    "restore_one",
+    "run_batch",
+    "summary_table",
+    "srgb_preview",
+]
 
 OperatorFactory = Callable[[Any], Any]
 
@@ -64,6 +72,36 @@ class BatchConfig:
     #: default uwlab.model.build_operator; a callable, or "module:function" /
     #: "/path/file.py:function" (resolved in the worker, so it survives "spawn")
     operator_factory: OperatorFactory | str | None = None
+    #: threads of one task's numerical libraries (numba, OpenCV, scipy.fft); None: all
+    #: cores with one worker, cores // workers with local workers, 1 on a Dask cluster
+    threads: int | None = None
+
+
+def limit_threads(n: int | None) -> None:
+    """Cap the threads one task uses at ``n`` (numba's parallel kernels, OpenCV and the
+    ``workers=-1`` of scipy.fft); ``None`` leaves them.
+
+    Two workers on two cores that each start a thread per core run four threads on two
+    cores, and the parallel kernels then wait on each other: each worker keeps to its share.
+    """
+    if n is None:
+        return
+    n = max(1, int(n))
+    import cv2
+    import numba
+
+    numba.set_num_threads(min(n, int(numba.config.NUMBA_NUM_THREADS)))  # type: ignore[attr-defined]
+    cv2.setNumThreads(n)
+    try:  # scipy.fft resolves workers=-1 against this module-level count
+        from scipy.fft._pocketfft import helper
+
+        helper._cpu_count = n
+    except (ImportError, AttributeError):  # pragma: no cover - other scipy layouts
+        pass
+
+
+#: environment of local worker processes, so that BLAS / OpenMP start with their share
+_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
 
 
 def resolve_factory(spec: OperatorFactory | str | None) -> OperatorFactory:
@@ -168,6 +206,7 @@ def restore_one(image: str, cfg: BatchConfig) -> dict[str, Any]:
         residual, error.
     """
     t0 = time.perf_counter()
+    limit_threads(cfg.threads)
     row: dict[str, Any] = {"image": str(image), "status": "failed", "method": cfg.method}
     paths = outputs_of(image, cfg)
     if not cfg.overwrite and _finished(paths):
@@ -318,6 +357,10 @@ def run_batch(
     """
     if workers < 1:
         raise InputError(f"`workers` must be >= 1, got {workers}")
+    if cfg.threads is None and scheduler is not None:
+        cfg = replace(cfg, threads=1)
+    elif cfg.threads is None and workers > 1:
+        cfg = replace(cfg, threads=max(1, (os.cpu_count() or 1) // workers))
     Path(cfg.out_dir).mkdir(parents=True, exist_ok=True)
     rows: dict[int, dict[str, Any]] = {}
     for i, row in _iter_rows(images, cfg, workers, scheduler, progress):
@@ -367,7 +410,8 @@ def _iter_rows(
         else:
             # "spawn": forking a process whose numba/OpenMP threads already ran is unsafe
             ctx = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            env = {k: str(cfg.threads) for k in _THREAD_ENV if cfg.threads is not None}
+            with _environ(env), ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
                 pf = {pool.submit(restore_one, im, cfg): i for i, im in enumerate(images)}
                 for f in as_completed(pf):
                     i = pf[f]
@@ -377,6 +421,21 @@ def _iter_rows(
                         row = {"image": images[i], "status": "failed", "error": repr(exc)}
                     bar.update(1)
                     yield i, row
+
+
+@contextlib.contextmanager
+def _environ(values: dict[str, str]) -> Iterator[None]:
+    """Set environment variables for the processes started inside (restored after)."""
+    old = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def summary_table(rows: Iterable[dict[str, Any]]) -> str:

@@ -123,7 +123,8 @@ class DiagonalSurrogate:
 
     def __init__(self, gamma1: F32, base: AffineOperator):
         self.gamma1 = gamma1
-        self.shape = tuple(int(s) for s in gamma1.shape)
+        h, w, c = (int(s) for s in gamma1.shape)
+        self.shape = (h, w, c)
         self.diagonal = gamma1
         self.unit_response = gamma1
         self.offset = base.offset
@@ -184,12 +185,14 @@ def restore_tikhonov(
     """
     if lam is not None and not (np.isfinite(lam) and lam >= 0):
         raise InputError(f"`lam` must be >= 0, got {lam}")
-    opts = dict(rtol_cg=rtol_cg, max_iter=max_iter, max_evals=max_evals, search_rtol=search_rtol)
+    opts: dict[str, Any] = dict(
+        rtol_cg=rtol_cg, max_iter=max_iter, max_evals=max_evals, search_rtol=search_rtol
+    )
     if not surrogate:
-        x, lam_used, c2, iters, info, reached = _solve(prob, lam, None, None, **opts)
-        info["surrogate"] = False
+        x, lam_used, c2, iters, info0, reached = _solve(prob, lam, None, None, **opts)
+        info0["surrogate"] = False
         return RestoreResult(
-            prob.finish(x), "tikhonov", iters, c2 / max(prob.n, 1), lam_used, reached, info=info
+            prob.finish(x), "tikhonov", iters, c2 / max(prob.n, 1), lam_used, reached, info=info0
         )
     op = prob.op
     g1 = prob.unit_response()
@@ -200,7 +203,8 @@ def restore_tikhonov(
     applications = 0
     steps: list[float] = []
     reached = True
-    info = {}
+    info: dict[str, Any] = {}
+    c2 = float("nan")
     for outer in range(max_outer + 1):
         gx = np.asarray(op.forward(x), dtype=np.float32)
         applications += 1
@@ -218,10 +222,10 @@ def restore_tikhonov(
     info["surrogate"] = True
     info["outer_changes"] = steps
     info["operator_applications"] = applications
-    lam_used = float(lam_k) if lam_k is not None else None
+    lam_final = float(lam_k) if lam_k is not None else None
     converged = reached and bool(steps) and steps[-1] < outer_tol
     return RestoreResult(
-        prob.finish(x), "tikhonov", iters, c2 / max(prob.n, 1), lam_used, converged, info=info
+        prob.finish(x), "tikhonov", iters, c2 / max(prob.n, 1), lam_final, converged, info=info
     )
 
 

@@ -9,6 +9,8 @@ W*C values, so the inner loops are branch-free and vectorise.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numba
 import numpy as np
 from numpy.typing import NDArray
@@ -93,7 +95,7 @@ def _q(
     return float(acc.sum())
 
 
-def _rows(a: NDArray[np.float32]) -> NDArray[np.float32]:
+def _rows(a: NDArray[Any]) -> NDArray[Any]:
     return a.reshape(a.shape[0], -1)
 
 
