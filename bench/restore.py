@@ -1,19 +1,22 @@
 """Benchmark of the restoration solvers and the batch runner (prints ratios, not a test).
 
-    python bench/restore.py [--size 1280x800] [--images 4] [--real]
+    python bench/restore.py [--size 1280x800] [--images 4] [--real] [--no-baseline]
 
-Per-method time for one RGB image of the given size, and batch throughput
-(images/minute) with 1 and 2 local workers. The operator is the test suite's stand-in
+Per-method time and RMSE for one RGB image of the given size, and batch throughput
+(images/minute) with 1 and 2 local workers and on a Dask LocalCluster (2 workers of one
+thread, on 127.0.0.1, started here). The operator is the test suite's stand-in
 (tests/restore/_standin.py: diagonal gain + two space-variant Gaussian blurs + offset)
-unless --real is given and ``uwlab.model.build_operator`` exists (a fronto-parallel
-seafloor at 2 m seen by the rig below). Ratios are against ``direct`` measured in the
-same process.
+unless --real is given (``uwlab.model.build_operator``: a fronto-parallel seafloor at 2 m
+seen by the rig below). Each method also runs as it was before issue 12 (``direct``
+with ``gain="diagonal"``, TV and Tikhonov with ``surrogate=False``; "old" rows) in the
+same process, and the new rows print their time and RMSE as ratios against the old ones.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib.util
+import os
 import sys
 import tempfile
 import time
@@ -70,7 +73,10 @@ def main() -> int:
     ap.add_argument("--images", type=int, default=4)
     ap.add_argument("--real", action="store_true", help="use uwlab.model.build_operator")
     ap.add_argument("--methods", default="direct,tikhonov,wiener,tv,richardson-lucy")
+    ap.add_argument("--no-baseline", action="store_true", help="skip the pre-issue-12 rows")
+    ap.add_argument("--no-dask", action="store_true", help="skip the Dask batch row")
     args = ap.parse_args()
+    print(f"load: {os.getloadavg()} on {os.cpu_count()} cores")
     w, h = (int(x) for x in args.size.lower().split("x"))
     st = _standin()
     from uwlab.restore.metrics import rmse
@@ -88,21 +94,52 @@ def main() -> int:
     op.forward(truth)
     op.adjoint(truth)
     print(f"one forward + adjoint: {time.perf_counter() - t:.3f} s")
-    times = {}
+    _warm_up(st, restore, args.methods.split(","))
     for m in args.methods.split(","):
-        t = time.perf_counter()
-        r = restore(g, op, m, noise_variance=var, mask=~sat)
-        times[m] = time.perf_counter() - t
-        print(
-            f"{m:16s} {times[m]:7.2f} s  x{times[m] / times.get('direct', times[m]):7.1f} direct"
-            f"  iters {r.iterations:4d}  chi2/N {r.residual:.3f}  rmse {rmse(r.albedo, truth):.4f}"
-        )
+        old = None
+        if m in OLD and not args.no_baseline:
+            old = _run(restore, rmse, g, op, var, sat, truth, m, OLD[m], f"{m} (old)")
+        _run(restore, rmse, g, op, var, sat, truth, m, {}, m, old)
     if args.images > 0 and not args.real:
-        _batch(st, h, w, args.images)
+        _batch(st, h, w, args.images, dask=not args.no_dask)
+    print(f"load: {os.getloadavg()}")
     return 0
 
 
-def _batch(st, h, w, n):
+#: the pre-issue-12 algorithm of each method whose algorithm changed
+OLD = {
+    "direct": {"gain": "diagonal"},
+    "tv": {"surrogate": False, "tol": 1e-3},
+    "tikhonov": {"surrogate": False},
+}
+
+
+def _warm_up(st, restore, methods):
+    """Compile the numba kernels (or load their cache) before anything is timed."""
+    op = st.StandInOperator(16, 24)
+    g = op.apply(st.test_albedo(16, 24))
+    for m in methods:
+        for opts in ({}, OLD.get(m, {})):
+            restore(g, op, m, noise_variance=1e-6, **opts)
+
+
+def _run(restore, rmse, g, op, var, sat, truth, m, opts, label, old=None):
+    t = time.perf_counter()
+    r = restore(g, op, m, noise_variance=var, mask=~sat, **opts)
+    dt = time.perf_counter() - t
+    e = rmse(r.albedo, truth)
+    apps = r.info.get("operator_applications", "")
+    line = (
+        f"{label:18s} {dt:7.2f} s  iters {r.iterations:4d}  applications {apps!s:>4s}"
+        f"  chi2/N {r.residual:.3f}  rmse {e:.4f}"
+    )
+    if old is not None:
+        line += f"  time x{dt / old[0]:.3f}, rmse x{e / old[1]:.3f} of old"
+    print(line, flush=True)
+    return dt, e
+
+
+def _batch(st, h, w, n, dask=True):
     import cv2
 
     from uwlab.restore.batch import BatchConfig, run_batch
@@ -131,24 +168,41 @@ def _batch(st, h, w, n):
             nav.append(f"IMG_{i}.png,2.0,0,0")
         (tmp / "nav.csv").write_text("\n".join(nav) + "\n")
         rates = {}
-        for workers in (1, 2):
-            cfg = BatchConfig(
-                rig=str(tmp / "rig.toml"),
-                water=str(tmp / "water.toml"),
-                out_dir=str(tmp / f"out{workers}"),
-                nav=str(tmp / "nav.csv"),
-                method="tv",
-                operator_factory=f"{st.__file__}:factory",
+        runs = [("1 worker", 1, None), ("2 workers", 2, None)]
+        cluster = None
+        if dask:
+            from dask.distributed import LocalCluster
+
+            cluster = LocalCluster(
+                n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None
             )
-            t = time.perf_counter()
-            rows = run_batch(names, cfg, workers=workers)
-            dt = time.perf_counter() - t
-            assert all(r["status"] == "ok" for r in rows), rows
-            rates[workers] = 60.0 * n / dt
-            print(
-                f"batch tv, {workers} worker(s): {rates[workers]:.1f} images/min "
-                f"(x{rates[workers] / rates[1]:.2f} vs 1 worker)"
-            )
+            runs.append(("dask, 2 workers", 2, cluster.scheduler_address))
+        try:
+            for label, workers, sched in runs:
+                cfg = BatchConfig(
+                    rig=str(tmp / "rig.toml"),
+                    water=str(tmp / "water.toml"),
+                    out_dir=str(tmp / f"out-{len(rates)}"),
+                    nav=str(tmp / "nav.csv"),
+                    method="tv",
+                    operator_factory=f"{st.__file__}:factory",
+                )
+                t = time.perf_counter()
+                rows = run_batch(names, cfg, workers=workers, scheduler=sched)
+                dt = time.perf_counter() - t
+                assert all(r["status"] == "ok" for r in rows), rows
+                rates[label] = 60.0 * n / dt
+                first = rates["1 worker"]
+                print(
+                    f"batch tv, {label:16s}: {rates[label]:7.1f} images/min "
+                    f"(x{rates[label] / first:.2f} vs 1 worker, "
+                    f"{rates[label] / workers / first:.2f} per worker), "
+                    f"load {os.getloadavg()[0]:.1f}",
+                    flush=True,
+                )
+        finally:
+            if cluster is not None:
+                cluster.close()
 
 
 if __name__ == "__main__":
