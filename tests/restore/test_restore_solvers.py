@@ -243,3 +243,55 @@ def test_nothing_valid_gives_all_nan(standin):
     for name in METHODS:
         r = restore(op.apply(np.full(op.shape, 0.5, np.float32)), op, name, noise_variance=1e-6)
         assert np.all(np.isnan(r.albedo)), name
+
+
+@pytest.mark.parametrize("method", ["tv", "tikhonov"])
+def test_surrogate_matches_the_old_solver_with_few_operator_applications(standin, method):
+    """ADR 0055: the diagonal surrogate with defect correction reaches the old solver's
+    accuracy and discrepancy with a few true forwards instead of one pair per step."""
+    op = standin.StandInOperator(64, 96, blur_fraction=STRONG)
+    truth = standin.test_albedo(64, 96, rng=3)
+    g, var, sat = standin.simulate(op, truth, rng=4)
+    calls = {"forward": 0, "adjoint": 0}
+
+    class Counting:
+        shape, diagonal, offset, valid = op.shape, op.diagonal, op.offset, op.valid
+
+        def forward(self, x):
+            calls["forward"] += 1
+            return op.forward(x)
+
+        def adjoint(self, y):
+            calls["adjoint"] += 1
+            return op.adjoint(y)
+
+    old_opts = {"surrogate": False, "tol": 1e-3} if method == "tv" else {"surrogate": False}
+    old = restore(g, Counting(), method, noise_variance=var, mask=~sat, **old_opts)
+    n_old = sum(calls.values())
+    calls.update(forward=0, adjoint=0)
+    new = restore(g, Counting(), method, noise_variance=var, mask=~sat)
+    n_new = sum(calls.values())
+    ok = op.valid
+    assert rmse(new.albedo, truth, ok) < 1.1 * rmse(old.albedo, truth, ok)
+    assert new.residual == pytest.approx(1.0, rel=0.1)
+    assert new.converged
+    assert n_new <= 12 and n_new * 5 < n_old, (n_new, n_old)
+    assert calls["adjoint"] <= 1  # the surrogate's adjoint is element-wise
+
+
+def test_limit_threads_caps_numba():
+    import numba
+    from scipy.fft._pocketfft import helper
+
+    from uwlab.restore.batch import limit_threads
+
+    before, fft_before = numba.get_num_threads(), helper._cpu_count
+    try:
+        limit_threads(1)
+        assert numba.get_num_threads() == 1
+        assert helper._cpu_count == 1
+    finally:
+        numba.set_num_threads(before)
+        helper._cpu_count = fft_before
+        limit_threads(None)  # None leaves everything alone
+        assert numba.get_num_threads() == before
