@@ -193,11 +193,12 @@ def _batch(st, h, w, n, dask=True):
                 assert all(r["status"] == "ok" for r in rows), rows
                 rates[label] = 60.0 * n / dt
                 first = rates["1 worker"]
+                task = float(np.mean([r["seconds"] for r in rows]))  # inside the worker
                 print(
                     f"batch tv, {label:16s}: {rates[label]:7.1f} images/min "
                     f"(x{rates[label] / first:.2f} vs 1 worker, "
                     f"{rates[label] / workers / first:.2f} per worker), "
-                    f"load {os.getloadavg()[0]:.1f}",
+                    f"{task:.2f} s per image in its worker, load {os.getloadavg()[0]:.1f}",
                     flush=True,
                 )
         finally:
