@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uwlab.calibrate.charuco import detect
+from uwlab.calibrate.fit_footprint import footprint_pattern
 from uwlab.calibrate.registration import (
     BoardNotFoundError,
     Pose,
@@ -51,6 +52,20 @@ class FrameData:
     read_noise_dn: float
     npix: int = 1
     flat: NDArray[np.float64] | None = None  # (H, W, C) flat field at the fit resolution
+    #: (H * W,) white fraction of each pixel's board footprint (NaN off the board) and
+    #: (H * W,) fraction of the footprint on the board (:func:`footprint_pattern`); None:
+    #: the pixel-centre classes of the registration (margin from every albedo edge)
+    pattern: NDArray[np.float64] | None = None
+    cover: NDArray[np.float64] | None = None
+
+    def pixel_albedo(self, board: Board) -> NDArray[np.float64] | None:
+        """(H * W, C) footprint-mean albedo, or None without a footprint pattern."""
+        if self.pattern is None:
+            return None
+        white = np.asarray(board.albedo_white, np.float64)
+        black = np.asarray(board.albedo_black, np.float64)
+        tp = np.where(np.isfinite(self.pattern), self.pattern, 0.0)
+        return np.asarray(black[None, :] + tp[:, None] * (white - black)[None, :], np.float64)
 
 
 def bin_camera(camera: Camera, factor: int) -> Camera:
@@ -113,8 +128,17 @@ def prepare_frames(
     *,
     bin_factor: int | None = None,
     margin_px: float = 1.5,
+    footprint: bool = True,
 ) -> tuple[list[FrameData], list[SkippedFrame], Camera]:
     """Pose, bin and register every frame; frames without the board are listed and skipped.
+
+    With ``footprint`` (default) every fit pixel whose footprint lies wholly on the board is
+    used, with its box-filtered albedo (:func:`footprint_pattern`), and open-water pixels
+    are those whose footprint misses the board; ``margin_px`` then only matters for the
+    registration's own masks. Without it, board pixels closer than ``margin_px`` to any
+    albedo edge are dropped and the rest take the class at their centre (the fit before
+    issue 9, which on ChArUco boards with the usual marker/square ratio keeps little but
+    the black squares).
 
     Returns
     -------
@@ -160,6 +184,9 @@ def prepare_frames(
         reg = register_frame(
             small, board, cam_fit, fin.lights, pose=pose, margin_px=margin_px, name=fin.name
         )
+        pattern = cover = None
+        if footprint:
+            pattern, cover = footprint_pattern(board, cam_fit, pose.R, pose.t)
         frames.append(
             FrameData(
                 name=fin.name,
@@ -174,6 +201,8 @@ def prepare_frames(
                 read_noise_dn=float(sensor.read_noise_dn),
                 npix=s * s,
                 flat=flat,
+                pattern=pattern,
+                cover=cover,
             )
         )
     return frames, skipped, cam_fit
@@ -200,15 +229,26 @@ class ObservationSet:
         return int(self.frame.size)
 
 
+#: bins of the footprint pattern (white fraction) that split a block's board pixels
+PATTERN_BINS = np.array([0.02, 0.35, 0.65, 0.98])
+
+
 def build_observations(
-    frames: Sequence[FrameData], *, block: int = 4, min_pixels: int = 2, water_factor: int = 2
+    frames: Sequence[FrameData],
+    *,
+    block: int = 4,
+    min_pixels: int = 2,
+    water_factor: int = 2,
+    board: Board | None = None,
 ) -> ObservationSet:
     """Group each frame's selected board pixels and open-water pixels into block means.
 
     Board pixels are grouped per ``block`` x ``block`` image block and per albedo (white
-    and black separately), open-water pixels per ``water_factor * block`` blocks (the
-    backscatter is smooth); saturated pixels are left out; groups with fewer than
-    ``min_pixels`` pixels are dropped.
+    and black separately; with a footprint pattern, per bin :data:`PATTERN_BINS` of the
+    white fraction, the observation's albedo the mean of its pixels'), open-water pixels
+    per ``water_factor * block`` blocks (the backscatter is smooth); saturated pixels are
+    left out; groups with fewer than ``min_pixels`` pixels are dropped. Frames with a
+    footprint pattern need ``board`` (for the albedo).
     """
     if block < 1:
         raise CalibrationError(f"`block` must be >= 1, got {block}")
@@ -220,15 +260,31 @@ def build_observations(
         black = f.black_level
         sat = f.saturated
         groups: list[tuple[NDArray[np.intp], NDArray[np.intp], int, NDArray[np.float64]]] = []
+        palb = None
+        if f.pattern is not None and f.cover is not None:
+            if board is None:
+                raise CalibrationError("build_observations: frames with a pattern need `board`")
+            palb = f.pixel_albedo(board)
+            cover = f.cover.reshape(h, w)
+            brow, bcol = np.nonzero(cover >= 1.0)
+            lab_all = np.digitize(f.pattern[brow * w + bcol], PATTERN_BINS)
+            for lab in np.unique(lab_all):
+                sel = lab_all == lab
+                groups.append((brow[sel], bcol[sel], 1, np.full(img.shape[-1], np.nan)))
+            if reg.n_water:
+                keep = cover[reg.water_rows, reg.water_cols] <= 0.0
+                groups.append(
+                    (reg.water_rows[keep], reg.water_cols[keep], 0, np.zeros(img.shape[-1]))
+                )
         # board pixels, split by albedo
-        if reg.n_samples:
+        elif reg.n_samples:
             a = np.asarray(reg.albedo, np.float64)
             _, inv = np.unique(np.round(a, 9), axis=0, return_inverse=True)
             inv = inv.reshape(-1)
             for lab in np.unique(inv):
                 sel = inv == lab
                 groups.append((reg.rows[sel], reg.cols[sel], 1, a[sel][0]))
-        if reg.n_water:
+        if palb is None and reg.n_water:
             groups.append((reg.water_rows, reg.water_cols, 0, np.zeros(img.shape[-1])))
         for rows, cols, kd, albedo in groups:
             ok = ~sat[rows, cols]
@@ -245,7 +301,10 @@ def build_observations(
                 rr, cc = rows[s:e], cols[s:e]
                 fr.append(fi)
                 kind.append(kd)
-                alb.append(albedo)
+                if palb is not None and kd == 1:
+                    alb.append(palb[rr * w + cc].mean(axis=0))
+                else:
+                    alb.append(albedo)
                 obs.append(img[rr, cc].mean(axis=0) - black)
                 neff.append((e - s) * f.npix)
                 cuv.append([cc.mean(), rr.mean()])

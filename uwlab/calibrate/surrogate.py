@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.interpolate import RectBivariateSpline
 
+from uwlab.calibrate.fit_footprint import shadow_interval
 from uwlab.calibrate.fit_frames import FrameData, ObservationSet
 from uwlab.calibrate.fit_model import (
     basis_plane,
@@ -292,6 +293,8 @@ def build_surrogate(
             raise CalibrationError(f"{f.name}: light spectra differ from the first frame's")
         plane = basis_plane(board, f.registration)
         flat = None if f.flat is None else f.flat.reshape(-1, f.flat.shape[-1])
+        # footprint-mean albedo per pixel (None: the observation's one albedo)
+        palb = f.pixel_albedo(board)
         # 4 sigma points per observation (exact block mean of a quadratic field) and
         # their ranges on the board plane
         h_img, w_img = f.registration.image_shape
@@ -317,11 +320,23 @@ def build_surrogate(
             for ch in range(nc):
                 cols = slice(ch * n_c_direct, (ch + 1) * n_c_direct)
                 wgt = None if flat is None else flat[:, ch]
-                dm = block_mean(dg[:, cols], members, wgt) * alb[:, ch : ch + 1]
+                if palb is None:
+                    dm = block_mean(dg[:, cols], members, wgt) * alb[:, ch : ch + 1]
+                else:
+                    dm = block_mean(dg[:, cols] * palb[:, ch : ch + 1], members, wgt)
                 log_direct[gi][ch][sel] = np.log(np.maximum(dm, tiny))
             # ---- scatter per unit b on the (c, x) grid
             lt_s = unit_lights(members_l, cs_all.size)
             geom_s = frame_geometry(camera, plane, lt_s)
+            if f.pattern is not None:
+                # blur sources: the box-filtered pattern, not the one at the pixel centre
+                tp = np.where(np.isfinite(f.pattern), f.pattern, 0.0)
+                geom_s.hit.albedo = np.stack([np.ones_like(tp), tp], axis=-1)
+            # open water beside the board: the board shades part of the line of sight
+            shadows = [
+                shadow_interval(dirs, lt.position, reg.R, reg.t, board.size_m, ~board4)
+                for lt, _ in members_l
+            ]
             lt_b = unit_lights(members_l, cb_all.size)
             depth = np.where(geom_s.valid, geom_s.range, 0.0)
             att = np.exp(-depth[:, None] * cs_all[None, :])  # (N, n_all)
@@ -331,6 +346,13 @@ def build_surrogate(
                 water_s = grid_water(cs_all, ph)
                 bvec = water_s.scattering
                 bs4 = comp.backscatter_rays(dirs, tmax, water_s, lt_s)  # (Ms * 4, n_all)
+                for member, (t_in, t_out) in zip(members_l, shadows, strict=True):
+                    sh = np.isfinite(t_in)
+                    if np.any(sh):
+                        lt1 = unit_lights([member], cs_all.size)
+                        bs4[sh] -= comp.backscatter_rays(
+                            dirs[sh], t_out[sh], water_s, lt1
+                        ) - comp.backscatter_rays(dirs[sh], t_in[sh], water_s, lt1)
                 bs = bs4.reshape(sel.size, 4, -1).mean(axis=1)
                 esc = comp.scatter_irradiance_points(bpts, bnorm, water_s, lt_s)  # (P, n_all)
                 esc_c = np.empty((sel.size * 4, cs_all.size))
@@ -353,7 +375,14 @@ def build_surrogate(
                         black * b1[:, cols] + (white - black) * bt[:, cols], members, wgt
                     )
                     attm = block_mean(att[:, cols], members, wgt)
-                    isc = alb[:, ch : ch + 1] * esc_c[:, cols] / np.pi * attm
+                    if palb is None:
+                        isc = alb[:, ch : ch + 1] * esc_c[:, cols] / np.pi * attm
+                    else:
+                        isc = (
+                            block_mean(att[:, cols] * palb[:, ch : ch + 1], members, wgt)
+                            * esc_c[:, cols]
+                            / np.pi
+                        )
                     bsw = (
                         bs[:, cols]
                         if flat is None

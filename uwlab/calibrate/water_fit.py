@@ -285,7 +285,7 @@ def fit_water(
     secs: dict[str, float] = {}
     chans = _channels(frames, board, opt)
     blk = opt.block if opt.block is not None else max(2, int(round(camera.width / 27)))
-    obs = build_observations(frames, block=blk)
+    obs = build_observations(frames, block=blk, board=board)
     secs["observations"] = time.perf_counter() - t0
     fixed_d = fixed_values(opt.fixed, chans, opt.free_light_scale)
     t1 = time.perf_counter()
