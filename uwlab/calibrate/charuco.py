@@ -103,6 +103,13 @@ class Detection:
     ids: NDArray[np.int32]  # (N,)
     n_markers: int
     name: str = ""
+    #: (K, 4, 2) corners of the K ArUco markers found, px, and their (K,) ids
+    marker_corners: NDArray[np.float32] = field(
+        default_factory=lambda: np.zeros((0, 4, 2), np.float32)
+    )
+    marker_ids: NDArray[np.int32] = field(default_factory=lambda: np.zeros(0, np.int32))
+    #: how the grey view was made: "plain", "smoothed", "normalised x2"
+    method: str = "plain"
 
     @property
     def n_corners(self) -> int:
@@ -115,16 +122,47 @@ RETRY_SMOOTH_PX = (0.7, 1.2)
 
 
 def _detect_gray(
-    gray: NDArray[np.uint8], board: Board
-) -> tuple[NDArray[np.float32], NDArray[np.int32], int]:
+    gray: NDArray[np.uint8], board: Board, upscale: int = 1
+) -> tuple[NDArray[np.float32], NDArray[np.int32], int, NDArray[np.float32], NDArray[np.int32]]:
+    """ChArUco corners, ids, marker count, marker corners and ids of a grey view; with
+    ``upscale`` > 1 the view is enlarged (bicubic) first and the positions mapped back."""
+    g = gray
+    if upscale > 1:
+        g = np.asarray(
+            cv2.resize(gray, None, fx=upscale, fy=upscale, interpolation=cv2.INTER_CUBIC), np.uint8
+        )
     det = board.detector()
-    ch_corners, ch_ids, _mk_corners, mk_ids = det.detectBoard(gray)
+    ch_corners, ch_ids, mk_corners, mk_ids = det.detectBoard(g)
     n_mk = 0 if mk_ids is None else int(np.asarray(mk_ids).size)
+
+    def back(a: Any) -> NDArray[np.float32]:
+        return np.asarray((np.asarray(a, np.float64) + 0.5) / upscale - 0.5, np.float32)
+
+    if n_mk:
+        mc = back(np.concatenate([np.asarray(c).reshape(1, 4, 2) for c in mk_corners]))
+        mi = np.asarray(mk_ids, np.int32).reshape(-1)
+    else:
+        mc, mi = np.zeros((0, 4, 2), np.float32), np.zeros(0, np.int32)
     if ch_ids is None or len(ch_ids) == 0:
-        return np.zeros((0, 2), np.float32), np.zeros(0, np.int32), n_mk
-    corners = np.asarray(ch_corners, np.float32).reshape(-1, 2)
+        return np.zeros((0, 2), np.float32), np.zeros(0, np.int32), n_mk, mc, mi
+    corners = back(np.asarray(ch_corners).reshape(-1, 2))
     ids = np.asarray(ch_ids, np.int32).reshape(-1)
-    return corners, ids, n_mk
+    return corners, ids, n_mk, mc, mi
+
+
+def normalised_gray8(image: NDArray[Any], *, sigma_px: float | None = None) -> NDArray[np.uint8]:
+    """Contrast-normalised 8-bit grey view of a linear frame: (I - local mean) / local
+    standard deviation (Gaussian windows of ``sigma_px``, default width / 40), which evens
+    out the spot lights' falloff and the backscatter veil over a small, dim, far board."""
+    f = np.asarray(image, np.float64)
+    if f.ndim == 3:
+        f = f[..., :3].mean(axis=2) if f.shape[2] >= 3 else f[..., 0]
+    s = float(sigma_px) if sigma_px is not None else max(4.0, f.shape[1] / 40.0)
+    m = cv2.GaussianBlur(f, (0, 0), s)
+    v = cv2.GaussianBlur((f - m) ** 2, (0, 0), s)
+    floor = 1e-6 * max(float(np.max(np.abs(m))), 1e-12)
+    z = (f - m) / np.sqrt(v + floor**2)
+    return np.asarray(np.clip(z * 50.0 + 128.0, 0, 255), np.uint8)
 
 
 def detect(
@@ -133,6 +171,7 @@ def detect(
     *,
     name: str = "",
     retry_smooth_px: tuple[float, ...] = RETRY_SMOOTH_PX,
+    normalise: bool = True,
 ) -> Detection:
     """Detect the ChArUco corners of ``board`` in ``image``.
 
@@ -149,6 +188,9 @@ def detect(
         and keep the detection with most corners (the least smoothed on ties). A
         symmetric blur does not move a chessboard saddle point, and it rescues noisy,
         low-contrast frames. ``()`` disables the retries.
+    normalise : bool, optional
+        If still short of corners, retry on a contrast-normalised copy of the frame
+        (:func:`normalised_gray8`) enlarged x2, and keep it if it finds more.
 
     Returns
     -------
@@ -157,20 +199,27 @@ def detect(
     """
     img = np.asarray(image)
     gray = to_gray8(img, name=name or "image")
-    corners, ids, n_mk = _detect_gray(gray, board)
+    best = _detect_gray(gray, board)
+    method = "plain"
     n_total = len(board.cv2_board.getChessboardCorners())
-    if ids.size < n_total and retry_smooth_px:
+    if best[1].size < n_total and retry_smooth_px:
         f = img.astype(np.float32)
         if f.ndim == 3 and f.shape[2] == 1:
             f = f[..., 0]
         for sigma in retry_smooth_px:
             g = to_gray8(cv2.GaussianBlur(f, (0, 0), float(sigma)), name=name or "image")
-            c2, i2, m2 = _detect_gray(g, board)
-            if i2.size > ids.size:
-                corners, ids, n_mk = c2, i2, max(m2, n_mk)
-            if ids.size == n_total:
+            cand = _detect_gray(g, board)
+            if cand[1].size > best[1].size:
+                best, method = cand, f"smoothed {sigma:g} px"
+            if best[1].size == n_total:
                 break
-    return Detection((gray.shape[1], gray.shape[0]), corners, ids, n_mk, name)
+    if best[1].size < n_total and normalise:
+        # far, dim boards: contrast-normalised linear frame, enlarged x2
+        cand = _detect_gray(normalised_gray8(img), board, upscale=2)
+        if (cand[1].size, cand[2]) > (best[1].size, best[2]):
+            best, method = cand, "normalised x2"
+    corners, ids, n_mk, mc, mi = best
+    return Detection((gray.shape[1], gray.shape[0]), corners, ids, n_mk, name, mc, mi, method)
 
 
 def match_points(det: Detection, board: Board) -> tuple[NDArray[np.float32], NDArray[np.float32]]:

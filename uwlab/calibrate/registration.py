@@ -34,6 +34,10 @@ from uwlab.scene.surfaces import Plane
 MARGIN_PX = 3.0
 #: default fewest ChArUco corners for a pose
 MIN_CORNERS_POSE = 6
+#: fewest ArUco markers for a pose from marker corners (when corners fail)
+MIN_MARKERS_POSE = 3
+#: largest reprojection RMS [px] of a pose from marker corners
+MAX_MARKER_RMS_PX = 1.5
 
 
 class BoardNotFoundError(CalibrationError):
@@ -57,6 +61,9 @@ class Pose:
     t: NDArray[np.float64]  # (3,)
     rms_px: float  # reprojection RMS of the corners used
     n_corners: int
+    #: what gave the pose: "charuco" corners, "markers" (corners of the ArUco markers,
+    #: when too few chessboard corners interpolate), "given"
+    source: str = "charuco"
 
     @property
     def rvec(self) -> NDArray[np.float64]:
@@ -68,11 +75,20 @@ def estimate_pose(
 ) -> Pose:
     """Board pose from a detection: ``solvePnP`` (IPPE, planar) refined by Levenberg-Marquardt.
 
+    With fewer than ``min_corners`` ChArUco corners the pose comes from the corners of the
+    ArUco markers found (at least :data:`MIN_MARKERS_POSE` markers, reprojection RMS at
+    most :data:`MAX_MARKER_RMS_PX`): far boards whose squares are too small for the
+    corner interpolation still register.
+
     Raises
     ------
     BoardNotFoundError
-        Fewer than ``min_corners`` corners, or collinear ones.
+        Too few corners and markers, or collinear corners.
     """
+    if det.n_corners < max(4, min_corners) and det.marker_ids.size >= MIN_MARKERS_POSE:
+        pose = _marker_pose(det, board, camera)
+        if pose is not None:
+            return pose
     if det.n_corners < max(4, min_corners):
         raise BoardNotFoundError(
             f"{det.name or 'frame'}: board not found ({det.n_corners} corners, "
@@ -91,6 +107,35 @@ def estimate_pose(
     rms = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img.reshape(-1, 2)) ** 2, axis=-1))))
     R = np.asarray(cv2.Rodrigues(rvec)[0], np.float64)
     return Pose(R, np.asarray(tvec, np.float64).reshape(3), rms, det.n_corners)
+
+
+def _marker_pose(det: Detection, board: Board, camera: Camera) -> Pose | None:
+    """Pose from the four corners of every detected marker; None when it does not fit."""
+    cb = board.cv2_board
+    objs = cb.getObjPoints()
+    ids = np.asarray(cb.getIds()).reshape(-1)
+    obj_l, img_l = [], []
+    for mid, corners in zip(det.marker_ids, det.marker_corners, strict=True):
+        k = np.flatnonzero(ids == mid)
+        if k.size:
+            obj_l.append(np.asarray(objs[int(k[0])], np.float64).reshape(4, 3))
+            img_l.append(np.asarray(corners, np.float64).reshape(4, 2))
+    if len(obj_l) < MIN_MARKERS_POSE:
+        return None
+    obj = np.concatenate(obj_l)
+    img = np.concatenate(img_l)
+    K = camera.K
+    dist = np.asarray(camera.dist, np.float64)
+    ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, flags=cv2.SOLVEPNP_IPPE)
+    if not ok:
+        return None
+    rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, dist, rvec, tvec)
+    proj, _ = cv2.projectPoints(obj, rvec, tvec, K, dist)
+    rms = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img) ** 2, axis=-1))))
+    if not (np.isfinite(rms) and rms <= MAX_MARKER_RMS_PX) or float(tvec.reshape(3)[2]) <= 0:
+        return None
+    R = np.asarray(cv2.Rodrigues(rvec)[0], np.float64)
+    return Pose(R, np.asarray(tvec, np.float64).reshape(3), rms, 0, "markers")
 
 
 def board_plane(
