@@ -76,10 +76,24 @@ def initial_walkers(
 def convergence(chain: NDArray[np.float64], burn_in: int) -> tuple[NDArray[np.float64], str | None]:
     """Integrated autocorrelation time (n_free,) after ``burn_in`` and, when the chain is
     shorter than :data:`MIN_TAU_MULTIPLE` of them (or tau is not finite), the message."""
+    import logging
+
     import emcee
 
     steps = chain.shape[0]
-    tau = np.asarray(emcee.autocorr.integrated_time(chain[burn_in:], quiet=True), np.float64)
+    # emcee logs its own short-chain text ("N/50 = ...; tau: [...]") through the logging
+    # module, which reaches stderr; the fit reports the same finding in its own words
+    elog = logging.getLogger("emcee.autocorr")
+    held = logging.Handler()
+    held.emit = lambda record: None  # type: ignore[method-assign]
+    old_prop = elog.propagate
+    elog.addHandler(held)
+    elog.propagate = False
+    try:
+        tau = np.asarray(emcee.autocorr.integrated_time(chain[burn_in:], quiet=True), np.float64)
+    finally:
+        elog.removeHandler(held)
+        elog.propagate = old_prop
     n_eff_steps = steps - burn_in
     msg = None
     if np.any(~np.isfinite(tau)) or n_eff_steps < MIN_TAU_MULTIPLE * float(np.nanmax(tau)):
