@@ -103,3 +103,24 @@ class Likelihood:
 
     def __call__(self, theta: NDArray[np.float64]) -> NDArray[np.float64]:
         return self.log_prob(theta)
+
+
+#: median of chi-square with one degree of freedom (a normal residual's r^2 / sigma^2)
+_CHI2_1_MEDIAN = 0.454936
+#: smallest relative model error the estimate returns (the surrogate's own accuracy)
+MODEL_ERROR_FLOOR = 0.002
+
+
+def estimate_model_error(lik: Likelihood, theta: NDArray[np.float64]) -> float:
+    """Relative model error estimated from the residuals at ``theta`` (the MAP point).
+
+    The part of the squared residuals the sensor noise does not explain, relative to the
+    prediction: eps^2 = median((obs - mu)^2 - var_noise) / mu^2) / median(chi2_1), robust to
+    the outlying blocks the Student-t likelihood is there for; at least
+    :data:`MODEL_ERROR_FLOOR`.
+    """
+    mu = lik.expected_dn(np.atleast_2d(theta))[0]  # (M, C)
+    var = lik.gain[:, None] * np.maximum(mu, 0.0) / lik.n_eff[:, None] + lik.const_var[:, None]
+    excess = ((lik.obs.observed - mu) ** 2 - var) / np.maximum(mu, 1e-12) ** 2
+    eps2 = float(np.median(excess)) / _CHI2_1_MEDIAN
+    return float(max(MODEL_ERROR_FLOOR, np.sqrt(max(eps2, 0.0))))

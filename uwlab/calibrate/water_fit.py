@@ -46,7 +46,13 @@ from uwlab.calibrate.fit_frames import (
     build_observations,
     prepare_frames,
 )
-from uwlab.calibrate.fit_likelihood import MODEL_ERROR, QUANT_VAR, STUDENT_NU, Likelihood
+from uwlab.calibrate.fit_likelihood import (
+    MODEL_ERROR,
+    QUANT_VAR,
+    STUDENT_NU,
+    Likelihood,
+    estimate_model_error,
+)
 from uwlab.calibrate.fit_parameters import (
     PHASE_RANGES,
     PRIOR_BOUNDS,
@@ -115,7 +121,12 @@ class FitOptions:
     block : int, optional
         Side of the pixel blocks averaged into one observation (default: width / 27).
     model_error : float
-        Relative model error added in quadrature to the sensor noise.
+        Relative model error added in quadrature to the sensor noise while the maximum a
+        posteriori point is searched.
+    model_error_from_residuals : bool
+        Then re-estimate it from the residuals there
+        (:func:`~uwlab.calibrate.fit_likelihood.estimate_model_error`) for the sampling;
+        False keeps ``model_error``. The value used is ``fit.likelihood.model_error``.
     min_frames : int
         Fewest frames the fit accepts.
     c_window_factor, n_x, n_c_scatter
@@ -136,6 +147,7 @@ class FitOptions:
     backend: Any = None
     block: int | None = None
     model_error: float = MODEL_ERROR
+    model_error_from_residuals: bool = True
     min_frames: int = 2
     c_window_factor: float = 1.3
     n_x: int = 8
@@ -310,6 +322,8 @@ def fit_water(
         seconds=secs,
     )
     warn_list = list(start.warnings) + found.warnings
+    if opt.model_error_from_residuals:
+        found.likelihood.model_error = estimate_model_error(found.likelihood, found.x)
     run = run_sampler(
         found.likelihood.log_prob,
         found.x,
