@@ -96,8 +96,10 @@ def truth_of(session):
 
 def run_fit(session, seed, steps):
     rig, _, board, _ = session
+    # these sessions are uwlab renders, which point-sample the board texture at pixel
+    # centres (issue 10 item 6): fit them with the pixel-centre classes they were made with
     frames, skipped, cam = prepare_frames(
-        noisy_frames(session, seed), board, rig.camera, rig.sensor, bin_factor=1
+        noisy_frames(session, seed), board, rig.camera, rig.sensor, bin_factor=1, footprint=False
     )
     assert not skipped
     with warnings.catch_warnings():
@@ -139,12 +141,17 @@ def test_recovery_several_seeds(session, seed):
 
 
 def test_surrogate_matches_direct_renders(session):
-    """Block means of render() at random parameter points vs the surrogate."""
+    """Block means of render() at random parameter points vs the surrogate.
+
+    With the pixel-centre classes (``footprint=False``: render() point-samples the texture
+    too) and on the board only (the surrogate's open water sees the board's shadow, which
+    render() has no term for; both are checked against reftrace in
+    test_water_fit_reftrace.py)."""
     rig, _, board, data = session
     frames, _, cam = prepare_frames(
-        noisy_frames(session, 3, n=1), board, rig.camera, rig.sensor, bin_factor=1
+        noisy_frames(session, 3, n=1), board, rig.camera, rig.sensor, bin_factor=1, footprint=False
     )
-    obs = build_observations(frames, block=6)
+    obs = build_observations(frames, block=6, board=board)
     # the layout of the fit's second (sampling) table: c0 /1.3 .. x1.3, x0 +/- 0.25
     c0 = np.array([0.5, 0.4, 0.45])
     windows = [(c / 1.3, c * 1.3) for c in c0]
@@ -164,7 +171,7 @@ def test_surrogate_matches_direct_renders(session):
         ref_obs = np.array([ref[m].mean(axis=0) for m in obs.members])
         got = sur.radiance(c[None], (c * w)[None], np.array([phase_to_x("hg", g)]))[0]
         rel = np.abs(got - ref_obs) / np.maximum(ref_obs, 1e-12)
-        errs.append(rel[ref_obs > 1e-3 * ref_obs.max()])
+        errs.append(rel[(ref_obs > 1e-3 * ref_obs.max()) & (obs.kind == 1)[:, None]])
     e = np.concatenate(errs)
     kinds = np.concatenate([np.repeat(obs.kind, 3)] * 2)
     print(
