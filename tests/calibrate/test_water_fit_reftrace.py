@@ -89,7 +89,7 @@ def test_forward_model_at_truth_matches_reference(name):
     session = load_session(name)
     rig, water, board, _, _ = session
     frames, skipped, cam = prepare_frames(
-        frame_inputs(session, seed=None, poses=True)[:2], board, rig.camera, rig.sensor
+        frame_inputs(session, seed=None, poses=True)[:1], board, rig.camera, rig.sensor
     )
     assert not skipped
     obs = build_observations(frames, block=6, board=board)

@@ -8,7 +8,7 @@ contributes to the fit is :func:`build_observations`: block means of those pixel
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -129,6 +129,7 @@ def prepare_frames(
     bin_factor: int | None = None,
     margin_px: float = 1.5,
     footprint: bool = True,
+    progress: Callable[[str], None] | None = None,
 ) -> tuple[list[FrameData], list[SkippedFrame], Camera]:
     """Pose, bin and register every frame; frames without the board are listed and skipped.
 
@@ -171,13 +172,23 @@ def prepare_frames(
                 "give demosaiced (H, W, 3) frames"
             )
         pose = fin.pose
+        how = "pose given"
         if pose is None:
             try:
                 det = detect(img, board, name=fin.name)
                 pose = estimate_pose(det, board, camera)
             except BoardNotFoundError as exc:
                 skipped.append(SkippedFrame(fin.name, str(exc)))
+                if progress is not None:
+                    progress(f"{fin.name}: skipped ({exc})")
                 continue
+            how = (
+                f"pose from {det.n_corners} ChArUco corners"
+                if pose.source == "charuco"
+                else f"pose from {det.marker_ids.size} ArUco markers"
+            ) + f" ({det.method} view, rms {pose.rms_px:.2f} px)"
+        if progress is not None:
+            progress(f"{fin.name}: {how}")
         sat = np.any(img.astype(np.float64) >= sensor.white_level - 0.5, axis=-1)
         small = bin_image(img, s)
         sat_b = bin_mask_any(sat, s)

@@ -144,6 +144,26 @@ def _load_inputs(args: argparse.Namespace, rig: Any) -> tuple[list[Any], list[tu
     return frames, skipped
 
 
+def _contributions(fit: Any, names: list[str]) -> list[dict[str, Any]]:
+    """Per frame: observations and fit pixels it gave the likelihood (board, open water)."""
+    obs = fit.likelihood.obs
+    out = []
+    for i, name in enumerate(names):
+        sel = obs.frame == i
+        board = sel & (obs.kind == 1)
+        water = sel & (obs.kind == 0)
+        out.append(
+            {
+                "name": name,
+                "board_observations": int(board.sum()),
+                "water_observations": int(water.sum()),
+                "board_pixels": int(sum(obs.members[j].size for j in np.flatnonzero(board))),
+                "water_pixels": int(sum(obs.members[j].size for j in np.flatnonzero(water))),
+            }
+        )
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     from uwlab.calibrate.fit_frames import prepare_frames
     from uwlab.calibrate.fit_likelihood import MODEL_ERROR
@@ -197,8 +217,14 @@ def run(args: argparse.Namespace) -> int:
     inputs, early_skipped = _load_inputs(args, rig)
     if not inputs and not early_skipped:
         raise InputError("no frames given")
+
+    def note(msg: str) -> None:
+        if not args.quiet:
+            print(msg, file=sys.stderr, flush=True)
+
+    note(f"registering {len(inputs)} frames")
     frames, skipped, cam_fit = prepare_frames(
-        inputs, board, rig.camera, rig.sensor, bin_factor=args.bin
+        inputs, board, rig.camera, rig.sensor, bin_factor=args.bin, progress=note
     )
     all_skipped = [(n, r) for n, r in early_skipped] + [(s.name, s.reason) for s in skipped]
     for name, reason in all_skipped:
@@ -224,8 +250,20 @@ def run(args: argparse.Namespace) -> int:
         min_frames=args.min_frames,
     )
 
+    t_first: list[float] = []
+
     def say(i: int, n: int) -> None:
-        print(f"\rsampling {i}/{n}", end="", file=sys.stderr, flush=True)
+        now = time.perf_counter()
+        if not t_first:
+            t_first.append(now - 1e-9)
+        eta = (now - t_first[0]) / max(i - 1, 1) * (n - i) if i > 1 else float("nan")
+        eta_s = f", about {eta:.0f} s left" if math.isfinite(eta) else ""
+        print(f"\rsampling {i}/{n}{eta_s}   ", end="", file=sys.stderr, flush=True)
+
+    note(
+        f"{len(frames)} frames registered; tabulating the model and locating the maximum "
+        "a posteriori point"
+    )
 
     with warnings.catch_warnings():  # the CLI reports fit.warnings itself
         warnings.simplefilter("ignore", ShortChainWarning)
@@ -233,6 +271,13 @@ def run(args: argparse.Namespace) -> int:
         fixed = dict(fit.space.fixed)
     if progress:
         print(file=sys.stderr)
+    contributions = _contributions(fit, [f.name for f in frames])
+    for row in contributions:
+        note(
+            f"{row['name']}: {row['board_observations']} board and "
+            f"{row['water_observations']} open-water observations "
+            f"({row['board_pixels']} + {row['water_pixels']} fit pixels)"
+        )
     save_chain(fit, chain_path)
     names = ", ".join(f.name for f in frames)
     desc = f"fitted by uwlab calibrate water from {len(frames)} frames ({names})"
@@ -253,6 +298,7 @@ def run(args: argparse.Namespace) -> int:
             "parameters": {k: summ[k] for k in sorted(summ)},
             "fixed": fixed,
             "frames_used": [f.name for f in frames],
+            "frame_contributions": contributions,
             "frames_skipped": [{"name": n, "reason": r} for n, r in all_skipped],
             "acceptance_fraction": float(np.mean(fit.acceptance)),
             "autocorrelation_time": dict(zip(fit.space.free, map(float, fit.tau), strict=True)),
