@@ -39,6 +39,9 @@ class Likelihood:
     frames: Sequence[FrameData]
     nu: float = STUDENT_NU
     model_error: float = MODEL_ERROR
+    #: (M,) observations that enter the likelihood (None: all); the others are held back
+    #: for the report's posterior-predictive check
+    use: NDArray[np.bool_] | None = None
     n_calls: int = 0
 
     def __post_init__(self) -> None:
@@ -96,6 +99,8 @@ class Likelihood:
         r2 = (self.obs.observed[None] - mu) ** 2 / var
         nu = self.nu
         ll = self.t_norm - 0.5 * np.log(var) - 0.5 * (nu + 1) * np.log1p(r2 / nu)
+        if self.use is not None:
+            ll = ll[:, self.use]
         vals = ll.sum(axis=(1, 2))
         idx = np.flatnonzero(ok)[inside]
         out[idx] = vals
@@ -122,5 +127,7 @@ def estimate_model_error(lik: Likelihood, theta: NDArray[np.float64]) -> float:
     mu = lik.expected_dn(np.atleast_2d(theta))[0]  # (M, C)
     var = lik.gain[:, None] * np.maximum(mu, 0.0) / lik.n_eff[:, None] + lik.const_var[:, None]
     excess = ((lik.obs.observed - mu) ** 2 - var) / np.maximum(mu, 1e-12) ** 2
+    if lik.use is not None:
+        excess = excess[lik.use]
     eps2 = float(np.median(excess)) / _CHI2_1_MEDIAN
     return float(max(MODEL_ERROR_FLOOR, np.sqrt(max(eps2, 0.0))))

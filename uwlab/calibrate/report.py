@@ -127,6 +127,38 @@ def write_report(
     _save_fig(fig, p)
     plt.close(fig)
     out.append(p)
+    # posterior predictive on the held-back observations
+    pp = posterior_predictive(fit)
+    if pp is not None:
+        obs_h, lo, hi, med, inside = pp
+        fig, ax = plt.subplots(figsize=(4.5, 4.5))
+        for ch in range(obs_h.shape[1]):
+            ax.errorbar(
+                med[:, ch],
+                obs_h[:, ch],
+                xerr=[med[:, ch] - lo[:, ch], hi[:, ch] - med[:, ch]],
+                fmt=".",
+                ms=3,
+                alpha=0.6,
+                label=fit.space.channels[ch],
+            )
+        m0 = float(np.nanmin(np.maximum(obs_h, 1e-3)))
+        m1 = float(np.nanmax(obs_h))
+        ax.plot([m0, m1], [m0, m1], "k-", lw=0.8)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("predicted DN above black (95 % predictive interval)")
+        ax.set_ylabel("observed DN above black")
+        ax.set_title(
+            f"held-back observations: {100 * inside:.0f} % inside their 95 % interval",
+            fontsize=8,
+        )
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        p = folder / "posterior_predictive.png"
+        _save_fig(fig, p)
+        plt.close(fig)
+        out.append(p)
     # traces
     fig, axes = plt.subplots(n, 1, figsize=(7, 1.2 * n), sharex=True)
     axes = np.atleast_1d(axes)
@@ -200,3 +232,31 @@ def residual_z(fit: WaterFit) -> NDArray[np.float64]:
         + (lik.model_error * mu) ** 2
     )
     return np.asarray((lik.obs.observed - mu) / sd, np.float64)
+
+
+def posterior_predictive(
+    fit: WaterFit, *, n_draws: int = 200, seed: int = 0
+) -> tuple[NDArray[np.float64], ...] | None:
+    """Observed vs posterior-predictive DN of the observations held back from the fit.
+
+    Returns (observed, p2.5, p97.5, median) each (H, C) over the H held-back observations,
+    and the fraction of observed values inside their 95 % predictive interval (posterior
+    draws of the prediction plus the likelihood's noise, sensor and model error); None
+    when nothing was held back.
+    """
+    lik = fit.likelihood
+    if lik.use is None or np.all(lik.use):
+        return None
+    held = ~lik.use
+    gen = np.random.default_rng(seed)
+    s = fit.samples
+    draws = s[gen.choice(s.shape[0], size=min(n_draws, s.shape[0]), replace=False)]
+    mu = lik.expected_dn(draws)[:, held]  # (D, H, C)
+    g = lik.gain[held][None, :, None]
+    var = g * np.maximum(mu, 0.0) / lik.n_eff[held][None, :, None]
+    var = var + lik.const_var[held][None, :, None] + (lik.model_error * mu) ** 2
+    pred = mu + np.sqrt(var) * gen.standard_normal(mu.shape)
+    lo, med, hi = np.percentile(pred, [2.5, 50, 97.5], axis=0)
+    obs_h = lik.obs.observed[held]
+    inside = float(np.mean((obs_h >= lo) & (obs_h <= hi)))
+    return obs_h, lo, hi, med, np.asarray(inside)

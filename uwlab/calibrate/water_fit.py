@@ -127,6 +127,9 @@ class FitOptions:
         Then re-estimate it from the residuals there
         (:func:`~uwlab.calibrate.fit_likelihood.estimate_model_error`) for the sampling;
         False keeps ``model_error``. The value used is ``fit.likelihood.model_error``.
+    hold_back : float
+        Fraction of the observations (every n-th) left out of the sampled posterior, for
+        the report's posterior-predictive check (``fit.likelihood.use``); 0: none.
     min_frames : int
         Fewest frames the fit accepts.
     c_window_factor, n_x, n_c_scatter
@@ -148,6 +151,7 @@ class FitOptions:
     block: int | None = None
     model_error: float = MODEL_ERROR
     model_error_from_residuals: bool = True
+    hold_back: float = 0.1
     min_frames: int = 2
     c_window_factor: float = 1.3
     n_x: int = 8
@@ -322,6 +326,9 @@ def fit_water(
         seconds=secs,
     )
     warn_list = list(start.warnings) + found.warnings
+    if opt.hold_back > 0:
+        every = max(2, int(round(1.0 / opt.hold_back)))
+        found.likelihood.use = (np.arange(obs.n_obs) % every) != every - 1
     if opt.model_error_from_residuals:
         found.likelihood.model_error = estimate_model_error(found.likelihood, found.x)
     run = run_sampler(
