@@ -104,7 +104,13 @@ def run_fit(session, seed, steps):
     assert not skipped
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        opts = FitOptions(steps=steps, walkers=32, seed=seed, k_ref=np.asarray(rig.sensor.k))
+        opts = FitOptions(
+            steps=steps,
+            walkers=32,
+            seed=seed,
+            k_ref=np.asarray(rig.sensor.k),
+            board_shadow=False,  # render() has no visibility term either
+        )
         return fit_water(frames, board, cam, opts)
 
 

@@ -237,6 +237,7 @@ def locate_map(
     c_window_factor: float = 1.3,
     n_x: int = 8,
     n_c_scatter: int = 7,
+    board_shadow: bool = True,
     seconds: dict[str, float] | None = None,
 ) -> MapSearch:
     """Build surrogate tables around the estimate of c and search the MAP on each.
@@ -285,6 +286,7 @@ def locate_map(
             x_window=x_window if attempt > 0 else x_prior,
             n_x=n_x if attempt > 0 else 5,
             n_c_scatter=n_c_scatter + (first_extra if attempt == 0 else 0),
+            board_shadow=board_shadow,
         )
         secs[f"surrogate_{attempt}"] = time.perf_counter() - t1
         lik = Likelihood(space, sur, obs, frames, model_error=model_error)

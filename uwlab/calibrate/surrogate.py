@@ -241,6 +241,7 @@ def build_surrogate(
     n_c_scatter: int = 6,
     n_x: int = 8,
     isc_spacing_m: float | None = None,
+    board_shadow: bool = True,
 ) -> Surrogate:
     """Tabulate the model for every observation.
 
@@ -334,7 +335,9 @@ def build_surrogate(
                 geom_s.hit.albedo = np.stack([np.ones_like(tp), tp], axis=-1)
             # open water beside the board: the board shades part of the line of sight
             shadows = [
-                shadow_interval(dirs, lt.position, reg.R, reg.t, board.size_m, ~board4)
+                shadow_interval(
+                    dirs, lt.position, reg.R, reg.t, board.size_m, ~board4 & board_shadow
+                )
                 for lt, _ in members_l
             ]
             lt_b = unit_lights(members_l, cb_all.size)

@@ -127,6 +127,10 @@ class FitOptions:
         Then re-estimate it from the residuals there
         (:func:`~uwlab.calibrate.fit_likelihood.estimate_model_error`) for the sampling;
         False keeps ``model_error``. The value used is ``fit.likelihood.model_error``.
+    board_shadow : bool
+        Open-water lines of sight lose the stretch the board shades from each light
+        (:func:`~uwlab.calibrate.fit_footprint.shadow_interval`); False matches
+        :func:`uwlab.model.render`, which has no visibility term (uwlab-made sessions).
     hold_back : float
         Fraction of the observations (every n-th) left out of the sampled posterior, for
         the report's posterior-predictive check (``fit.likelihood.use``); 0: none.
@@ -156,6 +160,7 @@ class FitOptions:
     c_window_factor: float = 1.3
     n_x: int = 8
     n_c_scatter: int = 7
+    board_shadow: bool = True
 
 
 @dataclass
@@ -323,6 +328,7 @@ def fit_water(
         c_window_factor=opt.c_window_factor,
         n_x=opt.n_x,
         n_c_scatter=opt.n_c_scatter,
+        board_shadow=opt.board_shadow,
         seconds=secs,
     )
     warn_list = list(start.warnings) + found.warnings
