@@ -46,7 +46,13 @@ from uwlab.calibrate.fit_frames import (
     build_observations,
     prepare_frames,
 )
-from uwlab.calibrate.fit_likelihood import MODEL_ERROR, QUANT_VAR, STUDENT_NU, Likelihood
+from uwlab.calibrate.fit_likelihood import (
+    MODEL_ERROR,
+    QUANT_VAR,
+    STUDENT_NU,
+    Likelihood,
+    estimate_model_error,
+)
 from uwlab.calibrate.fit_parameters import (
     PHASE_RANGES,
     PRIOR_BOUNDS,
@@ -115,7 +121,19 @@ class FitOptions:
     block : int, optional
         Side of the pixel blocks averaged into one observation (default: width / 27).
     model_error : float
-        Relative model error added in quadrature to the sensor noise.
+        Relative model error added in quadrature to the sensor noise while the maximum a
+        posteriori point is searched.
+    model_error_from_residuals : bool
+        Then re-estimate it from the residuals there
+        (:func:`~uwlab.calibrate.fit_likelihood.estimate_model_error`) for the sampling;
+        False keeps ``model_error``. The value used is ``fit.likelihood.model_error``.
+    board_shadow : bool
+        Open-water lines of sight lose the stretch the board shades from each light
+        (:func:`~uwlab.calibrate.fit_footprint.shadow_interval`); False matches
+        :func:`uwlab.model.render`, which has no visibility term (uwlab-made sessions).
+    hold_back : float
+        Fraction of the observations (every n-th) left out of the sampled posterior, for
+        the report's posterior-predictive check (``fit.likelihood.use``); 0: none.
     min_frames : int
         Fewest frames the fit accepts.
     c_window_factor, n_x, n_c_scatter
@@ -136,10 +154,13 @@ class FitOptions:
     backend: Any = None
     block: int | None = None
     model_error: float = MODEL_ERROR
+    model_error_from_residuals: bool = True
+    hold_back: float = 0.1
     min_frames: int = 2
     c_window_factor: float = 1.3
     n_x: int = 8
     n_c_scatter: int = 7
+    board_shadow: bool = True
 
 
 @dataclass
@@ -285,7 +306,7 @@ def fit_water(
     secs: dict[str, float] = {}
     chans = _channels(frames, board, opt)
     blk = opt.block if opt.block is not None else max(2, int(round(camera.width / 27)))
-    obs = build_observations(frames, block=blk)
+    obs = build_observations(frames, block=blk, board=board)
     secs["observations"] = time.perf_counter() - t0
     fixed_d = fixed_values(opt.fixed, chans, opt.free_light_scale)
     t1 = time.perf_counter()
@@ -307,9 +328,15 @@ def fit_water(
         c_window_factor=opt.c_window_factor,
         n_x=opt.n_x,
         n_c_scatter=opt.n_c_scatter,
+        board_shadow=opt.board_shadow,
         seconds=secs,
     )
     warn_list = list(start.warnings) + found.warnings
+    if opt.hold_back > 0:
+        every = max(2, int(round(1.0 / opt.hold_back)))
+        found.likelihood.use = (np.arange(obs.n_obs) % every) != every - 1
+    if opt.model_error_from_residuals:
+        found.likelihood.model_error = estimate_model_error(found.likelihood, found.x)
     run = run_sampler(
         found.likelihood.log_prob,
         found.x,
