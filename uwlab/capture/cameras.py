@@ -178,7 +178,9 @@ class SimulatedCamera(Camera):
             z = max(float(self.pose.tvec[2]), 0.05)
             tpm = float(min(2.0 * self.rig.camera.fx / z, 4000.0))
             surfaces.append(board_plane(self.board, self.pose, texels_per_m=tpm))
-        rig = Rig(camera=self.rig.camera, lights=lights, sensor=self.rig.sensor)
+        rig = Rig(
+            camera=self.rig.camera, lights=lights, sensor=self.rig.sensor, orders=self.rig.orders
+        )
         return Scene(rig=rig, water=self.water, surfaces=surfaces)
 
     def _do_capture(self) -> Frame:

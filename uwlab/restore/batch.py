@@ -18,7 +18,6 @@ and the batch goes on.
 
 from __future__ import annotations
 
-import contextlib
 import multiprocessing
 import os
 import time
@@ -43,7 +42,7 @@ from uwlab.restore import outputs as out_files
 from uwlab.restore.noise import sensor_noise_variance
 from uwlab.restore.solvers import restore
 from uwlab.restore.uncertainty import albedo_std, draw_waters
-from uwlab.restore.workers import die_with_parent
+from uwlab.restore.workers import THREAD_ENV, die_with_parent, environ_set, limit_threads
 from uwlab.scene.config import load_rig, load_water_file
 from uwlab.scene.scene import Scene
 from uwlab.sensor import SensorParams, load_radiance
@@ -81,33 +80,6 @@ class BatchConfig:
     #: threads of one task's numerical libraries (numba, OpenCV, scipy.fft); None: all
     #: cores with one worker, cores // workers with local workers, 1 on a Dask cluster
     threads: int | None = None
-
-
-def limit_threads(n: int | None) -> None:
-    """Cap the threads one task uses at ``n`` (numba's parallel kernels, OpenCV and the
-    ``workers=-1`` of scipy.fft); ``None`` leaves them.
-
-    Two workers on two cores that each start a thread per core run four threads on two
-    cores, and the parallel kernels then wait on each other: each worker keeps to its share.
-    """
-    if n is None:
-        return
-    n = max(1, int(n))
-    import cv2
-    import numba
-
-    numba.set_num_threads(min(n, int(numba.config.NUMBA_NUM_THREADS)))  # type: ignore[attr-defined]
-    cv2.setNumThreads(n)
-    try:  # scipy.fft resolves workers=-1 against this module-level count
-        from scipy.fft._pocketfft import helper
-
-        helper._cpu_count = n
-    except (ImportError, AttributeError):  # pragma: no cover - other scipy layouts
-        pass
-
-
-#: environment of local worker processes, so that BLAS / OpenMP start with their share
-_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
 
 
 def resolve_factory(spec: OperatorFactory | str | None) -> OperatorFactory:
@@ -428,9 +400,9 @@ def _iter_rows(
         else:
             # "spawn": forking a process whose numba/OpenMP threads already ran is unsafe
             ctx = multiprocessing.get_context("spawn")
-            env = {k: str(cfg.threads) for k in _THREAD_ENV if cfg.threads is not None}
+            env = {k: str(cfg.threads) for k in THREAD_ENV if cfg.threads is not None}
             with (
-                _environ(env),
+                environ_set(env),
                 ProcessPoolExecutor(
                     max_workers=workers,
                     mp_context=ctx,
@@ -447,21 +419,6 @@ def _iter_rows(
                         row = {"image": images[i], "status": "failed", "error": repr(exc)}
                     bar.update(1)
                     yield i, row
-
-
-@contextlib.contextmanager
-def _environ(values: dict[str, str]) -> Iterator[None]:
-    """Set environment variables for the processes started inside (restored after)."""
-    old = {k: os.environ.get(k) for k in values}
-    os.environ.update(values)
-    try:
-        yield
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
 
 
 def summary_table(rows: Iterable[dict[str, Any]]) -> str:

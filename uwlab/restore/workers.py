@@ -11,12 +11,14 @@ it starts a daemon thread that exits the worker as soon as its parent process id
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import os
 import signal
 import sys
 import threading
+from collections.abc import Iterator
 
 __all__ = ["die_with_parent"]
 
@@ -55,3 +57,45 @@ def die_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
                 os._exit(1)
 
     threading.Thread(target=watch, name="uwlab-parent-watchdog", daemon=True).start()
+
+
+def limit_threads(n: int | None) -> None:
+    """Cap the threads one task uses at ``n`` (numba's parallel kernels, OpenCV and the
+    ``workers=-1`` of scipy.fft); ``None`` leaves them.
+
+    Two workers on two cores that each start a thread per core run four threads on two
+    cores, and the parallel kernels then wait on each other: each worker keeps to its share.
+    """
+    if n is None:
+        return
+    n = max(1, int(n))
+    import cv2
+    import numba
+
+    numba.set_num_threads(min(n, int(numba.config.NUMBA_NUM_THREADS)))  # type: ignore[attr-defined]
+    cv2.setNumThreads(n)
+    try:  # scipy.fft resolves workers=-1 against this module-level count
+        from scipy.fft._pocketfft import helper
+
+        helper._cpu_count = n
+    except (ImportError, AttributeError):  # pragma: no cover - other scipy layouts
+        pass
+
+
+#: environment of local worker processes, so that BLAS / OpenMP start with their share
+THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def environ_set(values: dict[str, str]) -> Iterator[None]:
+    """Set environment variables for the processes started inside (restored after)."""
+    old = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
