@@ -176,6 +176,17 @@ def scatter_irradiance_points(
     )
 
 
+#: surface fields: a grid point lies on the pixel's surface when its normal is within this
+#: angle [rad] of the pixel's and its offset leaves the pixel's tangent plane by at most
+#: this fraction of its length (ADR 0003, addendum)
+SURFACE_NORMAL_TOL = np.radians(25.0)
+SURFACE_PLANE_TOL = 0.1
+
+
+def _grid_axes(n: int, step: int) -> NDArray[np.intp]:
+    return np.unique(np.arange(0, n + step - 1, step).clip(max=n - 1))
+
+
 def interpolate_smooth(
     geom: Geometry,
     step: int,
@@ -188,22 +199,30 @@ def interpolate_smooth(
     """A field that is smooth over each surface, from a coarse grid of pixels.
 
     ``evaluate(indices) -> (len(indices), n_out)`` is called on every ``step``-th pixel
-    (plus the last row and column); the others are interpolated bilinearly, except
-    pixels whose four grid neighbours do not all see the same kind of thing (surface or
-    open water) within ``range_tol`` relative range: those are evaluated directly.
+    (plus the last row and column); the others are interpolated bilinearly.
+
+    ``surface_only=False`` (a field along the line of sight, such as backscatter): pixels
+    whose four grid neighbours do not all see the same kind of thing (surface or open
+    water) within ``range_tol`` relative range are evaluated directly.
+
+    ``surface_only=True`` (a field of the surface point and its normal, such as E_sc, which
+    has no occlusion and so is smooth in both): each pixel interpolates from those of its
+    four grid neighbours that lie on its own surface (normal within
+    :data:`SURFACE_NORMAL_TOL`, offset within :data:`SURFACE_PLANE_TOL` of its tangent
+    plane), with the bilinear weights renormalised; only a pixel with no such neighbour
+    is evaluated directly. A tilted plane or a curved depth map then costs the grid alone,
+    a depth step only the pixels of features smaller than a grid cell (``range_tol`` is
+    not used).
     """
     h, w = geom.shape
     valid = geom.valid
-    gy = np.unique(np.arange(0, h + step - 1, step).clip(max=h - 1))
-    gxs = np.unique(np.arange(0, w + step - 1, step).clip(max=w - 1))
+    gy = _grid_axes(h, step)
+    gxs = _grid_axes(w, step)
     grid_flat = (gy[:, None] * w + gxs[None, :]).reshape(-1)
-    out = np.zeros((geom.n_pixels, n_out))
     gok = valid[grid_flat] if surface_only else np.ones(grid_flat.size, dtype=bool)
     gvals = np.zeros((grid_flat.size, n_out))
     gvals[gok] = evaluate(grid_flat[gok])
-    gvals = gvals.reshape(gy.size, gxs.size, n_out)
-    ginf = ~valid[grid_flat].reshape(gy.size, gxs.size)
-    grange = np.where(ginf, 0.0, geom.range[grid_flat].reshape(gy.size, gxs.size))
+    gvals = gvals.reshape(gy.size, gxs.size, n_out)  # type: ignore[assignment]
     yy = np.interp(np.arange(h), gy, np.arange(gy.size))
     xx = np.interp(np.arange(w), gxs, np.arange(gxs.size))
     y0 = np.minimum(np.floor(yy).astype(int), max(gy.size - 2, 0))
@@ -212,6 +231,13 @@ def interpolate_smooth(
     x1 = np.minimum(x0 + 1, gxs.size - 1)
     fy = (yy - y0)[:, None, None]
     fx = (xx - x0)[None, :, None]
+    if surface_only:
+        return _interpolate_on_surfaces(
+            geom, evaluate, gvals, grid_flat.reshape(gy.size, gxs.size), (y0, y1, x0, x1, fy, fx)
+        )
+    out = np.zeros((geom.n_pixels, n_out))
+    ginf = ~valid[grid_flat].reshape(gy.size, gxs.size)
+    grange = np.where(ginf, 0.0, geom.range[grid_flat].reshape(gy.size, gxs.size))
     # separable bilinear interpolation: along x on the grid rows, then along y
     rows = gvals[:, x0] * (1 - fx) + gvals[:, x1] * fx  # (gy, W, C)
     out[:] = (rows[y0] * (1 - fy) + rows[y1] * fy).reshape(-1, n_out)
@@ -230,15 +256,63 @@ def interpolate_smooth(
     rmin = np.minimum.reduce(cr)
     rpix = np.where(pix_inf, 1.0, geom.range.reshape(h, w))
     smooth = same & ((rmax - rmin) <= range_tol * rpix)
-    need = ~smooth.reshape(-1)
-    if surface_only:
-        need &= valid
-    refine = np.nonzero(need)[0]
+    refine = np.nonzero(~smooth.reshape(-1))[0]
     if refine.size:
         out[refine] = evaluate(refine)
-    if surface_only:
-        out[~valid] = 0.0
     return out
+
+
+def _interpolate_on_surfaces(
+    geom: Geometry,
+    evaluate,  # type: ignore[no-untyped-def]
+    gvals: NDArray[np.float64],
+    gidx: NDArray[np.intp],
+    axes: tuple,  # type: ignore[type-arg]
+    chunk_rows: int = 64,
+) -> NDArray[np.float64]:
+    """Bilinear interpolation from the grid neighbours on the pixel's own surface."""
+    y0, y1, x0, x1, fy, fx = axes
+    h, w = geom.shape
+    n_out = gvals.shape[-1]
+    valid = geom.valid.reshape(h, w)
+    pts = geom.points.reshape(h, w, 3)
+    nrm = geom.hit.normal.reshape(h, w, 3)
+    gpts = np.where(valid.reshape(-1)[gidx][..., None], pts.reshape(-1, 3)[gidx], 0.0)
+    gnrm = nrm.reshape(-1, 3)[gidx]
+    gval = valid.reshape(-1)[gidx]
+    cos_tol = float(np.cos(SURFACE_NORMAL_TOL))
+    out = np.zeros((h, w, n_out))
+    need = np.zeros((h, w), dtype=bool)
+    for r0 in range(0, h, chunk_rows):
+        r1 = min(h, r0 + chunk_rows)
+        p = np.where(valid[r0:r1, :, None], pts[r0:r1], 0.0)
+        n = nrm[r0:r1]
+        acc = np.zeros((r1 - r0, w, n_out))
+        wsum = np.zeros((r1 - r0, w))
+        for gyi, wy in ((y0[r0:r1], 1.0 - fy[r0:r1, 0, 0]), (y1[r0:r1], fy[r0:r1, 0, 0])):
+            for gxi, wx in ((x0, 1.0 - fx[0, :, 0]), (x1, fx[0, :, 0])):
+                cp = gpts[gyi][:, gxi]  # (rows, W, 3)
+                cn = gnrm[gyi][:, gxi]
+                off = cp - p
+                dist = np.sqrt(np.einsum("ijk,ijk->ij", off, off))
+                ok = (
+                    gval[gyi][:, gxi]
+                    & (np.einsum("ijk,ijk->ij", cn, n) >= cos_tol)
+                    & (np.abs(np.einsum("ijk,ijk->ij", off, n)) <= SURFACE_PLANE_TOL * dist)
+                )
+                wt = np.where(ok, wy[:, None] * wx[None, :], 0.0)
+                acc += wt[..., None] * gvals[gyi][:, gxi]
+                wsum += wt
+        have = wsum > 1e-12
+        out[r0:r1] = np.where(have[..., None], acc / np.where(have, wsum, 1.0)[..., None], 0.0)
+        need[r0:r1] = ~have
+    need &= valid
+    flat = out.reshape(-1, n_out)
+    refine = np.nonzero(need.reshape(-1))[0]
+    if refine.size:
+        flat[refine] = evaluate(refine)
+    flat[~geom.valid] = 0.0
+    return flat
 
 
 def scatter_irradiance(
