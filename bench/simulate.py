@@ -1,35 +1,128 @@
-"""Benchmark of `uwlab simulate`: time of each component at 640x480 and 1280x800 (RGB, two
-spot lights, textured plane), as ratios against baselines run in this same process:
+"""Benchmark of `uwlab simulate` (issue 12): per-component time of each bench scene, as ratios
+against baselines run in this same process, and a measured comparison with Mitsuba 3.
+
+Scenes (RGB, the tank rig's two spot lights, tank water coefficients):
+
+* ``fronto-hg``: the tank example's fronto-parallel textured wall, Henyey-Greenstein g = 0.9;
+* ``fronto-ff``: the same with Fournier-Forand (Petzold fit, the Jerlov presets' phase);
+* ``tilted-{hg,ff,petzold,tabulated}``: a checkerboard plane tilted by 30 degrees about the
+  vertical, with each phase function (``tabulated``: a 9-knot user table);
+* ``depth-hg``: a depth map (a sinusoidal relief with a box, i.e. a depth step).
+
+Baselines measured in this run:
 
 * ``unit``: a fixed numpy workload (Beer-Lambert direct radiance of every pixel in float64,
   repeated 10 times), so the numbers compare across noisy or different machines;
-* ``mitsuba``: Mitsuba 3 ``volpath`` (max_depth 3, single scattering) at the sample count
-  whose render is within 1 % (relative RMS over 8x8 block means) of a high-spp reference
-  on the same scene; found on a reduced-resolution copy of the scene and scaled by the
-  pixel count (Mitsuba's cost is linear in pixels x samples). Needs the `reference` extra.
+* per phase function, the ratio of its time to HG's on the same geometry (issue 12: no
+  phase function may be 100x slower than HG).
 
-Usage: python bench/simulate.py [--sizes 640x480,1280x800] [--repeat 3] [--no-mitsuba]
+Times are wall-clock *and* process CPU seconds (all threads): on a shared machine the
+wall clock measures the load, the CPU time the work (on an idle 2-core machine the wall
+time of the parallel kernels is about half their CPU time).
+
+Mitsuba (``--mitsuba``, needs the `reference` extra): on ``fronto-hg`` at a small size
+(``--mitsuba-size``, default 80x50), both renderers run here on the same scene:
+
+* Mitsuba's error at a fixed time budget equal to uwlab's render time of that scene;
+* the spp and time Mitsuba needs to reach 1 % on direct + backscatter (finite variance),
+  by doubling the spp until the measured error is at most 1 %.
+
+Error = relative RMS over surface pixels and channels, ||x - ref|| / ||ref||, of
+direct + backscatter against a high-spp Mitsuba reference with other seeds (its own noise,
+from its two halves, subtracted in quadrature).
+
+Usage: python bench/simulate.py [--size 1280x800] [--scenes fronto-hg,tilted-ff]
+       [--repeat 3] [--mitsuba] [--mitsuba-size 80x50] [--mitsuba-ref-spp 4096]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import importlib
 import time
-from dataclasses import replace
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
 from uwlab.model import COMPONENTS, render
-from uwlab.scene import Camera, Rig, Scene, load_scene
+from uwlab.optics import Water
+from uwlab.optics.phase import (
+    FF_PETZOLD_MU,
+    FF_PETZOLD_N,
+    FournierForand,
+    HenyeyGreenstein,
+    Petzold,
+    PhaseFunction,
+    Tabulated,
+)
+from uwlab.scene import Camera, Plane, Rig, Scene, load_scene
+from uwlab.scene.surfaces import DepthMap
 
-TARGET_S = 2.0  # issue 2: all four components of 1280x800 RGB in at most 2 s
+#: the module (``uwlab.model.render`` the attribute is the function)
+render_module = importlib.import_module("uwlab.model.render")
+
+TARGET_S = 1.0  # issue 12: all components of 1280x800 RGB in at most 1 s
+
+PHASES: dict[str, Callable[[], PhaseFunction]] = {
+    "hg": lambda: HenyeyGreenstein(0.9),
+    "ff": lambda: FournierForand(FF_PETZOLD_N, FF_PETZOLD_MU),
+    "petzold": Petzold,
+    "tabulated": lambda: Tabulated(
+        [0, 1, 5, 10, 30, 60, 90, 120, 180], [2000, 800, 150, 40, 4, 0.6, 0.2, 0.15, 0.2]
+    ),
+}
 
 
-def bench_scene(width: int, height: int) -> Scene:
-    base = load_scene("calib/examples/tank/scene.toml")
+def _camera(width: int, height: int) -> Camera:
     f = 600.0 * width / 640
-    cam = Camera(width, height, f, f, (width - 1) / 2, (height - 1) / 2)
-    return Scene(Rig(cam, base.rig.lights, base.rig.sensor), base.water, base.surfaces)
+    return Camera(width, height, f, f, (width - 1) / 2, (height - 1) / 2)
+
+
+def _checker(n: int = 8, texels: int = 16) -> np.ndarray:
+    t = np.indices((n * texels, n * texels)).sum(0) // texels % 2
+    return np.where(t[..., None] == 1, 0.8, 0.1) * np.ones(3)
+
+
+def bench_scene(name: str, width: int, height: int) -> Scene:
+    """The bench scene ``name`` (``<geometry>-<phase>``) at ``width`` x ``height``."""
+    geometry, phase_name = name.split("-", 1)
+    base = load_scene("calib/examples/tank/scene.toml")
+    bw = base.water
+    water = Water(bw.absorption, bw.scattering, PHASES[phase_name](), bw.channels)
+    cam = _camera(width, height)
+    rig = Rig(cam, base.rig.lights, base.rig.sensor)
+    if geometry == "fronto":
+        return Scene(rig, water, base.surfaces)
+    if geometry == "tilted":
+        a = np.radians(30.0)
+        plane = Plane(
+            center=[0.0, 0.0, 1.5],
+            u_axis=[np.cos(a), 0.0, np.sin(a)],
+            v_axis=[0.0, 1.0, 0.0],
+            size=(3.0, 2.0),
+            albedo=_checker(),
+            name="tilted_checker",
+        )
+        return Scene(rig, water, [plane])
+    if geometry == "depth":
+        yy, xx = np.mgrid[0:height, 0:width]
+        z = 1.5 + 0.3 * np.sin(xx / width * 6.0) * np.cos(yy / height * 4.0)
+        z[(xx > width * 0.6) & (yy > height * 0.5)] = 1.1  # a box: a depth step
+        dm = DepthMap(depth=z, rays=cam.rays().reshape(height, width, 3), albedo=np.full(3, 0.5))
+        return Scene(rig, water, [dm])
+    raise ValueError(f"unknown bench geometry {geometry!r}")
+
+
+SCENES = (
+    "fronto-hg",
+    "fronto-ff",
+    "tilted-hg",
+    "tilted-ff",
+    "tilted-petzold",
+    "tilted-tabulated",
+    "depth-hg",
+)
 
 
 def unit_workload(width: int, height: int) -> float:
@@ -44,71 +137,157 @@ def unit_workload(width: int, height: int) -> float:
     return time.perf_counter() - t0
 
 
-def time_render(scene: Scene, repeat: int) -> dict[str, float]:
-    render(scene)  # compile the kernels, warm caches
-    best: dict[str, float] = {}
-    for _ in range(repeat):
-        tm: dict[str, float] = {}
-        render(scene, timings=tm)
-        for k, v in tm.items():
-            best[k] = min(best.get(k, np.inf), v)
-    return best
-
-
-def mitsuba_time(scene: Scene) -> dict[str, float] | None:
+@contextlib.contextmanager
+def cpu_clock() -> Iterator[None]:
+    """Make render's step timings report process CPU time instead of wall time."""
+    orig = render_module.time
+    clock = type("Clock", (), {"perf_counter": staticmethod(time.process_time)})
+    render_module.time = clock  # type: ignore[assignment]
     try:
-        from uwlab.reference.validation import spp_for_error
-    except Exception:
-        return None
+        yield
+    finally:
+        render_module.time = orig
+
+
+def time_render(scene: Scene, repeat: int) -> tuple[dict[str, float], dict[str, float]]:
+    """Best-of-``repeat`` step times (wall, cpu) after one warm-up render."""
+    render(scene)  # compile (or load) the kernels, warm caches
+    wall: dict[str, float] = {}
+    cpu: dict[str, float] = {}
+    for _ in range(repeat):
+        for best, ctx in ((wall, contextlib.nullcontext()), (cpu, cpu_clock())):
+            tm: dict[str, float] = {}
+            with ctx:
+                render(scene, timings=tm)
+            for k, v in tm.items():
+                best[k] = min(best.get(k, np.inf), v)
+    return wall, cpu
+
+
+def mitsuba_comparison(
+    width: int, height: int, *, ref_spp: int, max_spp: int, repeat: int
+) -> dict[str, float] | None:
+    """Measured Mitsuba errors and times on ``fronto-hg`` at ``width`` x ``height``."""
     try:
         import mitsuba  # noqa: F401
+
+        from uwlab.reference.mitsuba_scene import render_components
+        from uwlab.reference.validation import surface_pixels
     except ImportError:
         return None
-    cam = scene.camera
-    small_w = 160
-    s = small_w / cam.width
-    small = Camera(
-        small_w,
-        int(round(cam.height * s)),
-        cam.fx * s,
-        cam.fy * s,
-        (small_w - 1) / 2,
-        (round(cam.height * s) - 1) / 2,
-    )
-    sc = replace(scene, rig=Rig(small, scene.rig.lights, scene.rig.sensor))
-    res = spp_for_error(sc, target=0.01, component="single_total", reference_spp=2048, block=8)
-    scale = (cam.width * cam.height) / (small.width * small.height)
-    sec = res.get("seconds_extrapolated", res["seconds"]) * scale
-    return {"spp": res.get("spp_extrapolated", res["spp"]), "seconds": sec}
+    scene = bench_scene("fronto-hg", width, height)
+    comps = ["direct", "backscatter"]
+    wall, _ = time_render(scene, repeat)
+    budget = wall["total"]
+    uw = render(scene)
+    mask = surface_pixels(scene)
+
+    def db(img: dict[str, np.ndarray]) -> np.ndarray:
+        return (
+            np.asarray(img["direct"], np.float64)[mask]
+            + np.asarray(img["backscatter"], np.float64)[mask]
+        )
+
+    runs, _ = render_components(scene, spp=ref_spp // 2, components=comps, seeds=[77, 78])
+    halves = [db(r) for r in runs]
+    ref = 0.5 * (halves[0] + halves[1])
+    norm = float(np.linalg.norm(ref))
+    ref_err = 0.5 * float(np.linalg.norm(halves[0] - halves[1])) / norm
+
+    def run(spp: int, seed: int) -> tuple[float, float]:
+        render_components(scene, spp=1, components=comps, seeds=[seed])  # JIT warm-up
+        t0 = time.perf_counter()
+        imgs, _ = render_components(scene, spp=spp, components=comps, seeds=[seed])
+        sec = time.perf_counter() - t0
+        raw = float(np.linalg.norm(db(imgs[0]) - ref)) / norm
+        return float(np.sqrt(max(raw**2 - ref_err**2, 0.0))), sec
+
+    # fixed budget: the largest power-of-two spp whose render fits uwlab's time
+    spp, at_budget = 1, run(1, 5)
+    while at_budget[1] * 2.2 <= budget and spp < max_spp:
+        nxt = run(2 * spp, 5)
+        if nxt[1] > budget:
+            break
+        spp, at_budget = 2 * spp, nxt
+    # time to 1 %
+    n, res = 16, run(16, 6)
+    while res[0] > 0.01 and n < max_spp:
+        n *= 2
+        res = run(n, 6)
+    uw_err = float(np.linalg.norm(db(uw) - ref)) / norm
+    return {
+        "uwlab_seconds": budget,
+        "uwlab_error": uw_err,
+        "budget_spp": float(spp),
+        "budget_seconds": at_budget[1],
+        "budget_error": at_budget[0],
+        "one_percent_spp": float(n),
+        "one_percent_seconds": res[1],
+        "one_percent_error": res[0],
+        "reference_spp": float(ref_spp),
+        "reference_error": ref_err,
+    }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sizes", default="640x480,1280x800")
+    ap.add_argument("--size", default="1280x800")
+    ap.add_argument("--scenes", default=",".join(SCENES))
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--no-mitsuba", action="store_true")
+    ap.add_argument("--mitsuba", action="store_true", help="run the Mitsuba comparison")
+    ap.add_argument("--mitsuba-size", default="80x50")
+    ap.add_argument("--mitsuba-ref-spp", type=int, default=4096)
+    ap.add_argument("--mitsuba-max-spp", type=int, default=16384)
     args = ap.parse_args()
-    for size in args.sizes.split(","):
-        w, h = (int(x) for x in size.split("x"))
-        scene = bench_scene(w, h)
-        unit = unit_workload(w, h)
-        best = time_render(scene, args.repeat)
-        print(f"\n{w}x{h} RGB, 2 spot lights (best of {args.repeat}); unit workload {unit:.3f} s")
-        print(f"  {'step':<22}{'seconds':>9}{'x unit':>9}")
-        for k in ("trace", *COMPONENTS, "total"):
-            if k in best:
-                print(f"  {k:<22}{best[k]:>9.3f}{best[k] / unit:>9.1f}")
-        print(f"  total / target ({TARGET_S:.0f} s): {best['total'] / TARGET_S:.2f}")
-        if not args.no_mitsuba:
-            mt = mitsuba_time(scene)
-            if mt is None:
-                print("  mitsuba: not installed (pip install -e '.[reference]')")
-            else:
-                speedup = mt["seconds"] / best["total"]
-                print(
-                    f"  mitsuba volpath at 1 % error: {mt['spp']:.0f} spp, {mt['seconds']:.1f} s "
-                    f"(scaled from 160 px wide); uwlab speed-up x{speedup:.0f}"
-                )
+    w, h = (int(x) for x in args.size.split("x"))
+    unit = unit_workload(w, h)
+    print(f"{w}x{h} RGB, 2 spot lights, best of {args.repeat}; unit workload {unit:.3f} s")
+    print("wall / cpu seconds per step (cpu: all threads of this process)")
+    steps = ("trace", *COMPONENTS, "total")
+    print(f"  {'scene':<18}" + "".join(f"{s[:12]:>15}" for s in steps) + f"{'x unit':>8}")
+    totals: dict[str, float] = {}
+    for name in args.scenes.split(","):
+        scene = bench_scene(name, w, h)
+        wall, cpu = time_render(scene, args.repeat)
+        totals[name] = cpu["total"]
+        cells = "".join(f"{wall.get(s, 0):>7.2f}/{cpu.get(s, 0):<7.2f}" for s in steps)
+        print(f"  {name:<18}{cells}{wall['total'] / unit:>8.1f}", flush=True)
+    print("cpu time of each phase function / HG on the same geometry:")
+    for name, t in totals.items():
+        geo, ph = name.split("-", 1)
+        if ph != "hg" and f"{geo}-hg" in totals:
+            print(f"  {name:<18} x{t / totals[f'{geo}-hg']:.2f}")
+    if "fronto-hg" in totals:
+        ratio = totals["fronto-hg"] / TARGET_S
+        print(f"fronto-hg cpu total / target ({TARGET_S:.0f} s): {ratio:.2f}")
+    if args.mitsuba:
+        mw, mh = (int(x) for x in args.mitsuba_size.split("x"))
+        res = mitsuba_comparison(
+            mw,
+            mh,
+            ref_spp=args.mitsuba_ref_spp,
+            max_spp=args.mitsuba_max_spp,
+            repeat=args.repeat,
+        )
+        if res is None:
+            print("mitsuba: not installed (pip install -e '.[reference]')")
+            return
+        print(
+            f"\nMitsuba volpath vs uwlab on fronto-hg at {mw}x{mh}, direct + backscatter, "
+            f"per-pixel relative RMS against {res['reference_spp']:.0f} spp "
+            f"(reference noise {res['reference_error']:.4f}, subtracted):"
+        )
+        print(f"  uwlab: {res['uwlab_seconds']:.3f} s (model vs Mitsuba: {res['uwlab_error']:.4f})")
+        print(
+            f"  Mitsuba at uwlab's time budget: {res['budget_spp']:.0f} spp in "
+            f"{res['budget_seconds']:.3f} s, error {res['budget_error']:.4f}"
+        )
+        print(
+            f"  Mitsuba to 1 %: {res['one_percent_spp']:.0f} spp, "
+            f"{res['one_percent_seconds']:.2f} s "
+            f"(error {res['one_percent_error']:.4f}); "
+            f"x{res['one_percent_seconds'] / res['uwlab_seconds']:.0f} uwlab's time"
+        )
 
 
 if __name__ == "__main__":

@@ -437,6 +437,11 @@ class BlurOperator:
         if stored is not None:
             apply(stored, X, h, w, self.RADIUS, 0, out)
             return out
+        if not adjoint:  # one forward application (render): weights built on the fly
+            blur_kernels.near_forward(
+                np.ascontiguousarray(X, dtype=np.float64), out, h, w, *self._near_args()
+            )
+            return out
         side = 2 * self.RADIUS + 1
         rows = max(1, self.NEAR_CHUNK // (w * side * side * X.shape[1]))
         for row0 in range(0, h, rows):

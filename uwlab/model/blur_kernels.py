@@ -151,6 +151,64 @@ def near_weights(  # type: ignore[no-untyped-def]
 
 
 @nb.njit(parallel=True, cache=True)
+def near_forward(  # type: ignore[no-untyped-def]
+    X,
+    out,
+    H,
+    W,
+    R,
+    rays,
+    selfw,
+    lev0,
+    levf,
+    amp,
+    stab,
+    la0,
+    dla,
+    kcn,
+    rc,
+    cell_y,
+    cell_x,
+    rho,
+    gscale,
+):
+    """out_i += sum_j w_ij X_j with the weights of :func:`near_weights` built on the fly
+    (one forward application without storing the (N, (2R+1)^2, C) weights)."""
+    nc = stab.shape[0]
+    na = stab.shape[2]
+    for i in nb.prange(H * W):
+        if amp[i, 0] == 0.0 and amp[i, nc - 1] == 0.0:
+            continue
+        yi = i // W
+        xi = i - yi * W
+        k0 = lev0[i]
+        f = levf[i]
+        for dy in range(-R, R + 1):
+            yj = yi + dy
+            if yj < 0 or yj >= H:
+                continue
+            for dx in range(-R, R + 1):
+                xj = xi + dx
+                if xj < 0 or xj >= W:
+                    continue
+                j = yj * W + xj
+                oy = cell_y[j] - cell_y[i] + rc
+                ox = cell_x[j] - cell_x[i] + rc
+                if oy < 0 or ox < 0 or oy > 2 * rc or ox > 2 * rc:
+                    continue
+                xk, xf = _alpha_index(rays, i, j, la0, dla, na)  # unused for j = i
+                for ch in range(nc):
+                    kc = gscale[i] * ((1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox])
+                    if j == i:
+                        sv = selfw[i, ch]
+                    else:
+                        sv = _tap_weight(rho, stab, k0, f, ch, xk, xf, dy + R, dx + R)
+                    # rounded through float32 like the stored weights
+                    wgt = np.float32((sv - kc) * amp[i, ch])
+                    out[i, ch] += wgt * X[j, ch]
+
+
+@nb.njit(parallel=True, cache=True)
 def apply_weights(Wt, F, H, W, R, row0, out):  # type: ignore[no-untyped-def]
     """out_i += sum_t Wt[i, t] F[j(i, t)] for the receivers of ``Wt`` (rows from row0)."""
     nc = F.shape[1]

@@ -25,6 +25,7 @@ class Quadrature:
     bs_nodes: int = 5  # Gauss-Legendre nodes per backscatter panel
     bs_max_width: float = 0.7  # widest backscatter panel in phi [rad]
     bs_step: int = 3  # backscatter evaluated every bs_step pixels, interpolated between
+    bs_angle: float = 0.01  # ... or every bs_angle [rad] where pixels are smaller than that
     isc_nodes: int = 3  # Gauss-Legendre nodes per illumination-scatter panel
     isc_phi: int = 10  # azimuths of the illumination-scatter directions
     isc_psi_ratio: float = 3.5  # growth of the graded psi panels
@@ -129,7 +130,9 @@ def backscatter(
 ) -> NDArray[np.float64]:
     """Backscatter (N, C) of every pixel's centre ray, up to its surface (or to infinity).
 
-    Smooth wherever the range is: evaluated every ``quad.bs_step`` pixels and interpolated
+    Smooth wherever the range is: evaluated every ``quad.bs_step`` pixels, or every
+    ``quad.bs_angle`` radians where that is more pixels (the field varies with the ray's
+    direction, so its grid is fixed in angle, not in pixels), and interpolated
     (:func:`interpolate_smooth`), directly at range discontinuities.
     """
 
@@ -138,8 +141,10 @@ def backscatter(
 
     if quad.bs_step <= 1:
         return evaluate(np.arange(geom.n_pixels))
+    pitch = float(np.sqrt(np.median(geom.solid_angle)))
+    step = max(quad.bs_step, int(round(quad.bs_angle / pitch)))
     return interpolate_smooth(
-        geom, quad.bs_step, evaluate, water.n_channels, surface_only=False, range_tol=0.01
+        geom, step, evaluate, water.n_channels, surface_only=False, range_tol=0.01
     )
 
 

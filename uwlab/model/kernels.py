@@ -200,6 +200,8 @@ def illumination_scatter_points(  # type: ignore[no-untyped-def]
         x = pts[i]
         nn = nrm[i]
         acc = np.zeros(nc)
+        wdir = np.empty(n_phi)
+        o_ax = np.empty(n_phi)
         for k in range(nk):
             xi = lpos[k]
             ax = laxis[k]
@@ -224,6 +226,7 @@ def illumination_scatter_points(  # type: ignore[no-untyped-def]
             e2x = wy * e1z - wz * e1y
             e2y = wz * e1x - wx * e1z
             e2z = wx * e1y - wy * e1x
+            w_ax = wx * ax[0] + wy * ax[1] + wz * ax[2]
             acc_k = np.zeros(nc)
             for ge in range(ne - 1):
                 g0 = gamma_edges[ge]
@@ -235,6 +238,8 @@ def illumination_scatter_points(  # type: ignore[no-untyped-def]
                     wg = gh * gw[qg]
                     sg = math.sin(gam)
                     cg = math.cos(gam)
+                    # the azimuths: direction, weight (0 behind the surface), light-axis term
+                    n_up = 0
                     for jp in range(n_phi):
                         ph = (jp + 0.5) * dphi
                         cp = math.cos(ph)
@@ -245,39 +250,46 @@ def illumination_scatter_points(  # type: ignore[no-untyped-def]
                         cn = ox * nn[0] + oy * nn[1] + oz * nn[2]
                         if cn <= 0.0:
                             continue
-                        wdir = wg * dphi * cn
-                        # inner integral over psi in [gam, pi), graded geometrically from gam
-                        scale = max(gam, 1e-4) * 0.5
-                        lo = gam
-                        step = scale
-                        while lo < math.pi - 1e-12:
-                            hi = min(lo + step, math.pi)
-                            hh = 0.5 * (hi - lo)
-                            hm = lo + hh
-                            for qp in range(ng):
-                                psi = hm + hh * gx[qp]
-                                wp = hh * gw[qp]
-                                spsi = math.sin(psi)
-                                if spsi < 1e-12:
-                                    continue
-                                q = L * math.sin(psi - gam) / spsi
-                                s = L * sg / spsi
-                                yx = x[0] + q * ox - xi[0]
-                                yy = x[1] + q * oy - xi[1]
-                                yz = x[2] + q * oz - xi[2]
+                        wdir[n_up] = wg * dphi * cn
+                        o_ax[n_up] = ox * ax[0] + oy * ax[1] + oz * ax[2]
+                        n_up += 1
+                    if n_up == 0:
+                        continue
+                    # inner integral over psi in [gam, pi), graded geometrically from gam;
+                    # distances, phase and attenuation do not depend on the azimuth
+                    scale = max(gam, 1e-4) * 0.5
+                    lo = gam
+                    step = scale
+                    while lo < math.pi - 1e-12:
+                        hi = min(lo + step, math.pi)
+                        hh = 0.5 * (hi - lo)
+                        hm = lo + hh
+                        for qp in range(ng):
+                            psi = hm + hh * gx[qp]
+                            wp = hh * gw[qp]
+                            spsi = math.sin(psi)
+                            if spsi < 1e-12:
+                                continue
+                            q = L * math.sin(psi - gam) / spsi
+                            s = L * sg / spsi
+                            p = phase_at(psi, lp0, dl, logp)
+                            # (x + q o - xi) . ax = q (o . ax) - L (w . ax)
+                            rsum = 0.0
+                            for jp in range(n_up):
                                 if s > 1e-12:
-                                    cos_t = (yx * ax[0] + yy * ax[1] + yz * ax[2]) / s
+                                    cos_t = (q * o_ax[jp] - L * w_ax) / s
                                 else:
-                                    cos_t = -(wx * ax[0] + wy * ax[1] + wz * ax[2])
+                                    cos_t = -w_ax
                                 rel = profile_at(cos_t, lprof[k])
-                                if rel <= 0.0:
-                                    continue
-                                p = phase_at(psi, lp0, dl, logp)
-                                base = wdir * wp * rel * p
-                                for ch in range(nc):
-                                    acc_k[ch] += base * math.exp(-c[ch] * (s + q))
-                            lo = hi
-                            step *= psi_ratio
+                                if rel > 0.0:
+                                    rsum += wdir[jp] * rel
+                            if rsum <= 0.0:
+                                continue
+                            base = wp * p * rsum
+                            for ch in range(nc):
+                                acc_k[ch] += base * math.exp(-c[ch] * (s + q))
+                        lo = hi
+                        step *= psi_ratio
             for ch in range(nc):
                 acc[ch] += acc_k[ch] * b[ch] * lint[k, ch] / L
         for ch in range(nc):
