@@ -97,9 +97,9 @@ def bench_scene(name: str, width: int, height: int) -> Scene:
     if geometry == "tilted":
         a = np.radians(30.0)
         plane = Plane(
-            center=[0.0, 0.0, 1.5],
-            u_axis=[np.cos(a), 0.0, np.sin(a)],
-            v_axis=[0.0, 1.0, 0.0],
+            center=np.array([0.0, 0.0, 1.5]),
+            u_axis=np.array([np.cos(a), 0.0, np.sin(a)]),
+            v_axis=np.array([0.0, 1.0, 0.0]),
             size=(3.0, 2.0),
             albedo=_checker(),
             name="tilted_checker",
@@ -140,13 +140,13 @@ def unit_workload(width: int, height: int) -> float:
 @contextlib.contextmanager
 def cpu_clock() -> Iterator[None]:
     """Make render's step timings report process CPU time instead of wall time."""
-    orig = render_module.time
+    orig = getattr(render_module, "time")  # noqa: B009
     clock = type("Clock", (), {"perf_counter": staticmethod(time.process_time)})
-    render_module.time = clock  # type: ignore[assignment]
+    setattr(render_module, "time", clock)  # noqa: B010
     try:
         yield
     finally:
-        render_module.time = orig
+        setattr(render_module, "time", orig)  # noqa: B010
 
 
 def time_render(scene: Scene, repeat: int) -> tuple[dict[str, float], dict[str, float]]:
