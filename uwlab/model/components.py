@@ -273,51 +273,36 @@ def _interpolate_on_surfaces(
     gvals: NDArray[np.float64],
     gidx: NDArray[np.intp],
     axes: tuple,  # type: ignore[type-arg]
-    chunk_rows: int = 64,
 ) -> NDArray[np.float64]:
     """Bilinear interpolation from the grid neighbours on the pixel's own surface."""
     y0, y1, x0, x1, fy, fx = axes
     h, w = geom.shape
     n_out = gvals.shape[-1]
-    valid = geom.valid.reshape(h, w)
-    pts = geom.points.reshape(h, w, 3)
-    nrm = geom.hit.normal.reshape(h, w, 3)
-    gpts = np.where(valid.reshape(-1)[gidx][..., None], pts.reshape(-1, 3)[gidx], 0.0)
-    gnrm = nrm.reshape(-1, 3)[gidx]
-    gval = valid.reshape(-1)[gidx]
-    cos_tol = float(np.cos(SURFACE_NORMAL_TOL))
-    out = np.zeros((h, w, n_out))
-    need = np.zeros((h, w), dtype=bool)
-    for r0 in range(0, h, chunk_rows):
-        r1 = min(h, r0 + chunk_rows)
-        p = np.where(valid[r0:r1, :, None], pts[r0:r1], 0.0)
-        n = nrm[r0:r1]
-        acc = np.zeros((r1 - r0, w, n_out))
-        wsum = np.zeros((r1 - r0, w))
-        for gyi, wy in ((y0[r0:r1], 1.0 - fy[r0:r1, 0, 0]), (y1[r0:r1], fy[r0:r1, 0, 0])):
-            for gxi, wx in ((x0, 1.0 - fx[0, :, 0]), (x1, fx[0, :, 0])):
-                cp = gpts[gyi][:, gxi]  # (rows, W, 3)
-                cn = gnrm[gyi][:, gxi]
-                off = cp - p
-                dist = np.sqrt(np.einsum("ijk,ijk->ij", off, off))
-                ok = (
-                    gval[gyi][:, gxi]
-                    & (np.einsum("ijk,ijk->ij", cn, n) >= cos_tol)
-                    & (np.abs(np.einsum("ijk,ijk->ij", off, n)) <= SURFACE_PLANE_TOL * dist)
-                )
-                wt = np.where(ok, wy[:, None] * wx[None, :], 0.0)
-                acc += wt[..., None] * gvals[gyi][:, gxi]
-                wsum += wt
-        have = wsum > 1e-12
-        out[r0:r1] = np.where(have[..., None], acc / np.where(have, wsum, 1.0)[..., None], 0.0)
-        need[r0:r1] = ~have
-    need &= valid
+    valid = geom.valid
+    pts = geom.points
+    nrm = np.ascontiguousarray(geom.hit.normal, dtype=np.float64)
+    out, need = kernels.surface_interpolate(
+        np.ascontiguousarray(gvals, dtype=np.float64),
+        np.ascontiguousarray(pts[gidx]),
+        np.ascontiguousarray(nrm[gidx]),
+        np.ascontiguousarray(valid[gidx]),
+        np.ascontiguousarray(pts.reshape(h, w, 3)),
+        nrm.reshape(h, w, 3),
+        np.ascontiguousarray(valid.reshape(h, w)),
+        y0.astype(np.int64),
+        y1.astype(np.int64),
+        x0.astype(np.int64),
+        x1.astype(np.int64),
+        np.ascontiguousarray(fy[:, 0, 0], dtype=np.float64),
+        np.ascontiguousarray(fx[0, :, 0], dtype=np.float64),
+        float(np.cos(SURFACE_NORMAL_TOL)),
+        SURFACE_PLANE_TOL,
+    )
     flat = out.reshape(-1, n_out)
     refine = np.nonzero(need.reshape(-1))[0]
     if refine.size:
         flat[refine] = evaluate(refine)
-    flat[~geom.valid] = 0.0
-    return flat
+    return flat  # type: ignore[no-any-return]
 
 
 def scatter_irradiance(

@@ -295,3 +295,54 @@ def illumination_scatter_points(  # type: ignore[no-untyped-def]
         for ch in range(nc):
             out[i, ch] = acc[ch]
     return out
+
+
+@nb.njit(parallel=True, cache=True)
+def surface_interpolate(  # type: ignore[no-untyped-def]
+    gvals, gpts, gnrm, gvalid, pts, nrm, valid, y0, y1, x0, x1, fy, fx, cos_tol, plane_tol
+):
+    """Bilinear interpolation of a surface field from the grid neighbours on the pixel's
+    own surface (see :func:`uwlab.model.components.interpolate_smooth`).
+
+    gvals (GY, GX, C), gpts / gnrm (GY, GX, 3), gvalid (GY, GX); pts / nrm (H, W, 3), valid
+    (H, W); per row y0, y1, fy and per column x0, x1, fx. Returns the field (H, W, C) and
+    the pixels (H, W) that have no neighbour on their surface (to be evaluated).
+    """
+    h, w = valid.shape
+    nc = gvals.shape[2]
+    out = np.zeros((h, w, nc))
+    need = np.zeros((h, w), dtype=np.bool_)
+    for r in nb.prange(h):
+        for col in range(w):
+            if not valid[r, col]:
+                continue
+            px = pts[r, col]
+            pn = nrm[r, col]
+            wsum = 0.0
+            for a in range(2):
+                gy = y0[r] if a == 0 else y1[r]
+                wy = 1.0 - fy[r] if a == 0 else fy[r]
+                for bb in range(2):
+                    gx = x0[col] if bb == 0 else x1[col]
+                    wx = 1.0 - fx[col] if bb == 0 else fx[col]
+                    wt = wy * wx
+                    if wt <= 0.0 or not gvalid[gy, gx]:
+                        continue
+                    cn = gnrm[gy, gx]
+                    if cn[0] * pn[0] + cn[1] * pn[1] + cn[2] * pn[2] < cos_tol:
+                        continue
+                    ox = gpts[gy, gx, 0] - px[0]
+                    oy = gpts[gy, gx, 1] - px[1]
+                    oz = gpts[gy, gx, 2] - px[2]
+                    dist = math.sqrt(ox * ox + oy * oy + oz * oz)
+                    if abs(ox * pn[0] + oy * pn[1] + oz * pn[2]) > plane_tol * dist:
+                        continue
+                    wsum += wt
+                    for ch in range(nc):
+                        out[r, col, ch] += wt * gvals[gy, gx, ch]
+            if wsum > 1e-12:
+                for ch in range(nc):
+                    out[r, col, ch] /= wsum
+            else:
+                need[r, col] = True
+    return out, need
