@@ -144,7 +144,7 @@ def backscatter(
     pitch = float(np.sqrt(np.median(geom.solid_angle)))
     step = max(quad.bs_step, int(round(quad.bs_angle / pitch)))
     return interpolate_smooth(
-        geom, step, evaluate, water.n_channels, surface_only=False, range_tol=0.01
+        geom, step, evaluate, water.n_channels, surface_only=False, range_tol=0.002
     )
 
 
@@ -208,7 +208,8 @@ def interpolate_smooth(
 
     ``surface_only=False`` (a field along the line of sight, such as backscatter): pixels
     whose four grid neighbours do not all see the same kind of thing (surface or open
-    water) within ``range_tol`` relative range are evaluated directly.
+    water), or whose range interpolated from theirs misses the pixel's own by more than
+    ``range_tol`` (relative), are evaluated directly.
 
     ``surface_only=True`` (a field of the surface point and its normal, such as E_sc, which
     has no occlusion and so is smooth in both): each pixel interpolates from those of its
@@ -256,11 +257,12 @@ def interpolate_smooth(
     same = np.ones((h, w), dtype=bool)
     for ci in corners(ginf):
         same &= ci == pix_inf
-    cr = corners(grange)
-    rmax = np.maximum.reduce(cr)
-    rmin = np.minimum.reduce(cr)
-    rpix = np.where(pix_inf, 1.0, geom.range.reshape(h, w))
-    smooth = same & ((rmax - rmin) <= range_tol * rpix)
+    # ... and the range interpolated like the field reproduces the pixel's own (a tilted
+    # plane does, a depth step does not)
+    grows = grange[:, x0] * (1 - fx[..., 0]) + grange[:, x1] * fx[..., 0]
+    rint = grows[y0] * (1 - fy[..., 0]) + grows[y1] * fy[..., 0]
+    rpix = np.where(pix_inf, 0.0, geom.range.reshape(h, w))
+    smooth = same & (np.abs(rint - rpix) <= range_tol * np.maximum(rpix, 1e-12))
     refine = np.nonzero(~smooth.reshape(-1))[0]
     if refine.size:
         out[refine] = evaluate(refine)
