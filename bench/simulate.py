@@ -27,9 +27,12 @@ Mitsuba (``--mitsuba``, needs the `reference` extra): on ``fronto-hg`` at a smal
 * the spp and time Mitsuba needs to reach 1 % on direct + backscatter (finite variance),
   by doubling the spp until the measured error is at most 1 %.
 
-Error = relative RMS over surface pixels and channels, ||x - ref|| / ||ref||, of
-direct + backscatter against a high-spp Mitsuba reference with other seeds (its own noise,
-from its two halves, subtracted in quadrature).
+Error = relative RMS over ``--mitsuba-block`` x ``--mitsuba-block`` block means (default 8;
+1: over surface pixels) and channels, ||x - ref|| / ||ref||, of direct + backscatter
+against a high-spp Mitsuba reference with other seeds (its own noise, from its two halves,
+subtracted in quadrature). Per pixel, Mitsuba's direct alone needs ~80 000 spp for 1 %
+(docs/explanation/validation.md), too long for a bench; uwlab's own error is printed in
+the same metric.
 
 Usage: python bench/simulate.py [--size 1280x800] [--scenes fronto-hg,tilted-ff]
        [--repeat 3] [--mitsuba] [--mitsuba-size 80x50] [--mitsuba-ref-spp 4096]
@@ -165,14 +168,14 @@ def time_render(scene: Scene, repeat: int) -> tuple[dict[str, float], dict[str, 
 
 
 def mitsuba_comparison(
-    width: int, height: int, *, ref_spp: int, max_spp: int, repeat: int
+    width: int, height: int, *, ref_spp: int, max_spp: int, repeat: int, block: int
 ) -> dict[str, float] | None:
     """Measured Mitsuba errors and times on ``fronto-hg`` at ``width`` x ``height``."""
     try:
         import mitsuba  # noqa: F401
 
         from uwlab.reference.mitsuba_scene import render_components
-        from uwlab.reference.validation import surface_pixels
+        from uwlab.reference.validation import block_mean, surface_pixels
     except ImportError:
         return None
     scene = bench_scene("fronto-hg", width, height)
@@ -183,10 +186,10 @@ def mitsuba_comparison(
     mask = surface_pixels(scene)
 
     def db(img: dict[str, np.ndarray]) -> np.ndarray:
-        return (
-            np.asarray(img["direct"], np.float64)[mask]
-            + np.asarray(img["backscatter"], np.float64)[mask]
-        )
+        both = np.asarray(img["direct"], np.float64) + np.asarray(img["backscatter"], np.float64)
+        if block > 1:  # block means (the fronto wall fills the view)
+            return block_mean(both, block)
+        return both[mask]
 
     runs, _ = render_components(scene, spp=ref_spp // 2, components=comps, seeds=[77, 78])
     halves = [db(r) for r in runs]
@@ -226,6 +229,7 @@ def mitsuba_comparison(
         "one_percent_error": res[0],
         "reference_spp": float(ref_spp),
         "reference_error": ref_err,
+        "block": float(block),
     }
 
 
@@ -237,7 +241,10 @@ def main() -> None:
     ap.add_argument("--mitsuba", action="store_true", help="run the Mitsuba comparison")
     ap.add_argument("--mitsuba-size", default="80x50")
     ap.add_argument("--mitsuba-ref-spp", type=int, default=4096)
-    ap.add_argument("--mitsuba-max-spp", type=int, default=16384)
+    ap.add_argument("--mitsuba-max-spp", type=int, default=8192)
+    ap.add_argument(
+        "--mitsuba-block", type=int, default=8, help="error of block means (1: per pixel)"
+    )
     args = ap.parse_args()
     w, h = (int(x) for x in args.size.split("x"))
     unit = unit_workload(w, h)
@@ -268,13 +275,15 @@ def main() -> None:
             ref_spp=args.mitsuba_ref_spp,
             max_spp=args.mitsuba_max_spp,
             repeat=args.repeat,
+            block=args.mitsuba_block,
         )
         if res is None:
             print("mitsuba: not installed (pip install -e '.[reference]')")
             return
         print(
             f"\nMitsuba volpath vs uwlab on fronto-hg at {mw}x{mh}, direct + backscatter, "
-            f"per-pixel relative RMS against {res['reference_spp']:.0f} spp "
+            f"relative RMS of {res['block']:.0f}x{res['block']:.0f} block means against "
+            f"{res['reference_spp']:.0f} spp "
             f"(reference noise {res['reference_error']:.4f}, subtracted):"
         )
         print(f"  uwlab: {res['uwlab_seconds']:.3f} s (model vs Mitsuba: {res['uwlab_error']:.4f})")

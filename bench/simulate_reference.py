@@ -6,7 +6,9 @@ For each scene of :func:`uwlab.reference.validation.validation_cases` it renders
 reference components with Mitsuba, the full multiple-scattering image, and (when
 ``uwlab.model.render`` exists) uwlab's components, and prints / writes the statistics
 that docs/explanation/validation.md tabulates. ``--equal-error`` adds the Mitsuba spp and
-time that reach 1 % relative RMS error on one scene (the benchmark's ratio).
+time that reach 1 % relative RMS error on one scene, extrapolated when the spp budget runs
+out (not reproducible for illumination scatter; the measured comparison is
+``bench/simulate.py --mitsuba``).
 """
 
 from __future__ import annotations
