@@ -34,7 +34,15 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--water", required=True, help="water.toml (fitted or preset)")
     geo = p.add_mutually_exclusive_group(required=True)
     geo.add_argument("--depth-dir", help="folder with <stem>.depth.npy|.tif|.png per image")
-    geo.add_argument("--nav", help="CSV image,altitude_m,roll_deg,pitch_deg (flat seafloor)")
+    geo.add_argument(
+        "--nav",
+        help="CSV image,altitude_m,roll_deg,pitch_deg[,exposure_s,gain] (flat seafloor)",
+    )
+    geo.add_argument(
+        "--poses",
+        metavar="SESSION",
+        help="capture session: depth from each frame's board pose (sidecar target)",
+    )
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--method", default="tv", choices=sorted(METHODS), help="solver (default tv)")
     p.add_argument(
@@ -76,9 +84,11 @@ def run(args: argparse.Namespace) -> int:
     _, posterior = load_water_file(args.water)
     if args.draws and posterior is None:
         raise InputError(f"{args.water}: --draws needs a [posterior] table")
-    for src in (args.depth_dir, args.nav):
+    for src in (args.depth_dir, args.nav, args.poses):
         if src is not None and not Path(src).exists():
             raise InputError(f"not found: {src}")
+    if args.poses is not None and not (Path(args.poses) / "board.toml").is_file():
+        raise InputError(f"--poses {args.poses}: no board.toml (not a capture session?)")
     from uwlab.restore.solvers import check_options
 
     options = dict(args.option)
@@ -89,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
         out_dir=args.out,
         depth_dir=args.depth_dir,
         nav=args.nav,
+        poses=args.poses,
         method=args.method,
         options=options,
         overwrite=args.overwrite,
@@ -103,6 +114,12 @@ def run(args: argparse.Namespace) -> int:
     rows = run_batch(
         list(args.images), cfg, workers=args.workers, scheduler=args.scheduler, progress=progress
     )
+    seen: set[str] = set()
+    for r in rows:
+        for w in r.get("warnings", []):
+            if w not in seen:
+                seen.add(w)
+                print(f"uwlab restore: warning: {w}", file=sys.stderr)
     if args.json:
         print(json.dumps(rows, indent=2))
     else:

@@ -15,6 +15,7 @@ and the batch goes on.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import multiprocessing
 import os
@@ -33,6 +34,7 @@ from uwlab.errors import InputError, SolverError, UwlabError
 from uwlab.io.atomic import atomic_path, save_npy_atomic, write_text_atomic
 from uwlab.io.jsonsafe import dumps, is_jsonable
 from uwlab.model import build_operator
+from uwlab.restore import frames as fr
 from uwlab.restore import geometry as geo
 from uwlab.restore.noise import sensor_noise_variance
 from uwlab.restore.solvers import restore
@@ -55,6 +57,9 @@ class BatchConfig:
     out_dir: str
     depth_dir: str | None = None
     nav: str | None = None
+    #: a capture session directory: each frame's depth map from the board pose of its
+    #: sidecar (``target``) and the session's board.toml
+    poses: str | None = None
     method: str = "tv"
     options: dict[str, Any] = field(default_factory=dict)
     overwrite: bool = False
@@ -201,7 +206,23 @@ def _load_npy_radiance(image: str) -> tuple[NDArray[np.float32], NDArray[np.bool
     return rad, ~np.isfinite(rad)
 
 
-def _load_geometry(image: str, cfg: BatchConfig, camera: Any) -> tuple[NDArray[np.float64], str]:
+def _nav_row(image: str, cfg: BatchConfig) -> Any:
+    if cfg.nav is None:
+        return None
+    nav = geo.read_nav(cfg.nav)
+    name = Path(image).name
+    return nav.get(name) or nav.get(geo.image_stem(name))
+
+
+def _load_geometry(
+    image: str, cfg: BatchConfig, camera: Any, sidecar: dict[str, Any] | None
+) -> tuple[NDArray[np.float64], str]:
+    if cfg.poses is not None:
+        from uwlab.scene.board_file import load_board
+
+        rvec, tvec = fr.pose_of(sidecar, name=Path(image).name)
+        board = load_board(Path(cfg.poses) / "board.toml")
+        return fr.board_depth(camera, board, rvec, tvec), f"{cfg.poses}:board pose"
     if cfg.depth_dir is not None:
         f = geo.find_depth_file(image, cfg.depth_dir)
         return geo.read_depth(f, camera.shape), str(f)
@@ -219,6 +240,22 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
     rig = load_rig(cfg.rig)
     water, posterior = load_water_file(cfg.water)
     sensor = rig.sensor if rig.sensor is not None else SensorParams()
+    sidecar = fr.frame_sidecar(image, cfg.poses)
+    expo = fr.resolve_exposure(
+        sidecar, _nav_row(image, cfg), sensor.exposure_s, name=Path(image).name
+    )
+    # the frame's exposure and analogue gain replace the rig's defaults
+    sensor = dataclasses.replace(
+        sensor, exposure_s=expo.exposure_s, gain_e=sensor.gain_e * expo.gain
+    )
+    if rig.sensor is not None:
+        rig = dataclasses.replace(rig, sensor=sensor)
+    warnings: list[str] = []
+    if rig.sensor is not None and rig.sensor.k is not None and rig.sensor.k_source is None:
+        warnings.append(
+            "the rig's [sensor].k was never calibrated (no k_source): the albedo scale is "
+            "only as good as that guess; put the fitted k in with `uwlab rig set-sensor`"
+        )
     if str(image).lower().endswith(".npy"):  # already radiance (e.g. `uwlab simulate`)
         radiance, saturated = _load_npy_radiance(image)
         image_format = "npy-radiance"
@@ -232,7 +269,7 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
         raise InputError(
             f"{image}: image has {radiance.shape[2]} channels, the water {water.n_channels}"
         )
-    depth, depth_src = _load_geometry(image, cfg, cam)
+    depth, depth_src = _load_geometry(image, cfg, cam, sidecar)
     factory = resolve_factory(cfg.operator_factory)
     var = None
     if rig.sensor is not None and rig.sensor.k is not None:
@@ -254,7 +291,11 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
             "water": str(Path(cfg.water).resolve()),
             "geometry": depth_src,
             "image_format": image_format,
+            "exposure_s": expo.exposure_s,
+            "gain": expo.gain,
+            "exposure_source": expo.source,
         },
+        "warnings": warnings,
         "parameters": {
             "method": cfg.method,
             "options": {k: v for k, v in cfg.options.items() if is_jsonable(v)},
@@ -293,7 +334,10 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
     }
     write_text_atomic(paths["sidecar"], dumps(side, indent=2))
     resid = res.residual if np.isfinite(res.residual) else None
-    return {"status": "ok", "iterations": res.iterations, "residual": resid}
+    row = {"status": "ok", "iterations": res.iterations, "residual": resid}
+    if warnings:
+        row["warnings"] = warnings
+    return row
 
 
 def run_batch(

@@ -105,12 +105,18 @@ def read_depth(path: str | Path, shape: tuple[int, int]) -> NDArray[np.float64]:
 
 @dataclass(frozen=True)
 class NavRecord:
-    """One row of a navigation CSV: ``image,altitude_m,roll_deg,pitch_deg``."""
+    """One row of a navigation CSV: ``image,altitude_m,roll_deg,pitch_deg[,exposure_s,gain]``.
+
+    ``exposure_s`` [s] and ``gain`` (analogue gain, x the rig's ``gain_e``) are optional
+    columns; None where the column is absent or the cell empty.
+    """
 
     image: str
     altitude_m: float
     roll_deg: float
     pitch_deg: float
+    exposure_s: float | None = None
+    gain: float | None = None
 
 
 def read_nav(path: str | Path) -> dict[str, NavRecord]:
@@ -138,18 +144,28 @@ def read_nav(path: str | Path) -> dict[str, NavRecord]:
                     float(row["altitude_m"]),
                     float(row["roll_deg"]),
                     float(row["pitch_deg"]),
+                    _optional(row.get("exposure_s")),
+                    _optional(row.get("gain")),
                 )
             except ValueError as exc:
                 raise InputError(f"{p}:{lineno}: {exc}") from exc
             vals = (rec.altitude_m, rec.roll_deg, rec.pitch_deg)
             if not all(np.isfinite(vals)) or rec.altitude_m <= 0:
                 raise InputError(f"{p}:{lineno}: altitude_m must be > 0 and angles finite")
+            for col in ("exposure_s", "gain"):
+                val = getattr(rec, col)
+                if val is not None and not (np.isfinite(val) and val > 0):
+                    raise InputError(f"{p}:{lineno}: {col} must be > 0, got {val!r}")
             name = Path(rec.image).name
             for key in {name, image_stem(name)}:
                 if key in out and out[key] != rec:
                     raise InputError(f"{p}:{lineno}: image {rec.image!r} listed twice")
                 out[key] = rec
     return out
+
+
+def _optional(text: str | None) -> float | None:
+    return None if text is None or text == "" else float(text)
 
 
 def _rx(a: float) -> NDArray[np.float64]:

@@ -105,6 +105,7 @@ def _sensor(r: TableReader, camera: Camera, base: Path) -> SensorParams:
     gain = r.number("gain_e", d.gain_e, lo=0.0, lo_open=True)
     read_noise = r.number("read_noise_dn", d.read_noise_dn, lo=0.0)
     k = r.vector("k", None, lo=0.0, lo_open=True)
+    k_source = r.string("k_source", None)
     exposure = r.number("exposure_s", d.exposure_s, lo=0.0, lo_open=True)
     bayer = r.string("bayer", None, choices=BAYER_PATTERNS)
     flat_path = r.path("flat_field", base, None)
@@ -134,6 +135,7 @@ def _sensor(r: TableReader, camera: Camera, base: Path) -> SensorParams:
         exposure_s=exposure,
         bayer=bayer,
         flat=flat,
+        k_source=k_source,
     )
 
 
@@ -221,6 +223,7 @@ def rig_to_table(rig: Rig, *, flat_field: str | None = None, schema: bool = True
             "gain_e": float(s.gain_e),
             "read_noise_dn": float(s.read_noise_dn),
             "k": None if s.k is None else np.asarray(s.k, dtype=float).tolist(),
+            "k_source": s.k_source,
             "exposure_s": float(s.exposure_s),
             "bayer": s.bayer,
             "flat_field": flat_field,

@@ -23,3 +23,5 @@ class SensorParams:
     exposure_s: float = 1.0
     bayer: str | None = None  # "RGGB", "BGGR", "GRBG", "GBRG"
     flat: NDArray[np.float64] | None = None  # (H, W) or (H, W, C) flat-field map
+    #: where ``k`` comes from (e.g. the water.toml it was fitted in); None = never calibrated
+    k_source: str | None = None
