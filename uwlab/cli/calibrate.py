@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from uwlab.cli.registry import load_command_module
-from uwlab.errors import InputError
+from uwlab.errors import CalibrationError, InputError
 from uwlab.io.atomic import write_text_atomic
 
 #: further ``uwlab calibrate`` sub-commands living in their own modules, each with
@@ -79,7 +79,21 @@ def _add_camera(sub: Any) -> None:
         help="reject views whose RMS exceeds F x the median view RMS, iteratively "
         f"(default {MAX_RMS_FACTOR:g})",
     )
-    p.add_argument("--fix-k3", action="store_true", help="keep k3 = 0 (few or frontal views)")
+    k3 = p.add_mutually_exclusive_group()
+    k3.add_argument(
+        "--fix-k3",
+        dest="fix_k3",
+        action="store_const",
+        const=True,
+        default=None,
+        help="keep k3 = 0 (default: k3 = 0 unless the views constrain it)",
+    )
+    k3.add_argument("--free-k3", dest="fix_k3", action="store_const", const=False, help="fit k3")
+    p.add_argument(
+        "--allow-undetermined",
+        action="store_true",
+        help="write camera.toml even when parameters are not determined by the views (warns)",
+    )
     p.add_argument("--zero-tangent", action="store_true", help="keep p1 = p2 = 0")
     p.add_argument("--overwrite", action="store_true", help="replace existing output files")
     p.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
@@ -114,8 +128,8 @@ def _check_out(path: Path, overwrite: bool, option: str) -> None:
 
 
 def run_camera(args: argparse.Namespace) -> int:
+    from uwlab.calibrate.camera_checks import calibrate_checked
     from uwlab.calibrate.charuco import (
-        calibrate_camera,
         camera_toml,
         detect,
         read_image,
@@ -147,7 +161,7 @@ def run_camera(args: argparse.Namespace) -> int:
             print(f"\rdetecting {k + 1}/{len(paths)}", end="", file=sys.stderr, flush=True)
     if progress:
         print(file=sys.stderr)
-    cal = calibrate_camera(
+    checked = calibrate_checked(
         detections,
         board,
         min_corners=args.min_corners,
@@ -155,9 +169,27 @@ def run_camera(args: argparse.Namespace) -> int:
         fix_k3=args.fix_k3,
         zero_tangent=args.zero_tangent,
     )
+    cal, div = checked.calibration, checked.diversity
+    for problem in div.problems:
+        print(f"uwlab calibrate camera: warning: views: {problem}", file=sys.stderr)
+    if checked.undetermined:
+        what = "; ".join(checked.undetermined)
+        if not args.allow_undetermined:
+            raise CalibrationError(
+                f"the views do not determine the camera ({what}); add tilted views, views "
+                "in the image corners and at other distances (docs/how-to/calibrate-camera.md), "
+                "or pass --allow-undetermined to write it anyway"
+            )
+        print(
+            f"uwlab calibrate camera: WARNING: NOT DETERMINED, written anyway: {what}",
+            file=sys.stderr,
+        )
     comment = (
         f"uwlab calibrate camera: {len(paths)} images, board {args.board}\n"
-        f"views used {cal.n_used} of {len(paths)}"
+        f"views used {cal.n_used} of {len(paths)}; {checked.k3_note}\n"
+        f"views: largest tilt {div.max_tilt_deg:.1f} deg, coverage {100 * div.coverage:.0f} %, "
+        f"distance ratio {div.distance_ratio:.2f}"
+        + ("\nNOT DETERMINED: " + "; ".join(checked.undetermined) if checked.undetermined else "")
     )
     write_text_atomic(out, camera_toml(cal, comment=comment))
     if yaml is not None:
@@ -177,6 +209,14 @@ def run_camera(args: argparse.Namespace) -> int:
             },
             "rms_px": cal.rms_px,
             "std": cal.std,
+            "k3": checked.k3_note,
+            "diversity": {
+                "max_tilt_deg": div.max_tilt_deg,
+                "coverage": div.coverage,
+                "distance_ratio": div.distance_ratio,
+                "problems": div.problems,
+            },
+            "undetermined": checked.undetermined,
             "views": [
                 {
                     "name": v.name,
@@ -201,5 +241,10 @@ def run_camera(args: argparse.Namespace) -> int:
         names = ("k1", "k2", "p1", "p2", "k3")
         for key, val in zip(names, c.dist, strict=False):
             print(f"{key} = {val:+.5f} +/- {cal.std.get(key, math.nan):.5f}")
+        print(checked.k3_note)
+        print(
+            f"views: largest tilt {div.max_tilt_deg:.1f} deg, coverage "
+            f"{100 * div.coverage:.0f} %, distance ratio {div.distance_ratio:.2f}"
+        )
         print(f"wrote {out}" + (f" and {yaml}" if yaml is not None else ""))
     return 0

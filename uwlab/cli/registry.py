@@ -21,6 +21,7 @@ COMMANDS: dict[str, str] = {
     "restore": "uwlab.cli.restore",
     "capture": "uwlab.cli.capture",
     "calibrate": "uwlab.cli.calibrate",
+    "rig": "uwlab.cli.rig",
 }
 
 
