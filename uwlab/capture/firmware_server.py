@@ -239,8 +239,22 @@ class TcpServer(_Server):
             pass
 
 
+def _serve_until_signal() -> None:
+    import signal
+    import threading
+
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    while not stop.wait(0.5):
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
-    """``python -m uwlab.capture.firmware --tcp PORT``: serve until stdin closes or SIGTERM."""
+    """``python -m uwlab.capture.firmware --tcp PORT``: serve until stdin closes or SIGTERM.
+
+    With ``--daemon`` stdin is ignored: it serves until SIGTERM/SIGINT (for a start in
+    the background, ``... --daemon &``); ``--url-file`` writes the address to a file.
+    """
     p = argparse.ArgumentParser(
         prog="python -m uwlab.capture.firmware", description=__doc__.splitlines()[0]
     )
@@ -258,6 +272,12 @@ def main(argv: list[str] | None = None) -> int:
         help="fault on the N-th command (0-based): drop, garble, delay, disconnect; "
         "e.g. garble@3x2",
     )
+    p.add_argument(
+        "--daemon",
+        action="store_true",
+        help="ignore stdin; serve until SIGTERM or Ctrl-C (start in the background with &)",
+    )
+    p.add_argument("--url-file", metavar="PATH", help="also write the address to PATH")
     args = p.parse_args(argv)
     fw = Firmware(ControllerModel(n_channels=args.channels))
     server: _Server = TcpServer(fw, port=args.tcp) if args.tcp is not None else PtyServer(fw)
@@ -266,9 +286,17 @@ def main(argv: list[str] | None = None) -> int:
         if not m:
             p.error(f"--inject: bad spec {spec!r}")
         server.inject(m.group(1), after=int(m.group(2)), count=int(m.group(3) or 1))
-    print(server.url if isinstance(server, TcpServer) else server.port, flush=True)  # type: ignore[attr-defined]
+    address = server.url if isinstance(server, TcpServer) else server.port  # type: ignore[attr-defined]
+    print(address, flush=True)
+    if args.url_file:
+        from uwlab.io.atomic import write_text_atomic
+
+        write_text_atomic(args.url_file, f"{address}\n")
     try:
-        sys.stdin.read()  # serve until the parent closes our stdin
+        if args.daemon:
+            _serve_until_signal()
+        else:
+            sys.stdin.read()  # serve until the parent closes our stdin
     except KeyboardInterrupt:
         pass
     finally:

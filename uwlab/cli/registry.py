@@ -22,6 +22,7 @@ COMMANDS: dict[str, str] = {
     "capture": "uwlab.cli.capture",
     "calibrate": "uwlab.cli.calibrate",
     "rig": "uwlab.cli.rig",
+    "demo": "uwlab.cli.demo",
 }
 
 

@@ -130,6 +130,20 @@ def _save_png(path: Path, rgb: NDArray[np.uint8]) -> None:
         fh.write(buf.tobytes())
 
 
+def _compare(
+    radiance: NDArray[np.float32], saturated: NDArray[np.bool_], albedo: NDArray[np.float32]
+) -> NDArray[np.uint8]:
+    """The input (display rendering, saturated pixels marked) beside the restored albedo."""
+    from uwlab.sensor.display import SATURATED_RGB, add_legend, display_rgb, side_by_side
+
+    left, _ = display_rgb(np.nan_to_num(radiance, nan=0.0))
+    sat = saturated.any(axis=-1) if saturated.ndim == 3 else saturated
+    left[sat] = SATURATED_RGB
+    left = add_legend(left, f"input (magenta = saturated, {int(sat.sum())} px)")
+    right = add_legend(srgb_preview(albedo), "restored albedo (sRGB)")
+    return side_by_side(left, right)
+
+
 def _save_albedo(path: Path, arr: NDArray[np.float32], fmt: str) -> None:
     if fmt == "npy":
         save_npy_atomic(path, arr)
@@ -149,6 +163,7 @@ def outputs_of(image: str | Path, cfg: BatchConfig) -> dict[str, Path]:
         "albedo": out / f"{stem}.albedo.{ext}",
         "preview": out / f"{stem}.preview.png",
         "std": out / f"{stem}.albedo_std.npy",
+        "compare": out / f"{stem}.compare.png",
         "sidecar": out / f"{stem}.json",
     }
 
@@ -316,7 +331,11 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
             ),
             "total": int(cam.width * cam.height),
         },
-        "outputs": {"albedo": paths["albedo"].name, "preview": paths["preview"].name},
+        "outputs": {
+            "albedo": paths["albedo"].name,
+            "preview": paths["preview"].name,
+            "compare": paths["compare"].name,
+        },
     }
     if cfg.draws >= 2:
         if posterior is None:
@@ -327,6 +346,7 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
         side["outputs"]["albedo_std"] = paths["std"].name
     _save_albedo(paths["albedo"], res.albedo, cfg.output_format)
     _save_png(paths["preview"], srgb_preview(res.albedo))
+    _save_png(paths["compare"], _compare(radiance, saturated, res.albedo))
     side["timing_s"] = {
         "load": round(t_load, 4),
         "solve": round(res.seconds, 4),
