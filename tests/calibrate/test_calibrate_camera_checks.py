@@ -51,8 +51,8 @@ def test_frontal_views_at_one_distance_are_an_error_not_exit_0(setup, synth, cap
     """The issue's case: nearly frontal views, one distance -> fx not determined."""
     tmp, board, cam = setup
     rng = np.random.default_rng(3)
-    poses = [((dx, dy, 0.5), (rx, ry, 0.0)) for dx, dy, rx, ry in
-             [(0, 0, 0, 0), (0.03, 0.02, 2, -1), (-0.03, -0.02, -1, 2), (0.02, -0.03, 1, 1)]]  # fmt: skip
+    near = [(0, 0, 0, 0), (0.03, 0.02, 2, -1), (-0.03, -0.02, -1, 2), (0.02, -0.03, 1, 1)]
+    poses = [((dx, dy, 0.5), (rx, ry, 0.0)) for dx, dy, rx, ry in near]
     views = _write_views(tmp / "frontal", board, cam, synth, poses, rng)
     out = tmp / "frontal.toml"
     rc = main(["calibrate", "camera", str(views), "--board", str(tmp / "board.toml"),
@@ -74,7 +74,9 @@ def test_varied_views_calibrate_with_k3_fixed_unless_constrained(setup, synth, c
     rng = np.random.default_rng(5)
     poses = synth.calibration_poses(12, rng)
     views = _write_views(tmp / "varied", board, cam, synth, poses, rng)
-    dets = [detect(cv2.imread(str(p), cv2.IMREAD_GRAYSCALE), board) for p in sorted(views.iterdir())]
+    dets = [
+        detect(cv2.imread(str(p), cv2.IMREAD_GRAYSCALE), board) for p in sorted(views.iterdir())
+    ]
     checked = calibrate_checked(dets, board)
     assert checked.ok, checked.undetermined
     assert checked.diversity.max_tilt_deg > MIN_TILT_DEG
