@@ -41,7 +41,7 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument(
         "--quick",
         action="store_true",
-        help="half-size camera, short water fit, two survey frames (a test-sized run)",
+        help="short water fit (150 steps, 16 walkers), two survey frames",
     )
     p.add_argument("--steps", type=int, default=None, help="water-fit MCMC steps (default 600)")
     p.add_argument("--method", default="tv", help="restoration method (default tv)")
@@ -54,7 +54,7 @@ def chain(out: Path, calib: Path, *, quick: bool, steps: int, method: str) -> li
     The same as docs/tutorials/lab-pipeline.md, with paths inside ``out``.
     """
     plans, ses = out / "plans", out / "sessions"
-    cam_board = str(_camera_board(calib, quick))
+    cam_board = str(calib / "boards" / "charuco_7x5.toml")
     water_board = str(calib / "boards" / "charuco_5x4_80mm.toml")
     survey = sorted(str(p) for p in (ses / "survey" / "frames").glob("*.png"))
 
@@ -79,27 +79,14 @@ def chain(out: Path, calib: Path, *, quick: bool, steps: int, method: str) -> li
     ]  # fmt: skip
 
 
-def _camera_board(calib: Path, quick: bool) -> Path:
-    return calib / "boards" / ("charuco_5x4_80mm.toml" if quick else "charuco_7x5.toml")
-
-
 def prepare(out: Path, calib: Path, *, quick: bool) -> None:
-    """Copy the shipped inputs into ``out`` (plans with absolute paths; half size if quick)."""
+    """Copy the shipped inputs into ``out`` (plans with absolute paths; quick: 2 survey frames)."""
     from uwlab.io.atomic import write_text_atomic
     from uwlab.io.toml import read_toml, write_toml
 
     (out / "plans").mkdir(parents=True)
     hw = read_toml(calib / "demo" / "hardware-rig.toml")
     user = read_toml(calib / "demo" / "rig.toml")
-    if quick:
-        for table in (hw, user):
-            cam = table["camera"]
-            for key in ("width", "height"):
-                cam[key] = int(cam[key]) // 2
-            for key in ("fx", "fy"):
-                cam[key] = float(cam[key]) / 2
-            for key in ("cx", "cy"):
-                cam[key] = (float(cam[key]) + 0.5) / 2 - 0.5
     write_toml(out / "plans" / "hardware-rig.toml", hw)
     write_toml(out / "rig.toml", user)
     for name in PLANS:
@@ -107,8 +94,6 @@ def prepare(out: Path, calib: Path, *, quick: bool) -> None:
         plan["rig"] = str(out / "plans" / "hardware-rig.toml")
         plan["water"] = str(calib / "demo" / "water.toml")
         plan["board"] = str((calib / "sessions" / plan["board"]).resolve())
-        if name == "camera-views" and quick:
-            plan["board"] = str(_camera_board(calib, quick))
         if name == "survey" and quick:
             plan["steps"] = plan["steps"][:2]
         write_toml(out / "plans" / f"{name}.toml", plan)
