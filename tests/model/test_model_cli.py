@@ -75,13 +75,19 @@ def test_outputs_follow_formats_md(tmp_path):
         sum(parts[n] for n in ("direct", "blur", "backscatter", "illumination_scatter")),
         rtol=1e-5,
     )
-    img = cv2.imread(str(out / "image.png"), cv2.IMREAD_UNCHANGED)
-    assert img.dtype == np.uint16 and img.shape == (36, 48, 3)
+    import tifffile
+
+    rgb = tifffile.imread(out / "image.tif")  # raw DN, RGB order
+    assert rgb.dtype == np.uint16 and rgb.shape == (36, 48, 3)
+    # image.png is a display rendering (8-bit sRGB), brighter than the raw data
+    disp = cv2.imread(str(out / "image.png"), cv2.IMREAD_UNCHANGED)
+    assert disp.dtype == np.uint8 and disp.shape[1] == 48 and disp.shape[2] == 3
+    assert np.percentile(disp[:36], 99) > 200
     meta = json.loads((out / "meta.json").read_text())
     assert meta["shape"] == [36, 48, 3] and meta["image"]["mode"] == "linear"
     # the linear scaling recorded in meta.json maps radiance to the PNG (RGB order)
     scale = meta["image"]["dn_per_radiance"]
-    rgb = img[..., ::-1].astype(float)
+    rgb = rgb.astype(float)
     mid = parts["total"][18, 24]
     np.testing.assert_allclose(rgb[18, 24], np.clip(np.rint(mid * scale), 0, 65535), atol=1)
     assert "total" in meta["timing_s"]
@@ -105,7 +111,7 @@ def test_components_subset_and_no_overwrite(tmp_path):
         == 0
     )
     assert sorted(p.name for p in out.iterdir()) == sorted(
-        ["direct.npy", "backscatter.npy", "total.npy", "image.png", "meta.json"]
+        ["direct.npy", "backscatter.npy", "total.npy", "image.tif", "image.png", "meta.json"]
     )
     total = np.load(out / "total.npy")
     np.testing.assert_allclose(

@@ -103,6 +103,7 @@ def test_tutorial_runs_and_its_numbers_hold(tmp_path, monkeypatch, capsys):
         "backscatter.npy",
         "illumination_scatter.npy",
         "image.png",
+        "image.tif",
         "meta.json",
         "total.npy",
     ]

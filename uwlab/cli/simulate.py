@@ -1,9 +1,10 @@
 """`uwlab simulate SCENE.toml --out DIR`: render the model's components of a scene.
 
 Writes (formats.md) DIR/{direct,blur,backscatter,illumination_scatter,total}.npy as float32
-(H, W, C) mean radiance per pixel [W m^-2 sr^-1], DIR/image.png (16-bit, through the sensor
-model when the rig has [sensor], else a linear scaling recorded in meta.json) and
-DIR/meta.json (scene, versions, timing).
+(H, W, C) mean radiance per pixel [W m^-2 sr^-1], DIR/image.tif (16-bit DN, through the
+sensor model when the rig has [sensor], else a linear scaling recorded in meta.json),
+DIR/image.png (a display rendering of it: exposure-normalised, sRGB tone curve, 8-bit,
+saturated pixels magenta with a legend) and DIR/meta.json (scene, versions, timing).
 """
 
 from __future__ import annotations
@@ -65,10 +66,41 @@ def to_image(
     return dn, {"mode": "linear", "dn_per_radiance": scale}
 
 
+def _write_tif16(path: Path, image: np.ndarray) -> None:
+    import tifffile
+
+    from uwlab.io.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        photometric = "rgb" if image.ndim == 3 and image.shape[2] == 3 else "minisblack"
+        tifffile.imwrite(tmp, image, photometric=photometric)
+
+
+def write_display_png(
+    path: Path, image: np.ndarray, scene: Any, image_meta: dict[str, Any]
+) -> None:
+    """8-bit sRGB display rendering of the DN image; saturated pixels marked, with a legend."""
+    import cv2
+
+    from uwlab.io.atomic import write_atomic
+    from uwlab.sensor.display import add_legend, display_rgb
+
+    sensor = scene.rig.sensor
+    black = float(sensor.black_level) if sensor is not None else 0.0
+    white = float(sensor.white_level) if sensor is not None else None
+    rgb, n_sat = display_rgb(image, black_level=black, white_level=white)
+    image_meta["display_png"] = {"saturated_pixels": n_sat, "percentile_white": 99.5}
+    if n_sat:
+        rgb = add_legend(rgb, f"magenta = saturated ({n_sat} px)")
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
+    if not ok:  # pragma: no cover - cv2 encodes any uint8 RGB
+        raise InputError(f"cannot encode {path}")
+    write_atomic(path, buf.tobytes())
+
+
 def run(args: argparse.Namespace) -> int:
     from uwlab.model import render
     from uwlab.scene import load_scene, rig_to_table, water_to_table
-    from uwlab.sensor.io import write_png16
 
     wanted = [c.strip() for c in args.components.split(",") if c.strip()]
     bad = [c for c in wanted if c not in OUTPUTS]
@@ -85,6 +117,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--out {out} exists and is not a directory")
     targets = [out / f"{c}.npy" for c in wanted] + [
         out / "total.npy",
+        out / "image.tif",
         out / "image.png",
         out / "meta.json",
     ]
@@ -112,7 +145,8 @@ def run(args: argparse.Namespace) -> int:
         save_npy_atomic(out / f"{name}.npy", result[name])
     save_npy_atomic(out / "total.npy", result["total"])
     image, image_meta = to_image(result["total"], scene, seed=args.seed, noise=not args.no_noise)
-    write_png16(out / "image.png", image)
+    _write_tif16(out / "image.tif", image)
+    write_display_png(out / "image.png", image, scene, image_meta)
     resolved = {"rig": rig_to_table(scene.rig), "water": water_to_table(scene.water)}
     meta = {
         "scene": str(scene_path.resolve()),
@@ -133,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
     write_text_atomic(out / "meta.json", json.dumps(meta, indent=2))
     if not args.quiet:
         print(
-            f"wrote {len(wanted) + 3} files to {out} in {time.perf_counter() - t0:.1f} s",
+            f"wrote {len(wanted) + 4} files to {out} in {time.perf_counter() - t0:.1f} s",
             file=sys.stderr,
         )
     return 0
