@@ -119,11 +119,13 @@ def run(args: argparse.Namespace) -> int:
     for i in range(n):
         # rebuilt each time: the restore step lists the survey frames captured before it
         argv = chain(out, calib, quick=args.quick, steps=steps, method=args.method)[i]
-        label = " ".join(argv[:2])
+        label = " ".join(argv[:2]) if argv[0] in ("calibrate", "rig") else argv[0]
         print(f"[{i + 1}/{n}] uwlab {' '.join(argv)}", file=sys.stderr, flush=True)
         t = time.perf_counter()
         rc = main(argv)
-        timings[f"{i + 1:02d} {label}"] = round(time.perf_counter() - t, 2)
+        timings[
+            f"{i + 1:02d} {label}" + (f" {Path(argv[1]).stem}" if label == "capture" else "")
+        ] = round(time.perf_counter() - t, 2)
         if rc != 0:
             raise InputError(f"step {i + 1} (uwlab {label}) failed with exit status {rc}")
     summary = summarise(out, calib, quick=args.quick)
