@@ -78,3 +78,21 @@ def test_tutorial_runs_and_recovers_the_truth(tmp_path, monkeypatch):
         assert side["status"] == "ok" and side["inputs"]["exposure_source"] == "capture sidecar"
         alb = np.load(lab / "restored" / f"{stem}.albedo.npy")
         assert np.isfinite(alb).mean() > 0.9
+
+
+@pytest.mark.slow
+def test_demo_quick_summary_and_report(tmp_path):
+    """`uwlab demo --quick`: about 15-20 minutes on a busy 2-core machine."""
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out), "--quick", "--method", "direct"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert abs(s["camera"]["fx_rel_error"]) < 0.02
+    assert set(s["water"]["c_rel_error"]) == {"R", "G", "B"}
+    assert all(abs(v) < 0.2 for v in s["water"]["c_rel_error"].values())
+    rmse = s["restore"]["albedo_rmse"]
+    assert len(rmse) == 2 and all(v is not None and v < 0.15 for v in rmse.values())
+    for img in s["restore"]["images"].values():
+        assert img["exposure_used_s"] == img["exposure_s"]
+        assert abs(img["white_median"] - 0.85) < 0.1
+    html = (out / "report.html").read_text()
+    assert "compare.png" in html and "Water fit" in html

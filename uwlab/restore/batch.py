@@ -140,7 +140,9 @@ def _compare(
     sat = saturated.any(axis=-1) if saturated.ndim == 3 else saturated
     left[sat] = SATURATED_RGB
     left = add_legend(left, f"input (magenta = saturated, {int(sat.sum())} px)")
-    right = add_legend(srgb_preview(albedo), "restored albedo (sRGB)")
+    right = srgb_preview(albedo)
+    right[~np.isfinite(albedo).all(axis=-1)] = SATURATED_RGB
+    right = add_legend(right, "restored albedo (sRGB; magenta = not restored)")
     return side_by_side(left, right)
 
 
