@@ -44,6 +44,21 @@ def test_tutorial_is_the_demo_chain_and_names_shipped_files():
         assert opts == {a for a in theirs if a.startswith("--")} - {"--quiet"}, mine
 
 
+def test_demo_inputs_are_valid_plans_and_rigs(tmp_path, capsys):
+    from uwlab.cli.demo import PLANS, prepare
+    from uwlab.scene import load_rig
+
+    prepare(tmp_path, calib_dir(), quick=True)
+    for name in PLANS:
+        assert main(["capture", str(tmp_path / "plans" / f"{name}.toml"), "--dry-run"]) == 0
+    listing = capsys.readouterr().out
+    assert "far-1.05m" in listing and "alt-0.75m" in listing
+    hw, user = load_rig(tmp_path / "plans" / "hardware-rig.toml"), load_rig(tmp_path / "rig.toml")
+    assert hw.camera.shape == user.camera.shape and hw.camera.fx != user.camera.fx
+    assert user.sensor is not None and user.sensor.k_source is None  # the guess to replace
+    assert len((tmp_path / "survey-nav.csv").read_text().splitlines()) == 3  # quick: 2 frames
+
+
 def _run(line: str, cwd: Path) -> None:
     argv = shlex.split(line)
     if argv[0] == "mkdir":
