@@ -23,6 +23,8 @@ COMMANDS: dict[str, str] = {
     "calibrate": "uwlab.cli.calibrate",
     "visibility": "uwlab.cli.visibility",
     "lights": "uwlab.cli.lights",
+    "rig": "uwlab.cli.rig",
+    "demo": "uwlab.cli.demo",
 }
 
 

@@ -3,9 +3,10 @@
 Writes (formats.md) DIR/{direct,blur,backscatter,illumination_scatter,total}.npy as float32
 (H, W, C) mean radiance per pixel [W m^-2 sr^-1], with ``orders = "multiple"`` (the
 default; ``[model]`` table or ``--orders``) also DIR/multiple.npy (every order beyond the
-first, included in total.npy), DIR/image.png (16-bit, through the sensor
-model when the rig has [sensor], else a linear scaling recorded in meta.json) and
-DIR/meta.json (scene, versions, timing).
+first, included in total.npy), DIR/image.tif (16-bit DN, through the sensor model when the
+rig has [sensor], else a linear scaling recorded in meta.json), DIR/image.png (a display
+rendering of it: exposure-normalised, sRGB tone curve, 8-bit, saturated pixels magenta with
+a legend) and DIR/meta.json (scene, versions, timing).
 """
 
 from __future__ import annotations
@@ -87,10 +88,41 @@ def to_image(
     return dn, {"mode": "linear", "dn_per_radiance": scale}
 
 
+def _write_tif16(path: Path, image: np.ndarray) -> None:
+    import tifffile
+
+    from uwlab.io.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        photometric = "rgb" if image.ndim == 3 and image.shape[2] == 3 else "minisblack"
+        tifffile.imwrite(tmp, image, photometric=photometric)
+
+
+def write_display_png(
+    path: Path, image: np.ndarray, scene: Any, image_meta: dict[str, Any]
+) -> None:
+    """8-bit sRGB display rendering of the DN image; saturated pixels marked, with a legend."""
+    import cv2
+
+    from uwlab.io.atomic import write_atomic
+    from uwlab.sensor.display import add_legend, display_rgb
+
+    sensor = scene.rig.sensor
+    black = float(sensor.black_level) if sensor is not None else 0.0
+    white = float(sensor.white_level) if sensor is not None else None
+    rgb, n_sat = display_rgb(image, black_level=black, white_level=white)
+    image_meta["display_png"] = {"saturated_pixels": n_sat, "percentile_white": 99.5}
+    if n_sat:
+        rgb = add_legend(rgb, f"magenta = saturated ({n_sat} px)")
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
+    if not ok:  # pragma: no cover - cv2 encodes any uint8 RGB
+        raise InputError(f"cannot encode {path}")
+    write_atomic(path, buf.tobytes())
+
+
 def run(args: argparse.Namespace) -> int:
     from uwlab.model import render
     from uwlab.scene import load_scene, rig_to_table, water_to_table
-    from uwlab.sensor.io import write_png16
 
     scene_path = Path(args.scene)
     if not scene_path.is_file():
@@ -111,6 +143,7 @@ def run(args: argparse.Namespace) -> int:
         )
     targets = [out / f"{c}.npy" for c in wanted] + [
         out / "total.npy",
+        out / "image.tif",
         out / "image.png",
         out / "meta.json",
     ]
@@ -163,16 +196,18 @@ def run(args: argparse.Namespace) -> int:
         },
         "resolved": resolved,
     }
-    text = jsonsafe.dumps(meta, indent=2)
     # every file is staged and published together: a failure leaves none of them
     with StagedOutputs(out, overwrite=args.overwrite) as staged:
         for name in [*wanted, "total"]:
             staged.save_npy(f"{name}.npy", result[name])
-        staged.write_with("image.png", lambda tmp: write_png16(tmp, image))
-        staged.write_text("meta.json", text)
+        staged.write_with("image.tif", lambda tmp: _write_tif16(Path(tmp), image))
+        staged.write_with(
+            "image.png", lambda tmp: write_display_png(Path(tmp), image, scene, image_meta)
+        )
+        staged.write_text("meta.json", jsonsafe.dumps(meta, indent=2))  # with display_png
     if not args.quiet:
         print(
-            f"wrote {len(wanted) + 3} files to {out} in {time.perf_counter() - t0:.1f} s",
+            f"wrote {len(wanted) + 4} files to {out} in {time.perf_counter() - t0:.1f} s",
             file=sys.stderr,
         )
     return 0

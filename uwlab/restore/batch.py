@@ -18,6 +18,7 @@ and the batch goes on.
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing
 import os
 import time
@@ -31,15 +32,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from uwlab.errors import InputError, SolverError, UwlabError
+from uwlab.errors import InputError, UwlabError
 from uwlab.io.atomic import write_text_atomic
 from uwlab.io.jsonsafe import dumps, is_jsonable
 from uwlab.io.limits import check_image_file
 from uwlab.io.staged import StagedOutputs
 from uwlab.model import build_operator
+from uwlab.restore import frames as fr
 from uwlab.restore import geometry as geo
 from uwlab.restore import outputs as out_files
 from uwlab.restore.noise import sensor_noise_variance
+from uwlab.restore.previews import compare_image, png_bytes, srgb_preview, stage_albedo
 from uwlab.restore.solvers import restore
 from uwlab.restore.uncertainty import albedo_std, draw_waters
 from uwlab.restore.workers import THREAD_ENV, die_with_parent, environ_set, limit_threads
@@ -68,6 +71,9 @@ class BatchConfig:
     out_dir: str
     depth_dir: str | None = None
     nav: str | None = None
+    #: a capture session directory: each frame's depth map from the board pose of its
+    #: sidecar (``target``) and the session's board.toml
+    poses: str | None = None
     method: str = "tv"
     options: dict[str, Any] = field(default_factory=dict)
     overwrite: bool = False
@@ -115,39 +121,6 @@ def resolve_factory(spec: OperatorFactory | str | None) -> OperatorFactory:
 
 def _default_factory(scene: Any) -> Any:
     return build_operator(scene)
-
-
-def srgb_preview(albedo: NDArray[np.floating]) -> NDArray[np.uint8]:
-    """sRGB-encoded 8-bit preview (H, W, 3) of a linear albedo in [0, 1]; NaN -> black."""
-    x = np.nan_to_num(np.asarray(albedo, np.float64), nan=0.0)
-    x = np.clip(x, 0.0, 1.0)
-    if x.ndim == 2:
-        x = x[..., None]
-    if x.shape[2] == 1:
-        x = np.repeat(x, 3, axis=2)
-    elif x.shape[2] != 3:
-        x = x[..., :3] if x.shape[2] > 3 else np.repeat(x.mean(axis=2, keepdims=True), 3, 2)
-    s = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
-    return np.round(s * 255.0).astype(np.uint8)
-
-
-def _stage_albedo(staged: StagedOutputs, name: str, arr: NDArray[np.float32], fmt: str) -> None:
-    if fmt == "npy":
-        staged.save_npy(name, arr)
-        return
-    import tifffile
-
-    photometric = "rgb" if arr.shape[-1] == 3 else "minisblack"
-    staged.write_with(name, lambda tmp: tifffile.imwrite(tmp, arr, photometric=photometric))
-
-
-def _png_bytes(name: str, rgb: NDArray[np.uint8]) -> bytes:
-    import cv2
-
-    ok, buf = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
-    if not ok:
-        raise SolverError(f"cannot encode {name}")
-    return bytes(buf.tobytes())
 
 
 def outputs_of(image: str | Path, cfg: BatchConfig) -> dict[str, Path]:
@@ -219,7 +192,23 @@ def _load_npy_radiance(image: str) -> tuple[NDArray[np.float32], NDArray[np.bool
     return rad, ~np.isfinite(rad)
 
 
-def _load_geometry(image: str, cfg: BatchConfig, camera: Any) -> tuple[NDArray[np.float64], str]:
+def _nav_row(image: str, cfg: BatchConfig) -> Any:
+    if cfg.nav is None:
+        return None
+    nav = geo.read_nav(cfg.nav)
+    name = Path(image).name
+    return nav.get(name) or nav.get(geo.image_stem(name))
+
+
+def _load_geometry(
+    image: str, cfg: BatchConfig, camera: Any, sidecar: dict[str, Any] | None
+) -> tuple[NDArray[np.float64], str]:
+    if cfg.poses is not None:
+        from uwlab.scene.board_file import load_board
+
+        rvec, tvec = fr.pose_of(sidecar, name=Path(image).name)
+        board = load_board(Path(cfg.poses) / "board.toml")
+        return fr.board_depth(camera, board, rvec, tvec), f"{cfg.poses}:board pose"
     if cfg.depth_dir is not None:
         f = geo.find_depth_file(image, cfg.depth_dir)
         return geo.read_depth(f, camera.shape), str(f)
@@ -238,6 +227,22 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
     water, posterior = load_water_file(cfg.water)
     sensor = rig.sensor if rig.sensor is not None else SensorParams()
     check_image_file(image, what="image")  # the header, before the pixels are allocated
+    sidecar = fr.frame_sidecar(image, cfg.poses)
+    expo = fr.resolve_exposure(
+        sidecar, _nav_row(image, cfg), sensor.exposure_s, name=Path(image).name
+    )
+    # the frame's exposure and analogue gain replace the rig's defaults
+    sensor = dataclasses.replace(
+        sensor, exposure_s=expo.exposure_s, gain_e=sensor.gain_e * expo.gain
+    )
+    if rig.sensor is not None:
+        rig = dataclasses.replace(rig, sensor=sensor)
+    warnings: list[str] = []
+    if rig.sensor is not None and rig.sensor.k is not None and rig.sensor.k_source is None:
+        warnings.append(
+            "the rig's [sensor].k was never calibrated (no k_source): the albedo scale is "
+            "only as good as that guess; put the fitted k in with `uwlab rig set-sensor`"
+        )
     if str(image).lower().endswith(".npy"):  # already radiance (e.g. `uwlab simulate`)
         radiance, saturated = _load_npy_radiance(image)
         image_format = "npy-radiance"
@@ -251,7 +256,7 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
         raise InputError(
             f"{image}: image has {radiance.shape[2]} channels, the water {water.n_channels}"
         )
-    depth, depth_src = _load_geometry(image, cfg, cam)
+    depth, depth_src = _load_geometry(image, cfg, cam, sidecar)
     factory = resolve_factory(cfg.operator_factory)
     var = None
     if rig.sensor is not None and rig.sensor.k is not None:
@@ -274,7 +279,11 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
             "water": str(Path(cfg.water).resolve()),
             "geometry": depth_src,
             "image_format": image_format,
+            "exposure_s": expo.exposure_s,
+            "gain": expo.gain,
+            "exposure_source": expo.source,
         },
+        "warnings": warnings,
         "parameters": {
             "method": cfg.method,
             "options": {k: v for k, v in cfg.options.items() if is_jsonable(v)},
@@ -295,7 +304,11 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
             ),
             "total": int(cam.width * cam.height),
         },
-        "outputs": {"albedo": paths["albedo"].name, "preview": paths["preview"].name},
+        "outputs": {
+            "albedo": paths["albedo"].name,
+            "preview": paths["preview"].name,
+            "compare": paths["compare"].name,
+        },
     }
     # every output of the image is staged, then published together: a failure leaves none
     out = Path(cfg.out_dir)
@@ -309,9 +322,11 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
             _, std = albedo_std(lambda w: run(w).albedo, waters)
             staged.save_npy(paths["std"].name, std)
             side["outputs"]["albedo_std"] = paths["std"].name
-        _stage_albedo(staged, paths["albedo"].name, res.albedo, cfg.output_format)
+        stage_albedo(staged, paths["albedo"].name, res.albedo, cfg.output_format)
         name = paths["preview"].name
-        staged.write_bytes(name, _png_bytes(name, srgb_preview(res.albedo)))
+        staged.write_bytes(name, png_bytes(name, srgb_preview(res.albedo)))
+        name = paths["compare"].name
+        staged.write_bytes(name, png_bytes(name, compare_image(radiance, saturated, res.albedo)))
         # claim the names before they are replaced: a crash now leaves files known as ours
         write_text_atomic(paths["sidecar"], dumps({**side, "status": "started"}, indent=2))
     side["timing_s"] = {
@@ -321,7 +336,10 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
     }
     write_text_atomic(paths["sidecar"], dumps(side, indent=2))
     resid = res.residual if np.isfinite(res.residual) else None
-    return {"status": "ok", "iterations": res.iterations, "residual": resid}
+    row = {"status": "ok", "iterations": res.iterations, "residual": resid}
+    if warnings:
+        row["warnings"] = warnings
+    return row
 
 
 def run_batch(

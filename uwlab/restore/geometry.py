@@ -107,12 +107,18 @@ def read_depth(path: str | Path, shape: tuple[int, int]) -> NDArray[np.float64]:
 
 @dataclass(frozen=True)
 class NavRecord:
-    """One row of a navigation CSV: ``image,altitude_m,roll_deg,pitch_deg``."""
+    """One row of a navigation CSV: ``image,altitude_m,roll_deg,pitch_deg[,exposure_s,gain]``.
+
+    ``exposure_s`` [s] and ``gain`` (analogue gain, x the rig's ``gain_e``) are optional
+    columns; None where the column is absent or the cell empty.
+    """
 
     image: str
     altitude_m: float
     roll_deg: float
     pitch_deg: float
+    exposure_s: float | None = None
+    gain: float | None = None
 
 
 #: largest navigation CSV read [bytes]
@@ -179,7 +185,14 @@ def read_nav(path: str | Path) -> dict[str, NavRecord]:
                 raise InputError(f"{where}: roll_deg and pitch_deg must lie within (-90, 90)")
             if not cells["image"]:
                 raise InputError(f"{where}: empty image name")
-            rec = NavRecord(cells["image"], alt, roll, pitch)
+            extra = []
+            for c in ("exposure_s", "gain"):  # optional columns: empty cell = not given
+                text = fields[header.index(c)].strip() if c in header else ""
+                val = _nav_number(text, where=where, column=c) if text else None
+                if val is not None and not 0 < val <= 1e6:
+                    raise InputError(f"{where}: {c} must be in (0, 1e6], got {text[:40]!r}")
+                extra.append(val)
+            rec = NavRecord(cells["image"], alt, roll, pitch, *extra)
             name = Path(rec.image).name
             for key in {name, image_stem(name)}:
                 if key in out and out[key] != rec:

@@ -40,6 +40,7 @@ def outputs_of(image: str | Path, out_dir: str | Path, output_format: str) -> di
         "albedo": out / f"{stem}.albedo.{ext}",
         "preview": out / f"{stem}.preview.png",
         "std": out / f"{stem}.albedo_std.npy",
+        "compare": out / f"{stem}.compare.png",
         "sidecar": out / f"{stem}.json",
     }
 
