@@ -128,6 +128,7 @@ def test_search_drops_the_light_that_only_adds_backscatter():
         image_width=32,
         max_evals=40,
         starts=0,
+        orders="single",
     )
     assert res.best[1]["share"] == pytest.approx(0.05 / 1.05, rel=0.05)
     assert res.after > res.before + 0.01  # full model

@@ -73,7 +73,7 @@ def test_no_scattering_contrast_constant_snr_beer_lambert():
     rig = clear_rig()
     d = np.geomspace(0.5, 40.0, 14)
     target = Target(np.array([0.8]), np.array([0.2]))
-    vis = visibility(rig, water, target=target, distances=d)
+    vis = visibility(rig, water, target=target, distances=d, orders="single")
     # contrast is the albedo contrast at every range
     np.testing.assert_allclose(vis.contrast, (0.8 - 0.2) / 0.2, rtol=CLOSED_REL)
     for name in ("blur", "backscatter", "illumination_scatter"):
@@ -233,6 +233,8 @@ def test_against_uwlab_simulate_at_three_ranges(tmp_path: Path):
         distances=ranges,
         refine=0,
     )
+    # the API's default order is the one `uwlab simulate` renders the same rig with
+    assert vis.model["orders"] == ("multiple" if supports_orders() else "single")
     k = np.array([1.2e6, 1.5e6, 1.0e6]) * 0.01
     for i, vals in enumerate(rows):
         (lt, dn_t), (lb, dn_b) = vals["t"], vals["b"]

@@ -282,7 +282,7 @@ def optimize_lights(
     image_width: int | None = None,
     max_evals: int = 300,
     starts: int = 8,
-    orders: str | None = "single",
+    orders: str | None = None,
     rng: int | np.random.Generator | None = 0,
     progress: Progress | None = None,
 ) -> LightResult:
@@ -307,6 +307,9 @@ def optimize_lights(
     starts : int
         Seeded random starts tried before the local search.
     orders : {"single", "multiple"} or None
+        Model order of the full evaluation; None (default): the scene's, else the rig's
+        ``[model] orders``, else the best available ("multiple"), as
+        :func:`uwlab.model.render` and ``uwlab simulate`` resolve it.
     rng : seed or Generator
     progress : callable(evaluations, best objective), optional
 

@@ -360,7 +360,7 @@ def visibility(
     distances: Sequence[float] | NDArray[np.float64] | None = None,
     contrast_threshold: float = CONTRAST_THRESHOLD,
     snr_threshold: float = SNR_THRESHOLD,
-    orders: str | None = "single",
+    orders: str | None = None,
     refine: int = 2,
     progress: Progress | None = None,
 ) -> Visibility:
@@ -380,8 +380,9 @@ def visibility(
     contrast_threshold, snr_threshold : float
         Defaults :data:`CONTRAST_THRESHOLD` (0.02) and :data:`SNR_THRESHOLD` (3).
     orders : {"single", "multiple"} or None
-        Model order (:mod:`uwlab.design.models`); None: the rig's ``[model] orders`` when
-        the installed model has it, else the best available.
+        Model order (:mod:`uwlab.design.models`); None (default): the rig's ``[model]
+        orders`` when the installed model has it, else the best available ("multiple"),
+        the order :func:`uwlab.model.render` and ``uwlab simulate`` use for the same rig.
     refine : int
         Renders added at each channel's interpolated crossing, up to ``refine`` rounds
         (the curves then hold those ranges too).
