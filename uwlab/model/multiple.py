@@ -33,7 +33,8 @@ from uwlab.model import components as comp
 from uwlab.model.assembly import ModelAssembly, OutsideSources, make_blur_operator, outside_hits
 from uwlab.model.blur import BlurOperator
 from uwlab.model.components import Quadrature
-from uwlab.model.geometry import Geometry
+from uwlab.model.geometry import Geometry, intersect_all
+from uwlab.model.tables import LightTable
 from uwlab.optics.phase import PhaseFunction, psi_from_mu
 from uwlab.optics.water import Water
 from uwlab.scene.scene import Scene
@@ -241,8 +242,24 @@ class AllOrdersAssembly(ModelAssembly):
         if not (blur.enabled and blur.extend == "none"):
             return None
         lit = replace(self.scene, water=self.waters.direct)
-        hits = [outside_hits(lit, r) for r in blur.outside_rays()]
-        return [h[0] for h in hits], [h[1] for h in hits]
+        lights = LightTable.of(self.scene.lights)
+        radiance, ranges = [], []
+        for rays in blur.outside_rays():
+            out, t = outside_hits(lit, rays)
+            # like `outgoing` in view: the surface also reflects the wide-angle scattered
+            # irradiance E_sc, not only the quasi-direct E(c1)
+            hit = intersect_all(self.scene, rays, pixel_rays=False)
+            ok = np.isfinite(hit.t) & np.any(hit.albedo > 0, axis=1)
+            if np.any(ok):
+                pts = rays[ok] * hit.t[ok, None]
+                e_sc = comp.scatter_irradiance_points(
+                    pts, hit.normal[ok], self.waters.scattered, lights, quad=self.quad
+                )
+                out = out.copy()
+                out[ok] += hit.albedo[ok] * e_sc / np.pi
+            radiance.append(out)
+            ranges.append(t)
+        return radiance, ranges
 
     @cached_property
     def irradiance(self) -> NDArray[np.float64]:
