@@ -5,9 +5,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
+import tifffile
 from scipy import integrate
 from scipy.optimize import brentq
 from scipy.special import j0
@@ -204,7 +204,7 @@ albedo = [{a}, {a}, {a}]
 
 def test_against_uwlab_simulate_at_three_ranges(tmp_path: Path):
     """The curve's contrast and SNR at 0.8, 1.5 and 3 m equal those of `uwlab simulate`
-    renders of the target and of its background (pixel (20, 15), noise-free image.png)."""
+    renders of the target and of its background (pixel (20, 15), noise-free image.tif: raw DN)."""
     (tmp_path / "rig.toml").write_text(RIG_TOML)
     (tmp_path / "water.toml").write_text(WATER_TOML)
     ranges = [0.8, 1.5, 3.0]
@@ -217,7 +217,7 @@ def test_against_uwlab_simulate_at_three_ranges(tmp_path: Path):
             out = tmp_path / f"out_{d}_{name}"
             assert main(["simulate", str(scene), "--out", str(out), "--no-noise", "--quiet"]) == 0
             total = np.load(out / "total.npy")[15, 20].astype(np.float64)
-            dn = cv2.imread(str(out / "image.png"), cv2.IMREAD_UNCHANGED)[15, 20, ::-1]
+            dn = tifffile.imread(out / "image.tif")[15, 20]  # raw DN, RGB order
             vals[name] = (total, dn.astype(np.float64))
         rows.append(vals)
     from uwlab.optics import load_water
@@ -240,7 +240,7 @@ def test_against_uwlab_simulate_at_three_ranges(tmp_path: Path):
         (lt, dn_t), (lb, dn_b) = vals["t"], vals["b"]
         np.testing.assert_allclose(vis.contrast[i], (lt - lb) / lb, rtol=SIMULATE_REL)
         sigma = np.sqrt(0.25**2 * k * lb + 4.0 + 1 / 12)
-        # image.png is rounded to whole DN: allow 1 DN in the difference
+        # image.tif is rounded to whole DN: allow 1 DN in the difference
         np.testing.assert_allclose(
             vis.snr[i], (dn_t - dn_b) / sigma, rtol=SIMULATE_REL, atol=1.0 / sigma.min()
         )

@@ -50,7 +50,7 @@ albedo = [0.5, 0.5, 0.5]
 """
 
 COMPONENTS = ("direct", "blur", "backscatter", "illumination_scatter", "multiple")
-OUTPUTS = {f"{c}.npy" for c in COMPONENTS} | {"total.npy", "image.png", "meta.json"}
+OUTPUTS = {f"{c}.npy" for c in COMPONENTS} | {"total.npy", "image.tif", "image.png", "meta.json"}
 
 
 @pytest.fixture
@@ -122,15 +122,15 @@ def test_failed_run_into_existing_folder_keeps_old_files(scene, tmp_path, monkey
 
 
 def test_write_failure_midway_leaves_nothing(scene, tmp_path, monkeypatch, capsys):
-    """A crash while writing the PNG (after the arrays) leaves no file of the run."""
+    """A crash while writing the display PNG (after the arrays and image.tif) leaves no
+    file of the run."""
     monkeypatch.setattr(uwlab.model, "render", fake_render())
-    import uwlab.sensor.io as sio
+    import uwlab.cli.simulate as sim
 
     def boom(*args, **kwargs):  # type: ignore[no-untyped-def]
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(sio, "write_png16", boom)
-    monkeypatch.setattr(sio, "encode_png16", boom, raising=False)
+    monkeypatch.setattr(sim, "write_display_png", boom)
     out = tmp_path / "out"
     with pytest.raises(OSError):
         main(["simulate", str(scene), "--out", str(out), "--quiet"])

@@ -98,7 +98,7 @@ def test_outputs_respect_umask(survey, capsys, umask):
         os.umask(old)
     assert code == 0, (out, err)
     files = list((tmp / "out").iterdir())
-    assert len(files) == 2 * 3 + 1  # albedo, preview, sidecar per image + config
+    assert len(files) == 2 * 4 + 1  # albedo, preview, compare, sidecar per image + config
     for p in files:
         assert p.stat().st_mode & 0o777 == 0o666 & ~umask, (p.name, oct(p.stat().st_mode))
 

@@ -25,7 +25,6 @@ class Quadrature:
     bs_nodes: int = 5  # Gauss-Legendre nodes per backscatter panel
     bs_max_width: float = 0.7  # widest backscatter panel in phi [rad]
     bs_step: int = 3  # backscatter evaluated every bs_step pixels, interpolated between
-    bs_angle: float = 0.01  # ... or every bs_angle [rad] where pixels are smaller than that
     isc_nodes: int = 3  # Gauss-Legendre nodes per illumination-scatter panel
     isc_phi: int = 10  # azimuths of the illumination-scatter directions
     isc_psi_ratio: float = 3.5  # growth of the graded psi panels
@@ -130,9 +129,7 @@ def backscatter(
 ) -> NDArray[np.float64]:
     """Backscatter (N, C) of every pixel's centre ray, up to its surface (or to infinity).
 
-    Smooth wherever the range is: evaluated every ``quad.bs_step`` pixels, or every
-    ``quad.bs_angle`` radians where that is more pixels (the field varies with the ray's
-    direction, so its grid is fixed in angle, not in pixels), and interpolated
+    Smooth wherever the range is: evaluated every ``quad.bs_step`` pixels and interpolated
     (:func:`interpolate_smooth`), directly at range discontinuities.
     """
 
@@ -141,10 +138,8 @@ def backscatter(
 
     if quad.bs_step <= 1:
         return evaluate(np.arange(geom.n_pixels))
-    pitch = float(np.sqrt(np.median(geom.solid_angle)))
-    step = max(quad.bs_step, int(round(quad.bs_angle / pitch)))
     return interpolate_smooth(
-        geom, step, evaluate, water.n_channels, surface_only=False, range_tol=0.002
+        geom, quad.bs_step, evaluate, water.n_channels, surface_only=False, range_tol=0.01
     )
 
 
@@ -181,17 +176,6 @@ def scatter_irradiance_points(
     )
 
 
-#: surface fields: a grid point lies on the pixel's surface when its normal is within this
-#: angle [rad] of the pixel's and its offset leaves the pixel's tangent plane by at most
-#: this fraction of its length (ADR 0003, addendum)
-SURFACE_NORMAL_TOL = np.radians(25.0)
-SURFACE_PLANE_TOL = 0.1
-
-
-def _grid_axes(n: int, step: int) -> NDArray[np.intp]:
-    return np.unique(np.arange(0, n + step - 1, step).clip(max=n - 1))
-
-
 def interpolate_smooth(
     geom: Geometry,
     step: int,
@@ -204,31 +188,22 @@ def interpolate_smooth(
     """A field that is smooth over each surface, from a coarse grid of pixels.
 
     ``evaluate(indices) -> (len(indices), n_out)`` is called on every ``step``-th pixel
-    (plus the last row and column); the others are interpolated bilinearly.
-
-    ``surface_only=False`` (a field along the line of sight, such as backscatter): pixels
-    whose four grid neighbours do not all see the same kind of thing (surface or open
-    water), or whose range interpolated from theirs misses the pixel's own by more than
-    ``range_tol`` (relative), are evaluated directly.
-
-    ``surface_only=True`` (a field of the surface point and its normal, such as E_sc, which
-    has no occlusion and so is smooth in both): each pixel interpolates from those of its
-    four grid neighbours that lie on its own surface (normal within
-    :data:`SURFACE_NORMAL_TOL`, offset within :data:`SURFACE_PLANE_TOL` of its tangent
-    plane), with the bilinear weights renormalised; only a pixel with no such neighbour
-    is evaluated directly. A tilted plane or a curved depth map then costs the grid alone,
-    a depth step only the pixels of features smaller than a grid cell (``range_tol`` is
-    not used).
+    (plus the last row and column); the others are interpolated bilinearly, except
+    pixels whose four grid neighbours do not all see the same kind of thing (surface or
+    open water) within ``range_tol`` relative range: those are evaluated directly.
     """
     h, w = geom.shape
     valid = geom.valid
-    gy = _grid_axes(h, step)
-    gxs = _grid_axes(w, step)
+    gy = np.unique(np.arange(0, h + step - 1, step).clip(max=h - 1))
+    gxs = np.unique(np.arange(0, w + step - 1, step).clip(max=w - 1))
     grid_flat = (gy[:, None] * w + gxs[None, :]).reshape(-1)
+    out = np.zeros((geom.n_pixels, n_out))
     gok = valid[grid_flat] if surface_only else np.ones(grid_flat.size, dtype=bool)
     gvals = np.zeros((grid_flat.size, n_out))
     gvals[gok] = evaluate(grid_flat[gok])
-    gvals = gvals.reshape(gy.size, gxs.size, n_out)  # type: ignore[assignment]
+    gvals = gvals.reshape(gy.size, gxs.size, n_out)
+    ginf = ~valid[grid_flat].reshape(gy.size, gxs.size)
+    grange = np.where(ginf, 0.0, geom.range[grid_flat].reshape(gy.size, gxs.size))
     yy = np.interp(np.arange(h), gy, np.arange(gy.size))
     xx = np.interp(np.arange(w), gxs, np.arange(gxs.size))
     y0 = np.minimum(np.floor(yy).astype(int), max(gy.size - 2, 0))
@@ -237,13 +212,6 @@ def interpolate_smooth(
     x1 = np.minimum(x0 + 1, gxs.size - 1)
     fy = (yy - y0)[:, None, None]
     fx = (xx - x0)[None, :, None]
-    if surface_only:
-        return _interpolate_on_surfaces(
-            geom, evaluate, gvals, grid_flat.reshape(gy.size, gxs.size), (y0, y1, x0, x1, fy, fx)
-        )
-    out = np.zeros((geom.n_pixels, n_out))
-    ginf = ~valid[grid_flat].reshape(gy.size, gxs.size)
-    grange = np.where(ginf, 0.0, geom.range[grid_flat].reshape(gy.size, gxs.size))
     # separable bilinear interpolation: along x on the grid rows, then along y
     rows = gvals[:, x0] * (1 - fx) + gvals[:, x1] * fx  # (gy, W, C)
     out[:] = (rows[y0] * (1 - fy) + rows[y1] * fy).reshape(-1, n_out)
@@ -257,54 +225,20 @@ def interpolate_smooth(
     same = np.ones((h, w), dtype=bool)
     for ci in corners(ginf):
         same &= ci == pix_inf
-    # ... and the range interpolated like the field reproduces the pixel's own (a tilted
-    # plane does, a depth step does not)
-    grows = grange[:, x0] * (1 - fx[..., 0]) + grange[:, x1] * fx[..., 0]
-    rint = grows[y0] * (1 - fy[..., 0]) + grows[y1] * fy[..., 0]
-    rpix = np.where(pix_inf, 0.0, geom.range.reshape(h, w))
-    smooth = same & (np.abs(rint - rpix) <= range_tol * np.maximum(rpix, 1e-12))
-    refine = np.nonzero(~smooth.reshape(-1))[0]
+    cr = corners(grange)
+    rmax = np.maximum.reduce(cr)
+    rmin = np.minimum.reduce(cr)
+    rpix = np.where(pix_inf, 1.0, geom.range.reshape(h, w))
+    smooth = same & ((rmax - rmin) <= range_tol * rpix)
+    need = ~smooth.reshape(-1)
+    if surface_only:
+        need &= valid
+    refine = np.nonzero(need)[0]
     if refine.size:
         out[refine] = evaluate(refine)
+    if surface_only:
+        out[~valid] = 0.0
     return out
-
-
-def _interpolate_on_surfaces(
-    geom: Geometry,
-    evaluate,  # type: ignore[no-untyped-def]
-    gvals: NDArray[np.float64],
-    gidx: NDArray[np.intp],
-    axes: tuple,  # type: ignore[type-arg]
-) -> NDArray[np.float64]:
-    """Bilinear interpolation from the grid neighbours on the pixel's own surface."""
-    y0, y1, x0, x1, fy, fx = axes
-    h, w = geom.shape
-    n_out = gvals.shape[-1]
-    valid = geom.valid
-    pts = geom.points
-    nrm = np.ascontiguousarray(geom.hit.normal, dtype=np.float64)
-    out, need = kernels.surface_interpolate(
-        np.ascontiguousarray(gvals, dtype=np.float64),
-        np.ascontiguousarray(pts[gidx]),
-        np.ascontiguousarray(nrm[gidx]),
-        np.ascontiguousarray(valid[gidx]),
-        np.ascontiguousarray(pts.reshape(h, w, 3)),
-        nrm.reshape(h, w, 3),
-        np.ascontiguousarray(valid.reshape(h, w)),
-        y0.astype(np.int64),
-        y1.astype(np.int64),
-        x0.astype(np.int64),
-        x1.astype(np.int64),
-        np.ascontiguousarray(fy[:, 0, 0], dtype=np.float64),
-        np.ascontiguousarray(fx[0, :, 0], dtype=np.float64),
-        float(np.cos(SURFACE_NORMAL_TOL)),
-        SURFACE_PLANE_TOL,
-    )
-    flat = out.reshape(-1, n_out)
-    refine = np.nonzero(need.reshape(-1))[0]
-    if refine.size:
-        flat[refine] = evaluate(refine)
-    return flat  # type: ignore[no-any-return]
 
 
 def scatter_irradiance(
