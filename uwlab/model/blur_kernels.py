@@ -84,6 +84,20 @@ def _alpha_index(rays, i, j, la0, dla, n):  # type: ignore[no-untyped-def]
     return k, x - k
 
 
+@nb.njit(cache=True)
+def _near_tap(  # type: ignore[no-untyped-def]
+    i, j, ch, k0, f, oy, ox, xk, xf, ty, tx, selfw, amp, kcn, gscale, rho, stab
+):
+    """Near-field weight of source j for receiver i in channel ch: amp_i (S - g_i Kc), with
+    the pixel's own cone mean for j = i (the one formula of the stored and fused paths)."""
+    kc = gscale[i] * ((1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox])
+    if j == i:
+        sv = selfw[i, ch]
+    else:
+        sv = _tap_weight(rho, stab, k0, f, ch, xk, xf, ty, tx)
+    return (sv - kc) * amp[i, ch]
+
+
 @nb.njit(parallel=True, cache=True)
 def near_weights(  # type: ignore[no-untyped-def]
     row0,
@@ -141,12 +155,10 @@ def near_weights(  # type: ignore[no-untyped-def]
                 t = (dy + R) * side + (dx + R)
                 xk, xf = _alpha_index(rays, i, j, la0, dla, na)  # unused for j = i
                 for ch in range(nc):
-                    kc = gscale[i] * ((1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox])
-                    if j == i:
-                        sv = selfw[i, ch]
-                    else:
-                        sv = _tap_weight(rho, stab, k0, f, ch, xk, xf, dy + R, dx + R)
-                    out[ii, t, ch] = (sv - kc) * amp[i, ch]
+                    out[ii, t, ch] = _near_tap(
+                        i, j, ch, k0, f, oy, ox, xk, xf, dy + R, dx + R,
+                        selfw, amp, kcn, gscale, rho, stab,
+                    )  # fmt: skip
     return out
 
 
@@ -198,13 +210,13 @@ def near_forward(  # type: ignore[no-untyped-def]
                     continue
                 xk, xf = _alpha_index(rays, i, j, la0, dla, na)  # unused for j = i
                 for ch in range(nc):
-                    kc = gscale[i] * ((1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox])
-                    if j == i:
-                        sv = selfw[i, ch]
-                    else:
-                        sv = _tap_weight(rho, stab, k0, f, ch, xk, xf, dy + R, dx + R)
                     # rounded through float32 like the stored weights
-                    wgt = np.float32((sv - kc) * amp[i, ch])
+                    wgt = np.float32(
+                        _near_tap(
+                            i, j, ch, k0, f, oy, ox, xk, xf, dy + R, dx + R,
+                            selfw, amp, kcn, gscale, rho, stab,
+                        )
+                    )  # fmt: skip
                     out[i, ch] += wgt * X[j, ch]
 
 
