@@ -52,7 +52,7 @@ def _loaders() -> dict[str, Callable[[Path], Any]]:
         from uwlab.calibrate.board import load_board
         from uwlab.capture.session import load_plan
 
-        from uwlab.scene.config import load_rig, load_scene, load_water
+        from uwlab.scene import load_rig, load_scene, load_water
 
     return {
         "scene": load_scene,

@@ -19,8 +19,8 @@ from uwlab.calibrate.charuco import (
 )
 from uwlab.cli.main import main
 from uwlab.errors import CalibrationError
+from uwlab.scene import load_rig
 from uwlab.scene.board_file import load_board
-from uwlab.scene.config import load_rig
 
 FIX = Path(__file__).resolve().parents[2] / "fixtures" / "charuco"
 TRUTH = json.loads((FIX / "truth.json").read_text())

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from uwlab.cli.main import main
-from uwlab.scene.config import load_water_file
+from uwlab.scene import load_water_file
 
 HERE = Path(__file__).resolve().parents[2] / "fixtures" / "calib_sessions"
 

@@ -23,8 +23,7 @@ from uwlab.errors import CalibrationError, InputError
 from uwlab.model import render
 from uwlab.optics.phase import HenyeyGreenstein
 from uwlab.optics.water import Water
-from uwlab.scene import load_board
-from uwlab.scene.config import load_rig, load_water
+from uwlab.scene import load_board, load_rig, load_water
 from uwlab.scene.scene import Scene
 from uwlab.sensor.model import radiance_to_dn
 

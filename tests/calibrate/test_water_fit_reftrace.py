@@ -25,8 +25,8 @@ from uwlab.calibrate.fit_sim import pose_from_rt
 from uwlab.calibrate.surrogate import build_surrogate
 from uwlab.calibrate.water_fit import FitOptions, fit_water
 from uwlab.optics.phase import HenyeyGreenstein
+from uwlab.scene import load_rig, load_water
 from uwlab.scene.board_file import load_board
-from uwlab.scene.config import load_rig, load_water
 
 ROOT = Path(__file__).resolve().parents[2] / "fixtures" / "reftrace_sessions"
 SESSIONS = ("hg-9x6", "ff-7x5")

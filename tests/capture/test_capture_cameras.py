@@ -142,9 +142,9 @@ def test_simulated_board_pose_matches_charuco_estimate(renderer):
     from uwlab.calibrate.charuco import detect, match_points
     from uwlab.capture.lights import SimulatedLightController
     from uwlab.optics.water import Water
+    from uwlab.scene import load_rig
     from uwlab.scene.board_file import load_board
     from uwlab.scene.camera import Camera
-    from uwlab.scene.config import load_rig
     from uwlab.scene.scene import Rig
 
     base = load_rig(ROOT / "calib" / "examples" / "tank" / "rig.toml")

@@ -20,8 +20,8 @@ from uwlab.capture import iter_frames, load_plan, run_session
 from uwlab.capture.cameras import SimulatedCamera
 from uwlab.capture.firmware_server import PtyServer
 from uwlab.capture.lights import SerialLightController
+from uwlab.scene import load_rig, load_water
 from uwlab.scene.board_file import load_board
-from uwlab.scene.config import load_rig, load_water
 from uwlab.scene.scene import Rig, Scene
 from uwlab.scene.surfaces import Plane
 

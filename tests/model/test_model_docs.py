@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from uwlab.cli.main import main
-from uwlab.scene.config import dumps_toml
+from uwlab.scene import dumps_toml
 
 ROOT = Path(__file__).resolve().parents[2]
 TUTORIAL = ROOT / "docs" / "tutorials" / "first-simulation.md"

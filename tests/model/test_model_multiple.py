@@ -148,7 +148,7 @@ def test_model_table_selects_orders_scene_over_rig(tmp_path):
     import tomllib
 
     from uwlab.errors import ConfigError
-    from uwlab.scene.config import dump_scene
+    from uwlab.scene import dump_scene
 
     path = FIXTURES / "fronto-hg-tau1" / "scene.toml"
     table = tomllib.loads(path.read_text())

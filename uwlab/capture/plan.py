@@ -19,9 +19,7 @@ from uwlab.capture.cameras import TargetPose
 from uwlab.errors import ConfigError
 from uwlab.io.limits import as_float, check_frame_count
 from uwlab.optics.water import Water
-from uwlab.scene.board import Board
-from uwlab.scene.board_file import board_from_dict, load_board
-from uwlab.scene.config import (
+from uwlab.scene import (
     dumps_toml,
     load_rig,
     load_water,
@@ -29,6 +27,8 @@ from uwlab.scene.config import (
     rig_to_table,
     water_to_table,
 )
+from uwlab.scene.board import Board
+from uwlab.scene.board_file import board_from_dict, load_board
 from uwlab.scene.scene import Rig
 
 __all__ = ["PLAN_SCHEMA", "PlannedFrame", "SessionPlan", "load_plan"]

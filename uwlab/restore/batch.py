@@ -46,7 +46,7 @@ from uwlab.restore.previews import compare_image, png_bytes, srgb_preview, stage
 from uwlab.restore.solvers import restore
 from uwlab.restore.uncertainty import albedo_std, draw_waters
 from uwlab.restore.workers import THREAD_ENV, die_with_parent, environ_set, limit_threads
-from uwlab.scene.config import load_rig, load_water_file
+from uwlab.scene import load_rig, load_water_file
 from uwlab.scene.scene import Scene
 from uwlab.sensor import SensorParams, load_radiance
 
