@@ -5,14 +5,17 @@ reused (calibration evaluates the model for many waters on one geometry).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from uwlab.model.tables import LightTable
+from uwlab.scene.camera import Camera
+from uwlab.scene.footprint import has_map, pixel_corners, plane_footprint
 from uwlab.scene.scene import Scene
-from uwlab.scene.surfaces import DepthMap, SurfaceHit
+from uwlab.scene.surfaces import DepthMap, Plane, Surface, SurfaceHit
 
 
 @dataclass
@@ -113,15 +116,58 @@ def intersect_all(scene: Scene, dirs: NDArray[np.float64], *, pixel_rays: bool) 
     return hit
 
 
-def trace(scene: Scene) -> Geometry:
-    """Trace every pixel's centre ray and precompute the light geometry."""
-    cam = scene.camera
-    rays = cam.rays().reshape(-1, 3)
-    omega = cam.pixel_solid_angle().reshape(-1)
-    hit = intersect_all(scene, rays, pixel_rays=True)
-    lights = LightTable.of(scene.lights)
+def footprint_textures(
+    camera: Camera, surfaces: Sequence[Surface], hit: SurfaceHit, owner: NDArray[np.intp]
+) -> None:
+    """Replace, in place, the point-sampled albedo and radiance maps of the planes the
+    pixels of ``camera`` see by their means over each pixel's footprint (a box filter
+    over the pixel, :mod:`uwlab.scene.footprint`): the mean over the part of the pixel on
+    the plane that its centre ray meets (``owner``: index into ``surfaces``, -1 none).
+    Uniform planes and depth maps (whose maps are per pixel already) are left as they
+    are."""
+    corners = None
+    for k, surf in enumerate(surfaces):
+        if not isinstance(surf, Plane) or not has_map(surf):
+            continue
+        pix = np.flatnonzero(owner == k)
+        if pix.size == 0:
+            continue
+        if corners is None:
+            corners = pixel_corners(camera)
+        fp = plane_footprint(surf, camera, pix, corners=corners)
+        ok = np.isfinite(fp.cover) & (fp.cover > 0)  # else: the point sample stays
+        target = hit.albedo if surf.albedo is not None else hit.emission
+        target[pix[ok]] = fp.mean[ok]
+
+
+def trace_surfaces(
+    camera: Camera, surfaces: Sequence[Surface], lights: LightTable, channels: int
+) -> Geometry:
+    """Trace every pixel's centre ray to the nearest of ``surfaces`` and precompute the
+    light geometry.
+
+    The albedo and radiance of textured planes are the means over each pixel's footprint
+    (:func:`footprint_textures`), what a camera records; range, normal and the light
+    geometry are those of the centre ray.
+    """
+    rays = camera.rays().reshape(-1, 3)
+    omega = camera.pixel_solid_angle().reshape(-1)
+    hit = SurfaceHit.empty(rays.shape[0], channels)
+    owner = np.full(rays.shape[0], -1, dtype=np.intp)
+    for k, surf in enumerate(surfaces):
+        other = surf.intersect(rays, channels)
+        owner[other.t < hit.t] = k
+        hit.merge_nearest(other)
+    footprint_textures(camera, surfaces, hit, owner)
     valid = np.isfinite(hit.t)
     pts = rays * np.where(valid, hit.t, 0.0)[:, None]
     lg = light_geometry(pts, hit.normal, lights)
     lg.g[:, ~valid] = 0.0
-    return Geometry(cam.shape, rays, omega, hit, lights, lg)
+    return Geometry(camera.shape, rays, omega, hit, lights, lg)
+
+
+def trace(scene: Scene) -> Geometry:
+    """:func:`trace_surfaces` of the scene's camera, surfaces and lights."""
+    return trace_surfaces(
+        scene.camera, scene.surfaces, LightTable.of(scene.lights), scene.n_channels
+    )

@@ -10,9 +10,10 @@ from numpy.typing import NDArray
 
 from uwlab.errors import InputError
 from uwlab.model import components as comp
-from uwlab.model.assembly import ModelAssembly, has_depth_map, surface_radiance
+from uwlab.model.assembly import ModelAssembly, has_depth_map
 from uwlab.model.exact import exact_blur
-from uwlab.model.geometry import Geometry, trace
+from uwlab.model.footprint import footprint_direct
+from uwlab.model.geometry import Geometry, intersect_all, trace
 from uwlab.model.multiple import AllOrdersAssembly
 from uwlab.model.tables import LightTable
 from uwlab.scene.scene import ORDERS, Scene
@@ -57,29 +58,20 @@ def _subpixel_offsets(n: int) -> NDArray[np.float64]:
     return np.stack([su.reshape(-1), sv.reshape(-1)], axis=1)
 
 
-def _supersampled(
-    scene: Scene, pixels: NDArray[np.intp], n: int, want_bs: bool, quad: comp.Quadrature
-) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
-    """Cone-mean direct and backscatter radiance (M, C) of ``pixels`` from n x n sub-rays."""
+def _supersampled_backscatter(
+    scene: Scene, pixels: NDArray[np.intp], n: int, quad: comp.Quadrature
+) -> NDArray[np.float64]:
+    """Cone-mean backscatter radiance (M, C) of ``pixels`` from n x n sub-rays."""
     cam = scene.camera
-    water = scene.water
-    if has_depth_map(scene):  # depth maps are defined at pixel centres only
-        return np.zeros((0, water.n_channels)), None
     h, w = cam.shape
     v, u = np.divmod(pixels, w)
     offs = _subpixel_offsets(n)
     uu = (u[:, None] + offs[None, :, 0]).reshape(-1)
     vv = (v[:, None] + offs[None, :, 1]).reshape(-1)
     rays = cam.rays_at(uu, vv).reshape(-1, 3)
-    lout, t, valid = surface_radiance(scene, rays)
-    dd = np.where(valid, t, 0.0)[:, None]
-    att = np.exp(-dd * water.extinction[None, :])
-    direct = (lout * att).reshape(pixels.size, n * n, -1).mean(axis=1)
-    bs = None
-    if want_bs:
-        bs = comp.backscatter_rays(rays, t, water, LightTable.of(scene.lights), quad=quad)
-        bs = bs.reshape(pixels.size, n * n, -1).mean(axis=1)
-    return direct, bs
+    t = intersect_all(scene, rays, pixel_rays=False).t
+    bs = comp.backscatter_rays(rays, t, scene.water, LightTable.of(scene.lights), quad=quad)
+    return bs.reshape(pixels.size, n * n, -1).mean(axis=1)
 
 
 def _multiple_term(
@@ -175,19 +167,16 @@ def render(
     if "direct" in wanted:
         say("direct")
         direct = albedo * parts.direct_gain + parts.emission_direct
-        if edges.size:
-            d_ss, _ = _supersampled(scene, edges, ss, False, quad)
-            if d_ss.shape[0]:
-                direct[edges] = d_ss
+        if edges.size and not has_depth_map(scene):
+            # box filter over the pixel: exact cover of each cell by the planes
+            direct[edges] = footprint_direct(scene, edges, ss)
         out["direct"] = direct
         lap("direct")
     if need_bs:
         say("backscatter")
         bs = parts.backscatter.copy()
         if edges.size and not has_depth_map(scene):
-            _, bs_ss = _supersampled(scene, edges, ss, True, quad)
-            assert bs_ss is not None
-            bs[edges] = bs_ss
+            bs[edges] = _supersampled_backscatter(scene, edges, ss, quad)
         out["backscatter"] = bs
         lap("backscatter")
     if "illumination_scatter" in wanted:

@@ -128,7 +128,14 @@ def plane_footprint(
     cen = np.zeros((m, 2))
     if m:
         footprint_grid(
-            np.ascontiguousarray(xy, np.float64), pix, plane_frame(plane), padded, pref, mean, cover, cen
+            np.ascontiguousarray(xy, np.float64),
+            pix,
+            plane_frame(plane),
+            padded,
+            pref,
+            mean,
+            cover,
+            cen,
         )
     return Footprint(cover, mean, _centroid_points(plane, cen))
 

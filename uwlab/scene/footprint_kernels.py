@@ -97,7 +97,10 @@ def _add_cell(xs, ys, n, k, j, tex, acc, sign):  # type: ignore[no-untyped-def]
     w11 = sign * mxy
     for c in range(acc.size):
         acc[c] += (
-            w00 * tex[j, k, c] + w10 * tex[j, k + 1, c] + w01 * tex[j + 1, k, c] + w11 * tex[j + 1, k + 1, c]
+            w00 * tex[j, k, c]
+            + w10 * tex[j, k + 1, c]
+            + w01 * tex[j + 1, k, c]
+            + w11 * tex[j + 1, k + 1, c]
         )
 
 
