@@ -22,6 +22,7 @@ The kernels are in :mod:`uwlab.scene.footprint_kernels`.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -35,9 +36,15 @@ from uwlab.scene.surfaces import Plane
 class Footprint:
     """Pixel footprints on one plane, arrays over M pixels (or sub-pixel cells)."""
 
+    plane: Plane
     cover: NDArray[np.float64]  # (M,) fraction of the pixel on the plane; NaN: horizon
     mean: NDArray[np.float64]  # (M, C) mean albedo (or radiance) over the covered part
-    centroid: NDArray[np.float64]  # (M, 3) centroid of the covered part, camera frame [m]
+    texel_centroid: NDArray[np.float64]  # (M, 2) padded texel coordinates of the centroid
+
+    @cached_property
+    def centroid(self) -> NDArray[np.float64]:
+        """(M, 3) centroid of the covered part on the plane, camera frame [m]."""
+        return _centroid_points(self.plane, self.texel_centroid)
 
 
 def plane_frame(plane: Plane) -> NDArray[np.float64]:
@@ -137,7 +144,7 @@ def plane_footprint(
             cover,
             cen,
         )
-    return Footprint(cover, mean, _centroid_points(plane, cen))
+    return Footprint(plane, cover, mean, cen)
 
 
 def quad_footprint(plane: Plane, quads: NDArray[np.float64]) -> Footprint:
@@ -151,7 +158,7 @@ def quad_footprint(plane: Plane, quads: NDArray[np.float64]) -> Footprint:
     cen = np.zeros((m, 2))
     if m:
         footprint_quads(q, plane_frame(plane), padded, pref, mean, cover, cen)
-    return Footprint(cover, mean, _centroid_points(plane, cen))
+    return Footprint(plane, cover, mean, cen)
 
 
 def has_map(plane: Plane) -> bool:

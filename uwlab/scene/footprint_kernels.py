@@ -48,7 +48,7 @@ def _clip(xs, ys, n, axis, value, keep_above, ox, oy):  # type: ignore[no-untype
     if n == 0:
         return 0
     for i in range(n):
-        j = (i + 1) % n
+        j = i + 1 if i + 1 < n else 0
         ai = xs[i] if axis == 0 else ys[i]
         aj = xs[j] if axis == 0 else ys[j]
         di = ai - value if keep_above else value - ai
@@ -74,7 +74,7 @@ def _moments(xs, ys, n, x0, y0):  # type: ignore[no-untyped-def]
     my = 0.0
     mxy = 0.0
     for i in range(n):
-        j = (i + 1) % n
+        j = i + 1 if i + 1 < n else 0
         xi = xs[i] - x0
         yi = ys[i] - y0
         xj = xs[j] - x0
@@ -108,7 +108,7 @@ def _add_cell(xs, ys, n, k, j, tex, acc, sign):  # type: ignore[no-untyped-def]
 def _inside(xs, ys, n, px, py, sign):  # type: ignore[no-untyped-def]
     """Point (px, py) inside (or on) the convex polygon of orientation ``sign``."""
     for i in range(n):
-        j = (i + 1) % n
+        j = i + 1 if i + 1 < n else 0
         cr = (xs[j] - xs[i]) * (py - ys[i]) - (ys[j] - ys[i]) * (px - xs[i])
         if sign * cr < -1e-12:
             return False
@@ -127,12 +127,45 @@ def polygon_mean(qx, qy, tex, pref, acc, s):  # type: ignore[no-untyped-def]
     ht, wt = hp - 2, wp - 2
     for c in range(acc.size):
         acc[c] = 0.0
+    x0 = min(min(qx[0], qx[1]), min(qx[2], qx[3]))
+    x1 = max(max(qx[0], qx[1]), max(qx[2], qx[3]))
+    y0 = min(min(qy[0], qy[1]), min(qy[2], qy[3]))
+    y1 = max(max(qy[0], qy[1]), max(qy[2], qy[3]))
+    aq, mx, my, mxy = _moments(qx, qy, 4, qx[0], qy[0])
+    if aq == 0.0:
+        return 0.0, 0.0, 0.0
+    k = int(np.floor(x0))
+    j = int(np.floor(y0))
+    if (
+        x0 >= 0.5
+        and x1 <= wt + 0.5
+        and y0 >= 0.5
+        and y1 <= ht + 0.5
+        and x1 <= k + 1
+        and y1 <= j + 1
+    ):
+        # wholly on the plane and inside one cell: moments about the cell's corner
+        dx = qx[0] - k
+        dy = qy[0] - j
+        m0 = aq
+        lx = mx + dx * aq
+        ly = my + dy * aq
+        lxy = mxy + dy * mx + dx * my + dx * dy * aq
+        w00 = (m0 - lx - ly + lxy) / aq
+        w10 = (lx - lxy) / aq
+        w01 = (ly - lxy) / aq
+        w11 = lxy / aq
+        for c in range(acc.size):
+            acc[c] = (
+                w00 * tex[j, k, c]
+                + w10 * tex[j, k + 1, c]
+                + w01 * tex[j + 1, k, c]
+                + w11 * tex[j + 1, k + 1, c]
+            )
+        return 1.0, qx[0] + mx / aq, qy[0] + my / aq
     for i in range(4):
         s[0, i] = qx[i]
         s[1, i] = qy[i]
-    aq, _, _, _ = _moments(s[0], s[1], 4, qx[0], qy[0])
-    if aq == 0.0:
-        return 0.0, 0.0, 0.0
     # clip to the plane's extent [0.5, wt + 0.5] x [0.5, ht + 0.5]
     n = _clip(s[0], s[1], 4, 0, 0.5, True, s[2], s[3])
     n = _clip(s[2], s[3], n, 0, wt + 0.5, False, s[0], s[1])
@@ -268,29 +301,41 @@ def footprint_grid(xy, pix, frame, tex, pref, mean, cover, cen):  # type: ignore
     """As :func:`footprint_quads` for whole pixels: ``xy`` (H + 1, W + 1, 2) normalised
     coordinates of the pixel corners, ``pix`` (M,) flat (row-major) pixel indices."""
     m = pix.shape[0]
-    w = xy.shape[1] - 1
+    hc, wc = xy.shape[0], xy.shape[1]
+    w = wc - 1
     ht, wt = tex.shape[0] - 2, tex.shape[1] - 2
     nch = tex.shape[2]
+    tx = np.empty((hc, wc))
+    ty = np.empty((hc, wc))
+    hits = np.empty((hc, wc), dtype=np.bool_)
+    for r in nb.prange(hc):
+        for col in range(wc):
+            a, b, ok = _to_texels(xy[r, col, 0], xy[r, col, 1], frame, ht, wt)
+            tx[r, col] = a
+            ty[r, col] = b
+            hits[r, col] = ok
     chunk = 4096
-    for b in nb.prange((m + chunk - 1) // chunk):
+    for blk in nb.prange((m + chunk - 1) // chunk):
         s = np.empty((8, _NV))
         qx = np.empty(4)
         qy = np.empty(4)
         acc = np.empty(nch)
-        for i in range(b * chunk, min(m, (b + 1) * chunk)):
+        for i in range(blk * chunk, min(m, (blk + 1) * chunk)):
             r = pix[i] // w
             col = pix[i] - r * w
-            ok = True
-            for q in range(4):
-                rr = r + (1 if q >= 2 else 0)
-                cc = col + (1 if q == 1 or q == 2 else 0)
-                tx, ty, hit = _to_texels(xy[rr, cc, 0], xy[rr, cc, 1], frame, ht, wt)
-                qx[q] = tx
-                qy[q] = ty
-                ok = ok and hit
-            if not ok:
+            if not (
+                hits[r, col] and hits[r, col + 1] and hits[r + 1, col + 1] and hits[r + 1, col]
+            ):
                 cover[i] = np.nan
                 continue
+            qx[0] = tx[r, col]
+            qy[0] = ty[r, col]
+            qx[1] = tx[r, col + 1]
+            qy[1] = ty[r, col + 1]
+            qx[2] = tx[r + 1, col + 1]
+            qy[2] = ty[r + 1, col + 1]
+            qx[3] = tx[r + 1, col]
+            qy[3] = ty[r + 1, col]
             cv, ccx, ccy = polygon_mean(qx, qy, tex, pref, acc, s)
             cover[i] = cv
             cen[i, 0] = ccx
