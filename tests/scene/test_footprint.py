@@ -9,9 +9,7 @@ from uwlab.scene import Camera, Plane
 from uwlab.scene.footprint import pixel_corners, plane_footprint, quad_footprint
 
 
-def _moebius_box_mean(
-    tex1d: np.ndarray, a: float, size_u: float, x0: float, x1: float
-) -> float:
+def _moebius_box_mean(tex1d: np.ndarray, a: float, size_u: float, x0: float, x1: float) -> float:
     """Closed form: mean over image x in [x0, x1] (normalised coordinates) of the
     bilinear (here linear) texture ``tex1d`` on the plane through (0, 0, 1) with
     u = (cos a, 0, sin a), v = (0, 1, 0), extent ``size_u`` along u.
