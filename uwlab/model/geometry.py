@@ -137,7 +137,10 @@ def footprint_textures(
         fp = plane_footprint(surf, camera, pix, corners=corners)
         ok = np.isfinite(fp.cover) & (fp.cover > 0)  # else: the point sample stays
         target = hit.albedo if surf.albedo is not None else hit.emission
-        target[pix[ok]] = fp.mean[ok]
+        if pix.size == target.shape[0] and ok.all():
+            target[:] = fp.mean
+        else:
+            target[pix[ok]] = fp.mean[ok]
 
 
 def trace_surfaces(
@@ -157,7 +160,10 @@ def trace_surfaces(
     for k, surf in enumerate(surfaces):
         other = surf.intersect(rays, channels)
         owner[other.t < hit.t] = k
-        hit.merge_nearest(other)
+        if k == 0:
+            hit = other
+        else:
+            hit.merge_nearest(other)
     footprint_textures(camera, surfaces, hit, owner)
     valid = np.isfinite(hit.t)
     pts = rays * np.where(valid, hit.t, 0.0)[:, None]
