@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.signal import fftconvolve
 
 from uwlab.model import components as comp
 from uwlab.model.assembly import ModelAssembly, OutsideSources, make_blur_operator, outside_hits
@@ -189,6 +190,119 @@ def multiple_scatter_irradiance(
     return comp.scatter_irradiance(geom, SimilarWaters.of(water).scattered, quad=q)
 
 
+# --------------------------------------------------------------- the forward peak's spread
+
+
+def peak_psf_profile(phase: PhaseFunction, psi_c: float = PSI_C, n: int = 400) -> tuple[
+    NDArray[np.float64], NDArray[np.float64]
+]:
+    """Angular point spread function K(theta) of light scattered in the forward peak.
+
+    Light leaving a surface point at range D and scattered once at an angle psi < psi_c
+    (phase p_pk = (p - p(psi_c))+ / f, the part of p the truncation removed) at a fraction
+    u of the way to the camera arrives at theta = psi (1 - u) from the point's direction
+    (small angles). Averaging over u (uniform: the peak's scattering events are uniform
+    along the leg) gives K(theta) = (1 / theta) int_theta^psi_c p_pk(psi) dpsi, the same
+    for every D; 2 pi int K theta dtheta = 1 (small angles).
+
+    Returns
+    -------
+    theta : (n,) ndarray
+        Geometric grid of angles in (0, psi_c] [rad].
+    k : (n,) ndarray
+        K(theta) [1/sr].
+    """
+    tp = TruncatedPhase(phase, psi_c)
+    psi = np.geomspace(1e-5, psi_c, n)
+    pk = np.maximum(phase.at_angle(psi) - tp.p_c, 0.0) / max(tp.fraction, 1e-300)
+    seg = 0.5 * (pk[1:] + pk[:-1]) * np.diff(psi)
+    tail = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])  # int_psi^psi_c p_pk
+    return psi, tail / psi
+
+
+def peak_kernel(phase: PhaseFunction, focal: float, limit: int, psi_c: float = PSI_C) -> (
+    NDArray[np.float64]
+):
+    """The peak's point spread in pixels (2R+1, 2R+1), sum 1: K over each pixel's cell
+    (4 x 4 sub-samples; the centre pixel from the disc of equal area) for a pinhole of
+    ``focal`` [px]; R = psi_c * focal, at most ``limit``."""
+    theta, k = peak_psf_profile(phase, psi_c)
+    r = int(min(np.ceil(psi_c * focal), limit))
+    s = (np.arange(4) + 0.5) / 4 - 0.5
+    ax = (np.arange(-r, r + 1)[:, None] + s[None, :]).ravel()
+    rr = np.hypot(ax[:, None], ax[None, :]) / focal
+    kk = np.interp(rr, theta, k, left=k[0], right=0.0).reshape(2 * r + 1, 4, 2 * r + 1, 4)
+    ker = kk.mean(axis=(1, 3)) / focal**2
+    # centre: 2 pi int_0^rho K theta dtheta over the disc of the pixel's area
+    rho = 1.0 / (np.sqrt(np.pi) * focal)
+    t = np.concatenate([[0.0], theta[theta < rho], [rho]])
+    kt = np.interp(t, theta, k) * t
+    ker[r, r] = 2.0 * np.pi * float(np.sum(0.5 * (kt[1:] + kt[:-1]) * np.diff(t)))
+    return np.asarray(ker / ker.sum(), dtype=np.float64)
+
+
+class PeakSpreadBlur(BlurOperator):
+    """The wide-angle blur plus the spread of the light scattered in the forward peak.
+
+    forward(F) = wide blur(F) + K * (w F) (per channel, K :func:`peak_kernel`, images
+    extended beyond the border by mirroring); w (N, C) = (exp(-c1 D) - exp(-c D)) / Omega
+    turns the source flux into the radiance that scattered in the peak on the way to the
+    camera (all of it: exp(-c1 D) is the quasi-direct light, exp(-c D) the unscattered).
+    Every other attribute is the wide blur's (the arrays are shared, not copied).
+    """
+
+    def __init__(self, wide: BlurOperator, kernel: NDArray[np.float64], weight: NDArray[np.float64]):
+        self.__dict__.update(wide.__dict__)
+        self.kernel = kernel
+        self.weight = weight
+        self._pad = kernel.shape[0] // 2
+
+    def _spread(self, x: NDArray[np.float64], adjoint: bool) -> NDArray[np.float64]:
+        h, w = self.shape
+        r = self._pad
+        img = x.reshape(h, w, -1)
+        out = np.empty_like(img)
+        rows = _mirror_index(h, r)
+        cols = _mirror_index(w, r)
+        for ch in range(img.shape[2]):
+            if not adjoint:
+                ext = img[rows][:, cols, ch]
+                out[..., ch] = fftconvolve(ext, self.kernel, mode="valid")
+            else:
+                full = fftconvolve(img[..., ch], self.kernel[::-1, ::-1], mode="full")
+                folded = np.zeros((h, full.shape[1]))
+                np.add.at(folded, rows, full)
+                back = np.zeros((h, w))
+                np.add.at(back.T, cols, folded.T)
+                out[..., ch] = back
+        return out.reshape(x.shape)
+
+    def forward(
+        self,
+        F: NDArray[np.float64],
+        outside: list[NDArray[np.float64]] | None = None,
+        outside_range: list[NDArray[np.float64]] | None = None,
+    ) -> NDArray[np.float64]:
+        out = super().forward(F, outside, outside_range)
+        if self.enabled:
+            out += self._spread(np.asarray(F, dtype=np.float64) * self.weight, adjoint=False)
+        return out
+
+    def adjoint(self, Y: NDArray[np.float64]) -> NDArray[np.float64]:
+        out = super().adjoint(Y)
+        if self.enabled:
+            out += self.weight * self._spread(np.asarray(Y, dtype=np.float64), adjoint=True)
+        return out
+
+
+def _mirror_index(n: int, r: int) -> NDArray[np.intp]:
+    """Indices of a length-n axis extended by r on both sides by mirroring (symmetric)."""
+    i = np.arange(-r, n + r)
+    period = 2 * n
+    i = np.mod(i, period)
+    return np.where(i < n, i, period - 1 - i).astype(np.intp)
+
+
 @dataclass
 class AllOrdersAssembly(ModelAssembly):
     """The parts of the all-orders model (every order of scattering), like
@@ -208,12 +322,22 @@ class AllOrdersAssembly(ModelAssembly):
         return SimilarWaters.of(self.scene.water)
 
     @cached_property
+    def _unscattered(self) -> NDArray[np.float64]:
+        """exp(-c D) (N, C) of the true water, 0 where no surface is seen."""
+        d = np.where(self.geom.valid, self.geom.range, 0.0)
+        t = np.exp(-d[:, None] * self.scene.water.extinction[None, :])
+        t[~self.geom.valid] = 0.0
+        return t
+
+    @cached_property
     def direct_gain(self) -> NDArray[np.float64]:
-        return comp.direct_gain(self.geom, self.waters.direct)
+        """E(c1) / pi * exp(-c D): the quasi-direct irradiance, seen without scattering."""
+        g = self.geom.irradiance(self.waters.direct.extinction) / np.pi * self._unscattered
+        return g
 
     @cached_property
     def emission_direct(self) -> NDArray[np.float64]:
-        return comp.emission_direct(self.geom, self.waters.direct)
+        return comp.emission_direct(self.geom, self.scene.water)
 
     @cached_property
     def scatter_irradiance(self) -> NDArray[np.float64]:
@@ -223,8 +347,7 @@ class AllOrdersAssembly(ModelAssembly):
     @cached_property
     def scatter_gain(self) -> NDArray[np.float64]:
         geom = self.geom
-        d = np.where(geom.valid, geom.range, 0.0)
-        g = self.scatter_irradiance / np.pi * np.exp(-d[:, None] * self.waters.direct.extinction)
+        g = self.scatter_irradiance / np.pi * self._unscattered
         g[~geom.valid] = 0.0
         return g
 
@@ -234,7 +357,15 @@ class AllOrdersAssembly(ModelAssembly):
 
     @cached_property
     def blur(self) -> BlurOperator:
-        return make_blur_operator(replace(self.scene, water=self.waters.scattered), self.geom)
+        wide = make_blur_operator(replace(self.scene, water=self.waters.scattered), self.geom)
+        geom, cam = self.geom, self.scene.camera
+        d = np.where(geom.valid, geom.range, 0.0)[:, None]
+        c1 = self.waters.direct.extinction[None, :]
+        weight = (np.exp(-d * c1) - self._unscattered) / geom.solid_angle[:, None]
+        weight[~geom.valid] = 0.0
+        focal = float(np.sqrt(cam.fx * cam.fy))
+        kernel = peak_kernel(self.scene.water.phase, focal, max(geom.shape))
+        return PeakSpreadBlur(wide, kernel, np.ascontiguousarray(weight))
 
     @cached_property
     def outside(self) -> OutsideSources | None:
