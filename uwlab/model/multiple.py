@@ -296,11 +296,8 @@ class PeakSpreadBlur(BlurOperator):
 
 
 def _mirror_index(n: int, r: int) -> NDArray[np.intp]:
-    """Indices of a length-n axis extended by r on both sides by mirroring (symmetric)."""
-    i = np.arange(-r, n + r)
-    period = 2 * n
-    i = np.mod(i, period)
-    return np.where(i < n, i, period - 1 - i).astype(np.intp)
+    """Indices of a length-n axis extended by r on both sides by repeating the border."""
+    return np.clip(np.arange(-r, n + r), 0, n - 1).astype(np.intp)
 
 
 @dataclass
