@@ -163,3 +163,65 @@ def test_model_table_selects_orders_scene_over_rig(tmp_path):
     table["model"] = {"orders": "double"}
     with pytest.raises(ConfigError, match="model.orders"):
         load_scene(table, file=path)
+
+
+# ----------------------------------------------------------- the forward peak at sharp edges
+
+
+def _checker_scene(water: Water) -> Scene:
+    """A fronto-parallel checkerboard (0.9 / 0.05) at 1.5 m, 5 px squares (5 cm texels)."""
+    cam = Camera(48, 36, 150.0, 150.0, 23.5, 17.5)
+    light = Light([0.2, 0.0, 0.0], [-0.1, 0.0, 1.0], [30.0], SpotProfile(0.5, 0.7))
+    j, i = np.mgrid[0:80, 0:80]
+    tex = np.where((i + j) % 2 == 0, 0.9, 0.05)[..., None]
+    plane = Plane([0.0, 0.0, 1.5], [1, 0, 0], [0, 1, 0], (4.0, 4.0), albedo=tex)
+    return Scene(Rig(cam, [light]), water, [plane])
+
+
+@pytest.mark.parametrize("phase", [HenyeyGreenstein(0.9), Petzold()], ids=["hg", "petzold"])
+def test_multiple_term_is_never_negative_at_sharp_edges(phase):
+    """Every order adds light: the multiple term is >= 0 next to a bright edge too (the
+    forward peak's light is spread by its PSF, not kept on the bright side; keeping it
+    there made 11 % of these pixels negative, down to -34 % of the total, with Petzold)."""
+    water = Water([0.25], [0.12], phase, ("G",))  # tau = 0.55 on the axis, like the tank
+    r = render(_checker_scene(water))
+    m = r["multiple"]
+    assert np.all(m >= 0.0), f"{np.mean(m < 0):.1%} of the pixels negative"
+    # a real share of the image everywhere, dark squares included
+    assert np.min(m / r["total"]) > 0.02
+
+
+def _peak_psf_by_definition(phase, theta: float, psi_c: float = 0.5) -> float:
+    """K(theta) = int_0^1 p_pk(theta / s) / s^2 ds (single peak scattering at a uniform
+    fraction 1 - s of the leg; small angles), p_pk = (p - p(psi_c))+ / f."""
+    from scipy.integrate import quad
+
+    tp = TruncatedPhase(phase, psi_c)
+
+    def integrand(s: float) -> float:
+        psi = theta / s
+        if psi >= psi_c:
+            return 0.0
+        return (float(phase.at_angle(np.array(psi))) - tp.p_c) / tp.fraction / s**2
+
+    lo = theta / psi_c
+    return quad(integrand, lo, 1.0, limit=200, points=[min(1.0, 10 * lo)])[0]
+
+
+@pytest.mark.parametrize("phase", [HenyeyGreenstein(0.9), FournierForand(1.10, 3.5835)])
+def test_peak_psf_matches_its_definition_and_holds_the_peak(phase):
+    from uwlab.model.multiple import peak_kernel, peak_psf_profile
+
+    theta, k = peak_psf_profile(phase)
+    for t in (0.002, 0.02, 0.1, 0.3):
+        assert np.interp(t, theta, k) == pytest.approx(_peak_psf_by_definition(phase, t), rel=0.02)
+    # 2 pi int K theta dtheta = 1 (small angles: within 1 %)
+    kt = k * theta
+    assert 2 * np.pi * np.sum(0.5 * (kt[1:] + kt[:-1]) * np.diff(theta)) == pytest.approx(
+        1.0, abs=0.01
+    )
+    ker = peak_kernel(phase, 60.0, 100)
+    r = ker.shape[0] // 2
+    assert r == 30 and ker.sum() == pytest.approx(1.0) and np.all(ker >= 0)
+    np.testing.assert_allclose(ker, ker.T, atol=1e-15)  # radial
+    np.testing.assert_allclose(ker, ker[::-1], atol=1e-15)
