@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.signal import fftconvolve
+from scipy.spatial import cKDTree
 
 from uwlab.model import components as comp
 from uwlab.model.assembly import ModelAssembly, OutsideSources, make_blur_operator, outside_hits
@@ -295,6 +296,46 @@ class PeakSpreadBlur(BlurOperator):
         return out
 
 
+def _scatter_irradiance_along(
+    rays: NDArray[np.float64],
+    t: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    water: Water,
+    lights: LightTable,
+    quad: Quadrature,
+) -> NDArray[np.float64]:
+    """E_sc (M, C) at the surface points ``rays * t`` (the blur's cells beyond the view).
+
+    E_sc is smooth over a surface, as for the pixels (:func:`comp.scatter_irradiance`): it
+    is evaluated at about ``quad.isc_points`` of the points, one per cell of a square
+    lattice in the rays' equidistant (angle) coordinates, and interpolated between
+    the four nearest (inverse squared distance); ``isc_points = 0`` evaluates every point.
+    """
+    pts = rays * t[:, None]
+    m = rays.shape[0]
+    n_eval = quad.isc_points
+    if n_eval <= 0 or m <= 2 * n_eval:
+        return comp.scatter_irradiance_points(pts, normals, water, lights, quad=quad)
+    theta = np.arccos(np.clip(rays[:, 2], -1.0, 1.0))
+    rho = np.hypot(rays[:, 0], rays[:, 1])
+    xy = rays[:, :2] * (theta / np.where(rho > 0, rho, 1.0))[:, None]
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    cell = float(np.sqrt(np.prod(np.maximum(hi - lo, 1e-9)) / n_eval))
+    key = np.floor((xy - lo) / cell).astype(np.int64)
+    _, pick = np.unique(key[:, 0] * (key[:, 1].max() + 1) + key[:, 1], return_index=True)
+    e = comp.scatter_irradiance_points(pts[pick], normals[pick], water, lights, quad=quad)
+    # inverse-distance weights of the 4 nearest evaluated points (a triangulation's point
+    # location is slow beyond the hull of these annular point sets)
+    dist, idx = cKDTree(xy[pick]).query(xy, k=min(4, pick.size))
+    dist, idx = np.atleast_2d(dist.T).T, np.atleast_2d(idx.T).T
+    wgt = 1.0 / np.maximum(dist, 1e-12) ** 2
+    exact = dist[:, 0] < 1e-12
+    wgt[exact] = 0.0
+    wgt[exact, 0] = 1.0
+    wgt /= wgt.sum(axis=1, keepdims=True)
+    return np.asarray(np.einsum("mk,mkc->mc", wgt, e[idx]), dtype=np.float64)
+
+
 def _mirror_index(n: int, r: int) -> NDArray[np.intp]:
     """Indices of a length-n axis extended by r on both sides by repeating the border."""
     return np.clip(np.arange(-r, n + r), 0, n - 1).astype(np.intp)
@@ -371,22 +412,28 @@ class AllOrdersAssembly(ModelAssembly):
             return None
         lit = replace(self.scene, water=self.waters.direct)
         lights = LightTable.of(self.scene.lights)
-        radiance, ranges = [], []
-        for rays in blur.outside_rays():
-            out, t = outside_hits(lit, rays)
-            # like `outgoing` in view: the surface also reflects the wide-angle scattered
-            # irradiance E_sc, not only the quasi-direct E(c1)
-            hit = intersect_all(self.scene, rays, pixel_rays=False)
-            ok = np.isfinite(hit.t) & np.any(hit.albedo > 0, axis=1)
-            if np.any(ok):
-                pts = rays[ok] * hit.t[ok, None]
-                e_sc = comp.scatter_irradiance_points(
-                    pts, hit.normal[ok], self.waters.scattered, lights, quad=self.quad
-                )
-                out = out.copy()
-                out[ok] += hit.albedo[ok] * e_sc / np.pi
-            radiance.append(out)
-            ranges.append(t)
+        grids = blur.outside_rays()
+        found = [outside_hits(lit, rays) for rays in grids]
+        # like `outgoing` in view: the surface also reflects the wide-angle scattered
+        # irradiance E_sc, not only the quasi-direct E(c1); one smooth E_sc for both grids
+        hits = [intersect_all(self.scene, rays, pixel_rays=False) for rays in grids]
+        oks = [np.isfinite(h.t) & np.any(h.albedo > 0, axis=1) for h in hits]
+        radiance = [out.copy() for out, _ in found]
+        if any(np.any(ok) for ok in oks):
+            e_sc = _scatter_irradiance_along(
+                np.concatenate([r[ok] for r, ok in zip(grids, oks, strict=True)]),
+                np.concatenate([h.t[ok] for h, ok in zip(hits, oks, strict=True)]),
+                np.concatenate([h.normal[ok] for h, ok in zip(hits, oks, strict=True)]),
+                self.waters.scattered,
+                lights,
+                self.quad,
+            )
+            start = 0
+            for out, h, ok in zip(radiance, hits, oks, strict=True):
+                n = int(np.count_nonzero(ok))
+                out[ok] += h.albedo[ok] * e_sc[start : start + n] / np.pi
+                start += n
+        ranges = [t for _, t in found]
         return radiance, ranges
 
     @cached_property
