@@ -194,9 +194,9 @@ def multiple_scatter_irradiance(
 # --------------------------------------------------------------- the forward peak's spread
 
 
-def peak_psf_profile(phase: PhaseFunction, psi_c: float = PSI_C, n: int = 400) -> tuple[
-    NDArray[np.float64], NDArray[np.float64]
-]:
+def peak_psf_profile(
+    phase: PhaseFunction, psi_c: float = PSI_C, n: int = 400
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Angular point spread function K(theta) of light scattered in the forward peak.
 
     Light leaving a surface point at range D and scattered once at an angle psi < psi_c
@@ -221,9 +221,9 @@ def peak_psf_profile(phase: PhaseFunction, psi_c: float = PSI_C, n: int = 400) -
     return psi, tail / psi
 
 
-def peak_kernel(phase: PhaseFunction, focal: float, limit: int, psi_c: float = PSI_C) -> (
-    NDArray[np.float64]
-):
+def peak_kernel(
+    phase: PhaseFunction, focal: float, limit: int, psi_c: float = PSI_C
+) -> NDArray[np.float64]:
     """The peak's point spread in pixels (2R+1, 2R+1), sum 1: K over each pixel's cell
     (4 x 4 sub-samples; the centre pixel from the disc of equal area) for a pinhole of
     ``focal`` [px]; R = psi_c * focal, at most ``limit``."""
@@ -252,7 +252,9 @@ class PeakSpreadBlur(BlurOperator):
     Every other attribute is the wide blur's (the arrays are shared, not copied).
     """
 
-    def __init__(self, wide: BlurOperator, kernel: NDArray[np.float64], weight: NDArray[np.float64]):
+    def __init__(
+        self, wide: BlurOperator, kernel: NDArray[np.float64], weight: NDArray[np.float64]
+    ):
         self.__dict__.update(wide.__dict__)
         self.kernel = kernel
         self.weight = weight
