@@ -309,13 +309,14 @@ def _scatter_irradiance_along(
     """E_sc (M, C) at the surface points ``rays * t`` (the blur's cells beyond the view).
 
     E_sc is smooth over a surface, as for the pixels (:func:`comp.scatter_irradiance`): it
-    is evaluated at about ``quad.isc_points`` of the points, one per cell of a square
+    is evaluated at about ``quad.isc_points / 4`` of the points (as in view,
+    :attr:`AllOrdersAssembly.scatter_irradiance`), one per cell of a square
     lattice in the rays' equidistant (angle) coordinates, and interpolated between
     the four nearest (inverse squared distance); ``isc_points = 0`` evaluates every point.
     """
     pts = rays * t[:, None]
     m = rays.shape[0]
-    n_eval = quad.isc_points
+    n_eval = quad.isc_points // 4 if quad.isc_points > 0 else 0
     if n_eval <= 0 or m <= 2 * n_eval:
         return comp.scatter_irradiance_points(pts, normals, water, lights, quad=quad)
     theta = np.arccos(np.clip(rays[:, 2], -1.0, 1.0))
@@ -381,8 +382,28 @@ class AllOrdersAssembly(ModelAssembly):
 
     @cached_property
     def scatter_irradiance(self) -> NDArray[np.float64]:
-        """E_sc (N, C) of the scattered water at each pixel's surface point."""
-        return comp.scatter_irradiance(self.geom, self.waters.scattered, quad=self.quad)
+        """E_sc (N, C) of the scattered water at each pixel's surface point.
+
+        Without the forward peak E_sc is smoother than single scattering's: it is
+        evaluated on a grid twice as coarse (a quarter of ``quad.isc_points``) and
+        interpolated, re-evaluating only where the range changes by more than 15 %
+        between grid points (5 % for single scattering).
+        """
+        geom, water, quad = self.geom, self.waters.scattered, self.quad
+        h, w = geom.shape
+        if quad.isc_points <= 0 or h * w <= 4 * quad.isc_points:
+            return comp.scatter_irradiance(geom, water, quad=quad)
+        pts = geom.points
+
+        def evaluate(idx: NDArray[np.intp]) -> NDArray[np.float64]:
+            return comp.scatter_irradiance_points(
+                pts[idx], geom.hit.normal[idx], water, geom.lights, quad=quad
+            )
+
+        step = 2 * max(2, int(np.ceil(np.sqrt(h * w / quad.isc_points))))
+        return comp.interpolate_smooth(
+            geom, step, evaluate, water.n_channels, surface_only=True, range_tol=0.15
+        )
 
     @cached_property
     def scatter_gain(self) -> NDArray[np.float64]:
