@@ -13,15 +13,17 @@ multiple) and prints, on 8 x 8 block means over all channels:
 * per component, uwlab's single-scattering components against the matching tags.
 
 and draws ``validity.png``: top row (figure 7) the share of each order against optical
-depth for the paper's set-up (the validation scenes: plane at 1.5 m, HG 0.9 and
-Fournier-Forand) and the tank set-up (the example tank rig, Petzold water), bottom row
-(figure 8) the error of the single and of the multiple model against all orders.
+depth for the paper's set-up (the validation scenes: plane at 1.5 m, fronto-parallel or
+tilted by 35 deg, HG 0.9 and Fournier-Forand) and the tank set-up (the example tank rig,
+Petzold water), bottom row (figure 8) the error of the single and of the multiple model
+against all orders (and against Mitsuba's all orders where ``mitsuba_blocks.npy`` exists).
 """
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -34,6 +36,8 @@ BLOCK = 8
 SETUPS = {
     "paper set-up, HG g = 0.9": "fronto-hg",
     "paper set-up, Fournier-Forand": "fronto-ff",
+    "paper set-up tilted 35 deg, HG": "tilted-hg",
+    "paper set-up tilted 35 deg, FF": "tilted-ff",
     "tank set-up, Petzold": "tank-petzold",
 }
 
@@ -69,9 +73,14 @@ def evaluate(name: str) -> dict[str, object]:
         "backscatter": (r["backscatter"], tags[:, :, 2]),
         "blur+isc": (r["blur"] + r["illumination_scatter"], tags[:, :, 3] + tags[:, :, 4]),
     }
+    mitsuba = None
+    if (FIX / name / "mitsuba_blocks.npy").is_file():  # every order, Mitsuba 3 (max_depth -1)
+        mi = np.load(FIX / name / "mitsuba_blocks.npy").astype(np.float64)
+        mitsuba = {"vs_reftrace": _err(mi, ref_all), "model": _err(r["total"], mi)}
     return {
         "name": name,
         "tau": tau,
+        "mitsuba": mitsuba,
         "noise": float(np.median(noise)),
         "share": {
             "direct": float(tags[:, :, 1].sum() / ref_all.sum()),
@@ -118,7 +127,7 @@ def plot(rows: list[dict], path: Path) -> None:  # type: ignore[type-arg]
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(2, len(SETUPS), figsize=(4.2 * len(SETUPS), 7.0), sharex=True)
+    fig, axes = plt.subplots(2, len(SETUPS), figsize=(3.6 * len(SETUPS), 7.0), sharex=True)
     colours = {"direct": "tab:blue", "single": "tab:orange", "multiple": "tab:red"}
     labels = {"direct": "unscattered", "single": "scattered once", "multiple": "twice or more"}
     for j, (title, prefix) in enumerate(SETUPS.items()):
@@ -139,6 +148,23 @@ def plot(rows: list[dict], path: Path) -> None:  # type: ignore[type-arg]
         ax = axes[1, j]
         ax.plot(tau, [r["single"]["bias"] for r in sel], "s-", label="single model: median")
         ax.plot(tau, [r["multiple"]["bias"] for r in sel], "o-", label="multiple model: median")
+        ax.fill_between(
+            tau,
+            [-r["single"]["p90"] for r in sel],
+            [-r["single"]["median"] for r in sel],
+            color="tab:blue",
+            alpha=0.15,
+            label="single model: median to p90 |.|",
+        )
+        mi = [r for r in sel if r["mitsuba"] is not None]
+        if mi:
+            ax.plot(
+                [r["tau"] for r in mi],
+                [r["mitsuba"]["model"]["bias"] for r in mi],
+                "D",
+                color="tab:green",
+                label="multiple model / Mitsuba all orders - 1",
+            )
         ax.fill_between(
             tau,
             [-r["multiple"]["p90"] for r in sel],
@@ -169,6 +195,15 @@ def main() -> None:
         print(table(rows[-1:]).splitlines()[-1], flush=True)
     print()
     print(table(rows))
+    for r in rows:
+        mi: Any = r["mitsuba"]
+        if mi is not None:
+            a, b = mi["vs_reftrace"], mi["model"]
+            print(
+                f"{r['name']}: Mitsuba all orders / reftrace - 1: median {a['median']:.1%}, "
+                f"p90 {a['p90']:.1%}, bias {a['bias']:+.1%}; uwlab / Mitsuba - 1: median "
+                f"{b['median']:.1%}, p90 {b['p90']:.1%}, bias {b['bias']:+.1%}"
+            )
     plot(rows, args.out)
     print(f"\nwrote {args.out}")
 
