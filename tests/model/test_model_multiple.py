@@ -225,3 +225,25 @@ def test_peak_psf_matches_its_definition_and_holds_the_peak(phase):
     assert r == 30 and ker.sum() == pytest.approx(1.0) and np.all(ker >= 0)
     np.testing.assert_allclose(ker, ker.T, atol=1e-15)  # radial
     np.testing.assert_allclose(ker, ker[::-1], atol=1e-15)
+
+
+@pytest.mark.slow
+def test_total_matches_mitsuba_every_order():
+    """A second all-orders renderer: Mitsuba 3 volpath, max_depth -1, 1024 spp
+    (fixtures/multiple/fronto-hg-tau1/mitsuba.json has the command). Its 8x8 blocks are
+    noisy (4.7 % median from reftrace), so the check is on image means per channel: the
+    two references agree within 1.5 %, uwlab's total is 3-4 % above Mitsuba and the
+    single-scattering model 32-41 % below."""
+    name = "fronto-hg-tau1"
+    mitsuba = np.load(FIXTURES / name / "mitsuba_blocks.npy").astype(np.float64)
+    ref_all, _ = _reference(name)
+    r = render(load_scene(FIXTURES / name / "scene.toml"))
+    total = _block_means(r["total"])
+    single = _block_means(r["total"] - r["multiple"])
+
+    def mean_ratio(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return a.sum(axis=(0, 1)) / b.sum(axis=(0, 1)) - 1
+
+    assert np.all(np.abs(mean_ratio(mitsuba, ref_all)) < 0.025)
+    assert np.all(np.abs(mean_ratio(total, mitsuba)) < 0.05)
+    assert np.all(mean_ratio(single, mitsuba) < -0.25)
