@@ -229,11 +229,11 @@ def test_peak_psf_matches_its_definition_and_holds_the_peak(phase):
 
 @pytest.mark.slow
 def test_total_matches_mitsuba_every_order():
-    """A second all-orders renderer: Mitsuba 3 volpath, max_depth -1, 1024 spp
+    """A second all-orders renderer: Mitsuba 3 volpath, max_depth -1, 8192 spp
     (fixtures/multiple/fronto-hg-tau1/mitsuba.json has the command). Its 8x8 blocks are
-    noisy (4.7 % median from reftrace), so the check is on image means per channel: the
-    two references agree within 1.5 %, uwlab's total is 3-4 % above Mitsuba and the
-    single-scattering model 32-41 % below."""
+    noisy (2.4 % median from reftrace), so the check is on image means per channel: the
+    two references agree within 0.7 %, uwlab's total is 2.4-2.9 % above Mitsuba (1.8-2.3 %
+    above reftrace) and the single-scattering model 32-42 % below."""
     name = "fronto-hg-tau1"
     mitsuba = np.load(FIXTURES / name / "mitsuba_blocks.npy").astype(np.float64)
     ref_all, _ = _reference(name)
@@ -244,6 +244,6 @@ def test_total_matches_mitsuba_every_order():
     def mean_ratio(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return a.sum(axis=(0, 1)) / b.sum(axis=(0, 1)) - 1
 
-    assert np.all(np.abs(mean_ratio(mitsuba, ref_all)) < 0.025)
-    assert np.all(np.abs(mean_ratio(total, mitsuba)) < 0.05)
+    assert np.all(np.abs(mean_ratio(mitsuba, ref_all)) < 0.015)
+    assert np.all(np.abs(mean_ratio(total, mitsuba)) < 0.04)
     assert np.all(mean_ratio(single, mitsuba) < -0.25)
