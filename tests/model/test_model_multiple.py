@@ -247,3 +247,18 @@ def test_total_matches_mitsuba_every_order():
     assert np.all(np.abs(mean_ratio(mitsuba, ref_all)) < 0.015)
     assert np.all(np.abs(mean_ratio(total, mitsuba)) < 0.04)
     assert np.all(mean_ratio(single, mitsuba) < -0.25)
+
+
+@pytest.mark.slow
+def test_multiple_term_is_never_negative_on_the_example_tank():
+    """The example tank (checkerboard wall, two spots) at 160x120: keeping the peak's
+    light on its pixel made 9 % of the pixels negative (down to -37 % of the total)."""
+    from dataclasses import replace
+
+    scene = load_scene(Path(__file__).resolve().parents[2] / "calib/examples/tank/scene.toml")
+    c = scene.camera
+    cam = Camera(160, 120, c.fx / 4, c.fy / 4, 79.5, 59.5)
+    r = render(replace(scene, rig=Rig(cam, scene.rig.lights)))
+    m = r["multiple"]
+    assert np.all(m >= 0.0), f"{np.mean(m < 0):.1%} of the pixels negative"
+    assert np.min(m / r["total"]) > 0.05
