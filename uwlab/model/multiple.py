@@ -13,9 +13,14 @@ still travels as if unscattered. The model splits the phase function at ``psi_c`
    scatterings the part kappa g1 goes on forward and is kept (a similarity closure of
    the orders beyond the second).
 
-The all-orders image is then direct(c1) + backscatter(b1 p1, c2) + illumination
-scatter(b1 p1, c2) + blur(b1 p1, c2) of the light leaving the surface (direct(c1) +
-illumination scatter); still affine in the albedo. ``psi_c`` and ``kappa`` were chosen
+3. **The peak's light is spread**: of the quasi-direct light exp(-c1 D) leaving the
+   surface, exp(-c D) is unscattered and the rest is spread over the image by the peak's
+   small-angle point spread function (:func:`peak_kernel`, :class:`PeakSpreadBlur`), so
+   that every order adds light, at sharp edges too.
+
+The all-orders image is then unscattered(c) + peak spread + backscatter(b1 p1, c2) +
+illumination scatter(b1 p1, c2) + blur(b1 p1, c2) of the light leaving the surface
+(direct(c1) + illumination scatter); still affine in the albedo. ``psi_c`` and ``kappa`` were chosen
 by measurement against the all-orders path tracer (docs/explanation/validity.md).
 Everything here is a function of (geometry, water), like :mod:`uwlab.model.components`.
 """
@@ -485,7 +490,10 @@ __all__ = [
     "ORDERS",
     "PSI_C",
     "EffectiveWater",
+    "PeakSpreadBlur",
     "SimilarWaters",
     "TruncatedPhase",
+    "peak_kernel",
+    "peak_psf_profile",
     "scaled_water",
 ]
