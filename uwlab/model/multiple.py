@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.signal import fftconvolve
+from scipy import fft as sp_fft
 from scipy.spatial import cKDTree
 
 from uwlab.model import components as comp
@@ -264,26 +264,37 @@ class PeakSpreadBlur(BlurOperator):
         self.kernel = kernel
         self.weight = weight
         self._pad = kernel.shape[0] // 2
+        self._kernel_fft: tuple[tuple[int, int], NDArray[np.complex128]] | None = None
 
     def _spread(self, x: NDArray[np.float64], adjoint: bool) -> NDArray[np.float64]:
+        """K * x on the image extended by ``_pad`` border pixels (or its adjoint), all
+        channels in one real FFT of the extended size (no wrap-around reaches the image)."""
         h, w = self.shape
         r = self._pad
         img = x.reshape(h, w, -1)
-        out = np.empty_like(img)
         rows = _mirror_index(h, r)
         cols = _mirror_index(w, r)
-        for ch in range(img.shape[2]):
-            if not adjoint:
-                ext = img[rows][:, cols, ch]
-                out[..., ch] = fftconvolve(ext, self.kernel, mode="valid")
-            else:
-                full = fftconvolve(img[..., ch], self.kernel[::-1, ::-1], mode="full")
-                folded = np.zeros((h, full.shape[1]))
-                np.add.at(folded, rows, full)
-                back = np.zeros((h, w))
-                np.add.at(back.T, cols, folded.T)
-                out[..., ch] = back
-        return out.reshape(x.shape)
+        size = (
+            sp_fft.next_fast_len(h + 2 * r, real=True),
+            sp_fft.next_fast_len(w + 2 * r, real=True),
+        )
+        if self._kernel_fft is None or self._kernel_fft[0] != size:
+            self._kernel_fft = (size, sp_fft.rfft2(self.kernel, s=size)[..., None])
+        kf = self._kernel_fft[1]
+        if not adjoint:
+            ext = img[rows][:, cols]
+            conv = sp_fft.irfft2(sp_fft.rfft2(ext, s=size, axes=(0, 1)) * kf, s=size, axes=(0, 1))
+            return np.ascontiguousarray(conv[2 * r : 2 * r + h, 2 * r : 2 * r + w]).reshape(x.shape)
+        placed = np.zeros((*size, img.shape[2]))
+        placed[2 * r : 2 * r + h, 2 * r : 2 * r + w] = img
+        corr = sp_fft.irfft2(sp_fft.rfft2(placed, axes=(0, 1)) * np.conj(kf), s=size, axes=(0, 1))[
+            : h + 2 * r, : w + 2 * r
+        ]
+        folded = np.zeros((h, w + 2 * r, img.shape[2]))
+        np.add.at(folded, rows, corr)
+        back = np.zeros((w, h, img.shape[2]))
+        np.add.at(back, cols, folded.transpose(1, 0, 2))
+        return np.ascontiguousarray(back.transpose(1, 0, 2)).reshape(x.shape)
 
     def forward(
         self,
