@@ -48,8 +48,9 @@ def test_truncated_phase_is_normalised_and_keeps_the_wide_angles(phase):
 
 FIXTURES = Path(__file__).resolve().parents[2] / "fixtures" / "multiple"
 BLOCK = 8
-#: issue 10: total image vs all orders on 8x8 block means (median, 90th percentile)
-TARGETS = {1.0: (0.03, 0.08), 3.0: (0.05, 0.12)}
+#: issue 10: total image vs all orders on 8x8 block means (median, 90th percentile);
+#: tau 2 is held to the tau 3 target
+TARGETS = {1.0: (0.03, 0.08), 2.0: (0.05, 0.12), 3.0: (0.05, 0.12)}
 
 
 def _block_means(img: np.ndarray) -> np.ndarray:
@@ -104,6 +105,7 @@ def test_operator_is_the_renderer_and_passes_the_dot_test(orders):
         "fronto-ff-tau1",
         pytest.param("fronto-hg-tau1", marks=pytest.mark.slow),
         pytest.param("tilted-hg-tau1", marks=pytest.mark.slow),
+        pytest.param("tilted-hg-tau2", marks=pytest.mark.slow),
         pytest.param("fronto-hg-tau3", marks=pytest.mark.slow),
         pytest.param("tilted-ff-tau3", marks=pytest.mark.slow),
         pytest.param("tank-petzold-tau3", marks=pytest.mark.slow),
