@@ -48,8 +48,9 @@ def test_truncated_phase_is_normalised_and_keeps_the_wide_angles(phase):
 
 FIXTURES = Path(__file__).resolve().parents[2] / "fixtures" / "multiple"
 BLOCK = 8
-#: issue 10: total image vs all orders on 8x8 block means (median, 90th percentile)
-TARGETS = {1.0: (0.03, 0.08), 3.0: (0.05, 0.12)}
+#: issue 10: total image vs all orders on 8x8 block means (median, 90th percentile);
+#: tau 2 is held to the tau 3 target
+TARGETS = {1.0: (0.03, 0.08), 2.0: (0.05, 0.12), 3.0: (0.05, 0.12)}
 
 
 def _block_means(img: np.ndarray) -> np.ndarray:
@@ -104,6 +105,7 @@ def test_operator_is_the_renderer_and_passes_the_dot_test(orders):
         "fronto-ff-tau1",
         pytest.param("fronto-hg-tau1", marks=pytest.mark.slow),
         pytest.param("tilted-hg-tau1", marks=pytest.mark.slow),
+        pytest.param("tilted-hg-tau2", marks=pytest.mark.slow),
         pytest.param("fronto-hg-tau3", marks=pytest.mark.slow),
         pytest.param("tilted-ff-tau3", marks=pytest.mark.slow),
         pytest.param("tank-petzold-tau3", marks=pytest.mark.slow),
@@ -163,3 +165,102 @@ def test_model_table_selects_orders_scene_over_rig(tmp_path):
     table["model"] = {"orders": "double"}
     with pytest.raises(ConfigError, match="model.orders"):
         load_scene(table, file=path)
+
+
+# ----------------------------------------------------------- the forward peak at sharp edges
+
+
+def _checker_scene(water: Water) -> Scene:
+    """A fronto-parallel checkerboard (0.9 / 0.05) at 1.5 m, 5 px squares (5 cm texels)."""
+    cam = Camera(48, 36, 150.0, 150.0, 23.5, 17.5)
+    light = Light([0.2, 0.0, 0.0], [-0.1, 0.0, 1.0], [30.0], SpotProfile(0.5, 0.7))
+    j, i = np.mgrid[0:80, 0:80]
+    tex = np.where((i + j) % 2 == 0, 0.9, 0.05)[..., None]
+    plane = Plane([0.0, 0.0, 1.5], [1, 0, 0], [0, 1, 0], (4.0, 4.0), albedo=tex)
+    return Scene(Rig(cam, [light]), water, [plane])
+
+
+@pytest.mark.parametrize("phase", [HenyeyGreenstein(0.9), Petzold()], ids=["hg", "petzold"])
+def test_multiple_term_is_never_negative_at_sharp_edges(phase):
+    """Every order adds light: the multiple term is >= 0 next to a bright edge too (the
+    forward peak's light is spread by its PSF, not kept on the bright side; keeping it
+    there made 11 % of these pixels negative, down to -34 % of the total, with Petzold)."""
+    water = Water([0.25], [0.12], phase, ("G",))  # tau = 0.55 on the axis, like the tank
+    r = render(_checker_scene(water))
+    m = r["multiple"]
+    assert np.all(m >= 0.0), f"{np.mean(m < 0):.1%} of the pixels negative"
+    # a real share of the image everywhere, dark squares included
+    assert np.min(m / r["total"]) > 0.02
+
+
+def _peak_psf_by_definition(phase, theta: float, psi_c: float = 0.5) -> float:
+    """K(theta) = int_0^1 p_pk(theta / s) / s^2 ds (single peak scattering at a uniform
+    fraction 1 - s of the leg; small angles), p_pk = (p - p(psi_c))+ / f."""
+    from scipy.integrate import quad
+
+    tp = TruncatedPhase(phase, psi_c)
+
+    def integrand(s: float) -> float:
+        psi = theta / s
+        if psi >= psi_c:
+            return 0.0
+        return (float(phase.at_angle(np.array(psi))) - tp.p_c) / tp.fraction / s**2
+
+    lo = theta / psi_c
+    return quad(integrand, lo, 1.0, limit=200, points=[min(1.0, 10 * lo)])[0]
+
+
+@pytest.mark.parametrize("phase", [HenyeyGreenstein(0.9), FournierForand(1.10, 3.5835)])
+def test_peak_psf_matches_its_definition_and_holds_the_peak(phase):
+    from uwlab.model.multiple import peak_kernel, peak_psf_profile
+
+    theta, k = peak_psf_profile(phase)
+    for t in (0.002, 0.02, 0.1, 0.3):
+        assert np.interp(t, theta, k) == pytest.approx(_peak_psf_by_definition(phase, t), rel=0.02)
+    # 2 pi int K theta dtheta = 1 (small angles: within 1 %)
+    kt = k * theta
+    assert 2 * np.pi * np.sum(0.5 * (kt[1:] + kt[:-1]) * np.diff(theta)) == pytest.approx(
+        1.0, abs=0.01
+    )
+    ker = peak_kernel(phase, 60.0, 100)
+    r = ker.shape[0] // 2
+    assert r == 30 and ker.sum() == pytest.approx(1.0) and np.all(ker >= 0)
+    np.testing.assert_allclose(ker, ker.T, atol=1e-15)  # radial
+    np.testing.assert_allclose(ker, ker[::-1], atol=1e-15)
+
+
+@pytest.mark.slow
+def test_total_matches_mitsuba_every_order():
+    """A second all-orders renderer: Mitsuba 3 volpath, max_depth -1, 8192 spp
+    (fixtures/multiple/fronto-hg-tau1/mitsuba.json has the command). Its 8x8 blocks are
+    noisy (2.4 % median from reftrace), so the check is on image means per channel: the
+    two references agree within 0.7 %, uwlab's total is 2.4-2.9 % above Mitsuba (1.8-2.3 %
+    above reftrace) and the single-scattering model 32-42 % below."""
+    name = "fronto-hg-tau1"
+    mitsuba = np.load(FIXTURES / name / "mitsuba_blocks.npy").astype(np.float64)
+    ref_all, _ = _reference(name)
+    r = render(load_scene(FIXTURES / name / "scene.toml"))
+    total = _block_means(r["total"])
+    single = _block_means(r["total"] - r["multiple"])
+
+    def mean_ratio(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        return a.sum(axis=(0, 1)) / b.sum(axis=(0, 1)) - 1
+
+    assert np.all(np.abs(mean_ratio(mitsuba, ref_all)) < 0.015)
+    assert np.all(np.abs(mean_ratio(total, mitsuba)) < 0.04)
+    assert np.all(mean_ratio(single, mitsuba) < -0.25)
+
+
+@pytest.mark.slow
+def test_multiple_term_is_never_negative_on_the_example_tank():
+    """The example tank (checkerboard wall, two spots) at 160x120: keeping the peak's
+    light on its pixel made 9 % of the pixels negative (down to -37 % of the total)."""
+    from dataclasses import replace
+
+    scene = load_scene(Path(__file__).resolve().parents[2] / "calib/examples/tank/scene.toml")
+    c = scene.camera
+    cam = Camera(160, 120, c.fx / 4, c.fy / 4, 79.5, 59.5)
+    r = render(replace(scene, rig=Rig(cam, scene.rig.lights)))
+    m = r["multiple"]
+    assert np.all(m >= 0.0), f"{np.mean(m < 0):.1%} of the pixels negative"
+    assert np.min(m / r["total"]) > 0.05

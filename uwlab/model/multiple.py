@@ -13,9 +13,14 @@ still travels as if unscattered. The model splits the phase function at ``psi_c`
    scatterings the part kappa g1 goes on forward and is kept (a similarity closure of
    the orders beyond the second).
 
-The all-orders image is then direct(c1) + backscatter(b1 p1, c2) + illumination
-scatter(b1 p1, c2) + blur(b1 p1, c2) of the light leaving the surface (direct(c1) +
-illumination scatter); still affine in the albedo. ``psi_c`` and ``kappa`` were chosen
+3. **The peak's light is spread**: of the quasi-direct light exp(-c1 D) leaving the
+   surface, exp(-c D) is unscattered and the rest is spread over the image by the peak's
+   small-angle point spread function (:func:`peak_kernel`, :class:`PeakSpreadBlur`), so
+   that every order adds light, at sharp edges too.
+
+The all-orders image is then unscattered(c) + peak spread + backscatter(b1 p1, c2) +
+illumination scatter(b1 p1, c2) + blur(b1 p1, c2) of the light leaving the surface
+(direct(c1) + illumination scatter); still affine in the albedo. ``psi_c`` and ``kappa`` were chosen
 by measurement against the all-orders path tracer (docs/explanation/validity.md).
 Everything here is a function of (geometry, water), like :mod:`uwlab.model.components`.
 """
@@ -28,6 +33,8 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy import fft as sp_fft
+from scipy.spatial import cKDTree
 
 from uwlab.model import components as comp
 from uwlab.model.assembly import ModelAssembly, OutsideSources, make_blur_operator, outside_hits
@@ -189,6 +196,170 @@ def multiple_scatter_irradiance(
     return comp.scatter_irradiance(geom, SimilarWaters.of(water).scattered, quad=q)
 
 
+# --------------------------------------------------------------- the forward peak's spread
+
+
+def peak_psf_profile(
+    phase: PhaseFunction, psi_c: float = PSI_C, n: int = 400
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Angular point spread function K(theta) of light scattered in the forward peak.
+
+    Light leaving a surface point at range D and scattered once at an angle psi < psi_c
+    (phase p_pk = (p - p(psi_c))+ / f, the part of p the truncation removed) at a fraction
+    u of the way to the camera arrives at theta = psi (1 - u) from the point's direction
+    (small angles). Averaging over u (uniform: the peak's scattering events are uniform
+    along the leg) gives K(theta) = (1 / theta) int_theta^psi_c p_pk(psi) dpsi, the same
+    for every D; 2 pi int K theta dtheta = 1 (small angles).
+
+    Returns
+    -------
+    theta : (n,) ndarray
+        Geometric grid of angles in (0, psi_c] [rad].
+    k : (n,) ndarray
+        K(theta) [1/sr].
+    """
+    tp = TruncatedPhase(phase, psi_c)
+    psi = np.geomspace(1e-5, psi_c, n)
+    pk = np.maximum(phase.at_angle(psi) - tp.p_c, 0.0) / max(tp.fraction, 1e-300)
+    seg = 0.5 * (pk[1:] + pk[:-1]) * np.diff(psi)
+    tail = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])  # int_psi^psi_c p_pk
+    return psi, tail / psi
+
+
+def peak_kernel(
+    phase: PhaseFunction, focal: float, limit: int, psi_c: float = PSI_C
+) -> NDArray[np.float64]:
+    """The peak's point spread in pixels (2R+1, 2R+1), sum 1: K over each pixel's cell
+    (4 x 4 sub-samples; the centre pixel from the disc of equal area) for a pinhole of
+    ``focal`` [px]; R = psi_c * focal, at most ``limit``."""
+    theta, k = peak_psf_profile(phase, psi_c)
+    r = int(min(np.ceil(psi_c * focal), limit))
+    s = (np.arange(4) + 0.5) / 4 - 0.5
+    ax = (np.arange(-r, r + 1)[:, None] + s[None, :]).ravel()
+    rr = np.hypot(ax[:, None], ax[None, :]) / focal
+    kk = np.interp(rr, theta, k, left=k[0], right=0.0).reshape(2 * r + 1, 4, 2 * r + 1, 4)
+    ker = kk.mean(axis=(1, 3)) / focal**2
+    # centre: 2 pi int_0^rho K theta dtheta over the disc of the pixel's area
+    rho = 1.0 / (np.sqrt(np.pi) * focal)
+    t = np.concatenate([[0.0], theta[theta < rho], [rho]])
+    kt = np.interp(t, theta, k) * t
+    ker[r, r] = 2.0 * np.pi * float(np.sum(0.5 * (kt[1:] + kt[:-1]) * np.diff(t)))
+    return np.asarray(ker / ker.sum(), dtype=np.float64)
+
+
+class PeakSpreadBlur(BlurOperator):
+    """The wide-angle blur plus the spread of the light scattered in the forward peak.
+
+    forward(F) = wide blur(F) + K * (w F) (per channel, K :func:`peak_kernel`, images
+    extended beyond the border by mirroring); w (N, C) = (exp(-c1 D) - exp(-c D)) / Omega
+    turns the source flux into the radiance that scattered in the peak on the way to the
+    camera (all of it: exp(-c1 D) is the quasi-direct light, exp(-c D) the unscattered).
+    Every other attribute is the wide blur's (the arrays are shared, not copied).
+    """
+
+    def __init__(
+        self, wide: BlurOperator, kernel: NDArray[np.float64], weight: NDArray[np.float64]
+    ):
+        self.__dict__.update(wide.__dict__)
+        self.kernel = kernel
+        self.weight = weight
+        self._pad = kernel.shape[0] // 2
+        self._kernel_fft: tuple[tuple[int, int], NDArray[np.complex128]] | None = None
+
+    def _spread(self, x: NDArray[np.float64], adjoint: bool) -> NDArray[np.float64]:
+        """K * x on the image extended by ``_pad`` border pixels (or its adjoint), all
+        channels in one real FFT of the extended size (no wrap-around reaches the image)."""
+        h, w = self.shape
+        r = self._pad
+        img = x.reshape(h, w, -1)
+        rows = _mirror_index(h, r)
+        cols = _mirror_index(w, r)
+        size = (
+            sp_fft.next_fast_len(h + 2 * r, real=True),
+            sp_fft.next_fast_len(w + 2 * r, real=True),
+        )
+        if self._kernel_fft is None or self._kernel_fft[0] != size:
+            self._kernel_fft = (size, sp_fft.rfft2(self.kernel, s=size)[..., None])
+        kf = self._kernel_fft[1]
+        if not adjoint:
+            ext = img[rows][:, cols]
+            conv = sp_fft.irfft2(sp_fft.rfft2(ext, s=size, axes=(0, 1)) * kf, s=size, axes=(0, 1))
+            return np.ascontiguousarray(conv[2 * r : 2 * r + h, 2 * r : 2 * r + w]).reshape(x.shape)
+        placed = np.zeros((*size, img.shape[2]))
+        placed[2 * r : 2 * r + h, 2 * r : 2 * r + w] = img
+        corr = sp_fft.irfft2(sp_fft.rfft2(placed, axes=(0, 1)) * np.conj(kf), s=size, axes=(0, 1))[
+            : h + 2 * r, : w + 2 * r
+        ]
+        folded = np.zeros((h, w + 2 * r, img.shape[2]))
+        np.add.at(folded, rows, corr)
+        back = np.zeros((w, h, img.shape[2]))
+        np.add.at(back, cols, folded.transpose(1, 0, 2))
+        return np.ascontiguousarray(back.transpose(1, 0, 2)).reshape(x.shape)
+
+    def forward(
+        self,
+        F: NDArray[np.float64],
+        outside: list[NDArray[np.float64]] | None = None,
+        outside_range: list[NDArray[np.float64]] | None = None,
+    ) -> NDArray[np.float64]:
+        out = super().forward(F, outside, outside_range)
+        if self.enabled:
+            out += self._spread(np.asarray(F, dtype=np.float64) * self.weight, adjoint=False)
+        return out
+
+    def adjoint(self, Y: NDArray[np.float64]) -> NDArray[np.float64]:
+        out = super().adjoint(Y)
+        if self.enabled:
+            out += self.weight * self._spread(np.asarray(Y, dtype=np.float64), adjoint=True)
+        return out
+
+
+def _scatter_irradiance_along(
+    rays: NDArray[np.float64],
+    t: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    water: Water,
+    lights: LightTable,
+    quad: Quadrature,
+) -> NDArray[np.float64]:
+    """E_sc (M, C) at the surface points ``rays * t`` (the blur's cells beyond the view).
+
+    E_sc is smooth over a surface, as for the pixels (:func:`comp.scatter_irradiance`): it
+    is evaluated at about ``quad.isc_points / 4`` of the points (as in view,
+    :attr:`AllOrdersAssembly.scatter_irradiance`), one per cell of a square
+    lattice in the rays' equidistant (angle) coordinates, and interpolated between
+    the four nearest (inverse squared distance); ``isc_points = 0`` evaluates every point.
+    """
+    pts = rays * t[:, None]
+    m = rays.shape[0]
+    n_eval = quad.isc_points // 4 if quad.isc_points > 0 else 0
+    if n_eval <= 0 or m <= 2 * n_eval:
+        return comp.scatter_irradiance_points(pts, normals, water, lights, quad=quad)
+    theta = np.arccos(np.clip(rays[:, 2], -1.0, 1.0))
+    rho = np.hypot(rays[:, 0], rays[:, 1])
+    xy = rays[:, :2] * (theta / np.where(rho > 0, rho, 1.0))[:, None]
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    cell = float(np.sqrt(np.prod(np.maximum(hi - lo, 1e-9)) / n_eval))
+    key = np.floor((xy - lo) / cell).astype(np.int64)
+    _, pick = np.unique(key[:, 0] * (key[:, 1].max() + 1) + key[:, 1], return_index=True)
+    e = comp.scatter_irradiance_points(pts[pick], normals[pick], water, lights, quad=quad)
+    # inverse-distance weights of the 4 nearest evaluated points (a triangulation's point
+    # location is slow beyond the hull of these annular point sets)
+    dist, idx = cKDTree(xy[pick]).query(xy, k=min(4, pick.size))
+    dist, idx = np.atleast_2d(dist.T).T, np.atleast_2d(idx.T).T
+    wgt = 1.0 / np.maximum(dist, 1e-12) ** 2
+    exact = dist[:, 0] < 1e-12
+    wgt[exact] = 0.0
+    wgt[exact, 0] = 1.0
+    wgt /= wgt.sum(axis=1, keepdims=True)
+    return np.asarray(np.einsum("mk,mkc->mc", wgt, e[idx]), dtype=np.float64)
+
+
+def _mirror_index(n: int, r: int) -> NDArray[np.intp]:
+    """Indices of a length-n axis extended by r on both sides by repeating the border."""
+    return np.clip(np.arange(-r, n + r), 0, n - 1).astype(np.intp)
+
+
 @dataclass
 class AllOrdersAssembly(ModelAssembly):
     """The parts of the all-orders model (every order of scattering), like
@@ -208,23 +379,52 @@ class AllOrdersAssembly(ModelAssembly):
         return SimilarWaters.of(self.scene.water)
 
     @cached_property
+    def _unscattered(self) -> NDArray[np.float64]:
+        """exp(-c D) (N, C) of the true water, 0 where no surface is seen."""
+        d = np.where(self.geom.valid, self.geom.range, 0.0)
+        t = np.exp(-d[:, None] * self.scene.water.extinction[None, :])
+        t[~self.geom.valid] = 0.0
+        return t
+
+    @cached_property
     def direct_gain(self) -> NDArray[np.float64]:
-        return comp.direct_gain(self.geom, self.waters.direct)
+        """E(c1) / pi * exp(-c D): the quasi-direct irradiance, seen without scattering."""
+        g = self.geom.irradiance(self.waters.direct.extinction) / np.pi * self._unscattered
+        return g
 
     @cached_property
     def emission_direct(self) -> NDArray[np.float64]:
-        return comp.emission_direct(self.geom, self.waters.direct)
+        return comp.emission_direct(self.geom, self.scene.water)
 
     @cached_property
     def scatter_irradiance(self) -> NDArray[np.float64]:
-        """E_sc (N, C) of the scattered water at each pixel's surface point."""
-        return comp.scatter_irradiance(self.geom, self.waters.scattered, quad=self.quad)
+        """E_sc (N, C) of the scattered water at each pixel's surface point.
+
+        Without the forward peak E_sc is smoother than single scattering's: it is
+        evaluated on a grid twice as coarse (a quarter of ``quad.isc_points``) and
+        interpolated, re-evaluating only where the range changes by more than 15 %
+        between grid points (5 % for single scattering).
+        """
+        geom, water, quad = self.geom, self.waters.scattered, self.quad
+        h, w = geom.shape
+        if quad.isc_points <= 0 or h * w <= 4 * quad.isc_points:
+            return comp.scatter_irradiance(geom, water, quad=quad)
+        pts = geom.points
+
+        def evaluate(idx: NDArray[np.intp]) -> NDArray[np.float64]:
+            return comp.scatter_irradiance_points(
+                pts[idx], geom.hit.normal[idx], water, geom.lights, quad=quad
+            )
+
+        step = 2 * max(2, int(np.ceil(np.sqrt(h * w / quad.isc_points))))
+        return comp.interpolate_smooth(
+            geom, step, evaluate, water.n_channels, surface_only=True, range_tol=0.15
+        )
 
     @cached_property
     def scatter_gain(self) -> NDArray[np.float64]:
         geom = self.geom
-        d = np.where(geom.valid, geom.range, 0.0)
-        g = self.scatter_irradiance / np.pi * np.exp(-d[:, None] * self.waters.direct.extinction)
+        g = self.scatter_irradiance / np.pi * self._unscattered
         g[~geom.valid] = 0.0
         return g
 
@@ -234,7 +434,15 @@ class AllOrdersAssembly(ModelAssembly):
 
     @cached_property
     def blur(self) -> BlurOperator:
-        return make_blur_operator(replace(self.scene, water=self.waters.scattered), self.geom)
+        wide = make_blur_operator(replace(self.scene, water=self.waters.scattered), self.geom)
+        geom, cam = self.geom, self.scene.camera
+        d = np.where(geom.valid, geom.range, 0.0)[:, None]
+        c1 = self.waters.direct.extinction[None, :]
+        weight = (np.exp(-d * c1) - self._unscattered) / geom.solid_angle[:, None]
+        weight[~geom.valid] = 0.0
+        focal = float(np.sqrt(cam.fx * cam.fy))
+        kernel = peak_kernel(self.scene.water.phase, focal, max(geom.shape))
+        return PeakSpreadBlur(wide, kernel, np.ascontiguousarray(weight))
 
     @cached_property
     def outside(self) -> OutsideSources | None:
@@ -243,22 +451,28 @@ class AllOrdersAssembly(ModelAssembly):
             return None
         lit = replace(self.scene, water=self.waters.direct)
         lights = LightTable.of(self.scene.lights)
-        radiance, ranges = [], []
-        for rays in blur.outside_rays():
-            out, t = outside_hits(lit, rays)
-            # like `outgoing` in view: the surface also reflects the wide-angle scattered
-            # irradiance E_sc, not only the quasi-direct E(c1)
-            hit = intersect_all(self.scene, rays, pixel_rays=False)
-            ok = np.isfinite(hit.t) & np.any(hit.albedo > 0, axis=1)
-            if np.any(ok):
-                pts = rays[ok] * hit.t[ok, None]
-                e_sc = comp.scatter_irradiance_points(
-                    pts, hit.normal[ok], self.waters.scattered, lights, quad=self.quad
-                )
-                out = out.copy()
-                out[ok] += hit.albedo[ok] * e_sc / np.pi
-            radiance.append(out)
-            ranges.append(t)
+        grids = blur.outside_rays()
+        found = [outside_hits(lit, rays) for rays in grids]
+        # like `outgoing` in view: the surface also reflects the wide-angle scattered
+        # irradiance E_sc, not only the quasi-direct E(c1); one smooth E_sc for both grids
+        hits = [intersect_all(self.scene, rays, pixel_rays=False) for rays in grids]
+        oks = [np.isfinite(h.t) & np.any(h.albedo > 0, axis=1) for h in hits]
+        radiance = [out.copy() for out, _ in found]
+        if any(np.any(ok) for ok in oks):
+            e_sc = _scatter_irradiance_along(
+                np.concatenate([r[ok] for r, ok in zip(grids, oks, strict=True)]),
+                np.concatenate([h.t[ok] for h, ok in zip(hits, oks, strict=True)]),
+                np.concatenate([h.normal[ok] for h, ok in zip(hits, oks, strict=True)]),
+                self.waters.scattered,
+                lights,
+                self.quad,
+            )
+            start = 0
+            for out, h, ok in zip(radiance, hits, oks, strict=True):
+                n = int(np.count_nonzero(ok))
+                out[ok] += h.albedo[ok] * e_sc[start : start + n] / np.pi
+                start += n
+        ranges = [t for _, t in found]
         return radiance, ranges
 
     @cached_property
@@ -287,7 +501,10 @@ __all__ = [
     "ORDERS",
     "PSI_C",
     "EffectiveWater",
+    "PeakSpreadBlur",
     "SimilarWaters",
     "TruncatedPhase",
+    "peak_kernel",
+    "peak_psf_profile",
     "scaled_water",
 ]
