@@ -185,39 +185,68 @@ def near_forward(  # type: ignore[no-untyped-def]
     gscale,
 ):
     """out_i += sum_j w_ij X_j with the weights of :func:`near_weights` built on the fly
-    (one forward application without storing the (N, (2R+1)^2, C) weights)."""
+    (one forward application without storing the (N, (2R+1)^2, C) weights).
+
+    The arithmetic of each weight is that of :func:`_near_tap`, written out with the
+    receiver's terms hoisted out of the tap loop (parallel over image rows)."""
     nc = stab.shape[0]
     na = stab.shape[2]
-    for i in nb.prange(H * W):
-        if amp[i, 0] == 0.0 and amp[i, nc - 1] == 0.0:
-            continue
-        yi = i // W
-        xi = i - yi * W
-        k0 = lev0[i]
-        f = levf[i]
-        for dy in range(-R, R + 1):
-            yj = yi + dy
-            if yj < 0 or yj >= H:
+    for yi in nb.prange(H):
+        for xi in range(W):
+            i = yi * W + xi
+            if amp[i, 0] == 0.0 and amp[i, nc - 1] == 0.0:
                 continue
-            for dx in range(-R, R + 1):
-                xj = xi + dx
-                if xj < 0 or xj >= W:
+            k0 = lev0[i]
+            k1 = k0 + 1
+            f = levf[i]
+            g = 1.0 - f
+            gs = gscale[i]
+            cyi = cell_y[i] - rc
+            cxi = cell_x[i] - rc
+            r0 = rays[i, 0]
+            r1 = rays[i, 1]
+            r2 = rays[i, 2]
+            for dy in range(-R, R + 1):
+                yj = yi + dy
+                if yj < 0 or yj >= H:
                     continue
-                j = yj * W + xj
-                oy = cell_y[j] - cell_y[i] + rc
-                ox = cell_x[j] - cell_x[i] + rc
-                if oy < 0 or ox < 0 or oy > 2 * rc or ox > 2 * rc:
-                    continue
-                xk, xf = _alpha_index(rays, i, j, la0, dla, na)  # unused for j = i
-                for ch in range(nc):
-                    # rounded through float32 like the stored weights
-                    wgt = np.float32(
-                        _near_tap(
-                            i, j, ch, k0, f, oy, ox, xk, xf, dy + R, dx + R,
-                            selfw, amp, kcn, gscale, rho, stab,
-                        )
-                    )  # fmt: skip
-                    out[i, ch] += wgt * X[j, ch]
+                ty = dy + R
+                for dx in range(-R, R + 1):
+                    xj = xi + dx
+                    if xj < 0 or xj >= W:
+                        continue
+                    j = yj * W + xj
+                    oy = cell_y[j] - cyi
+                    ox = cell_x[j] - cxi
+                    if oy < 0 or ox < 0 or oy > 2 * rc or ox > 2 * rc:
+                        continue
+                    tx = dx + R
+                    if j == i:
+                        for ch in range(nc):
+                            kc = gs * (g * kcn[ch, k0, oy, ox] + f * kcn[ch, k1, oy, ox])
+                            wgt = np.float32((selfw[i, ch] - kc) * amp[i, ch])
+                            out[i, ch] += wgt * X[j, ch]
+                        continue
+                    ex = r0 - rays[j, 0]
+                    ey = r1 - rays[j, 1]
+                    ez = r2 - rays[j, 2]
+                    a2 = ex * ex + ey * ey + ez * ez
+                    x = (0.5 * math.log(max(a2, 1e-300)) - la0) / dla
+                    if x <= 0.0:
+                        xk = 0
+                        xf = 0.0
+                    else:
+                        if x >= na - 1.000001:
+                            x = na - 1.000001
+                        xk = int(x)
+                        xf = x - xk
+                    for ch in range(nc):
+                        kc = gs * (g * kcn[ch, k0, oy, ox] + f * kcn[ch, k1, oy, ox])
+                        s0 = stab[ch, k0, xk] * (1.0 - xf) + stab[ch, k0, xk + 1] * xf
+                        s1 = stab[ch, k1, xk] * (1.0 - xf) + stab[ch, k1, xk + 1] * xf
+                        sv = g * s0 * rho[ch, k0, ty, tx] + f * s1 * rho[ch, k1, ty, tx]
+                        wgt = np.float32((sv - kc) * amp[i, ch])
+                        out[i, ch] += wgt * X[j, ch]
 
 
 @nb.njit(parallel=True, cache=True)
