@@ -185,6 +185,56 @@ def time_operator(scene: Scene, repeat: int, orders: str) -> float:
     return float(best)
 
 
+def blur_breakdown(scene: Scene) -> dict[str, float]:
+    """CPU seconds of the blur's parts and the illumination scatter's evaluated points.
+
+    After one warm-up: ``build`` (tables, cell kernels and their FFTs, out-of-view cells),
+    ``outside`` (tracing the out-of-view cells), ``far`` (binning, FFTs per range level,
+    grid reads), ``near`` (the fused near-field kernel); ``isc_points`` (points E_sc is
+    evaluated on) and ``isc`` (its CPU seconds)."""
+    from uwlab.model import components as comp
+    from uwlab.model.assembly import ModelAssembly
+    from uwlab.model.geometry import trace
+
+    res: dict[str, float] = {}
+    for _ in range(2):  # the first round compiles or loads the kernels
+        geom = trace(scene)
+        parts = ModelAssembly(scene, geom, comp.Quadrature())
+        t0 = time.process_time()
+        blur = parts.blur
+        t1 = time.process_time()
+        outside = parts.outside
+        t2 = time.process_time()
+        flux = parts.outgoing * geom.solid_angle[:, None]
+        blur.forward(flux, *(outside if outside is not None else (None, None)))
+        t3 = time.process_time()
+        blur._near(flux, adjoint=False)
+        t4 = time.process_time()
+        n_pts = [0]
+        orig = comp.scatter_irradiance_points
+
+        def counting(points, *a, _n=n_pts, _f=orig, **k):  # type: ignore[no-untyped-def]
+            _n[0] += points.shape[0]
+            return _f(points, *a, **k)
+
+        comp.scatter_irradiance_points = counting  # type: ignore[assignment]
+        try:
+            t5 = time.process_time()
+            _ = parts.scatter_gain
+            t6 = time.process_time()
+        finally:
+            comp.scatter_irradiance_points = orig  # type: ignore[assignment]
+        res = {
+            "build": t1 - t0,
+            "outside": t2 - t1,
+            "far": (t3 - t2) - (t4 - t3),
+            "near": t4 - t3,
+            "isc": t6 - t5,
+            "isc_points": float(n_pts[0]),
+        }
+    return res
+
+
 def multiple_cost(scene: Scene, repeat: int) -> None:
     """Single vs multiple scattering (issue 10): render and operator build, same process."""
     _, single = time_render(scene, repeat, orders="single")
@@ -272,6 +322,9 @@ def main() -> None:
     ap.add_argument(
         "--no-multiple-cost", action="store_true", help="skip single vs multiple (issue 10)"
     )
+    ap.add_argument(
+        "--no-breakdown", action="store_true", help="skip the blur / illumination-scatter parts"
+    )
     ap.add_argument("--mitsuba", action="store_true", help="run the Mitsuba comparison")
     ap.add_argument("--mitsuba-size", default="80x50")
     ap.add_argument("--mitsuba-ref-spp", type=int, default=4096)
@@ -293,6 +346,21 @@ def main() -> None:
         totals[name] = cpu["total"]
         cells = "".join(f"{wall.get(s, 0):>7.2f}/{cpu.get(s, 0):<7.2f}" for s in steps)
         print(f"  {name:<18}{cells}{wall['total'] / unit:>8.1f}", flush=True)
+    if not args.no_breakdown:
+        print("blur parts and illumination-scatter points (cpu s; x: / fronto-hg's blur build)")
+        print(
+            f"  {'scene':<18}{'build':>8}{'outside':>9}{'far':>8}{'near':>8}{'isc':>8}{'points':>9}"
+        )
+        ref_build = None
+        for name in args.scenes.split(","):
+            b = blur_breakdown(bench_scene(name, w, h))
+            ref_build = b["build"] if ref_build is None else ref_build
+            print(
+                f"  {name:<18}{b['build']:>9.2f}{b['outside']:>9.2f}{b['far']:>9.2f}"
+                f"{b['near']:>9.2f}{b['isc']:>9.2f}{b['isc_points']:>9.0f}"
+                f"  x{(b['build'] + b['far'] + b['near']) / max(unit, 1e-9):.2f} unit",
+                flush=True,
+            )
     print("cpu time of each phase function / HG on the same geometry:")
     for name, t in totals.items():
         geo, ph = name.split("-", 1)
