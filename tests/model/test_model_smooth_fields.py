@@ -22,7 +22,8 @@ def _rig(width: int, height: int) -> tuple[Camera, list[Light]]:
     cam = Camera(width, height, f, f, (width - 1) / 2, (height - 1) / 2)
     spot = SpotProfile(np.radians(25.0), np.radians(40.0))
     lights = [
-        Light((s * 0.25, 0.0, 0.0), (-s * 0.25, 0.0, 1.5), (25.0,) * 3, spot) for s in (-1, 1)
+        Light(np.array([s * 0.25, 0, 0]), np.array([-s * 0.25, 0, 1.5]), np.full(3, 25.0), spot)
+        for s in (-1, 1)
     ]
     return cam, lights
 
@@ -34,9 +35,9 @@ def tilted_scene(width: int = 96, height: int = 64) -> Scene:
     cam, lights = _rig(width, height)
     a = np.radians(30.0)
     plane = Plane(
-        center=[0.0, 0.0, 1.5],
-        u_axis=[np.cos(a), 0.0, np.sin(a)],
-        v_axis=[0.0, 1.0, 0.0],
+        center=np.array([0.0, 0.0, 1.5]),
+        u_axis=np.array([np.cos(a), 0.0, np.sin(a)]),
+        v_axis=np.array([0.0, 1.0, 0.0]),
         size=(6.0, 4.0),
         albedo=np.array([0.5, 0.5, 0.5]),
     )
