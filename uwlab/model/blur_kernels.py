@@ -56,48 +56,6 @@ def self_weights(omega, lev0, levf, mtab, la0, dla, gx, gw):  # type: ignore[no-
     return out
 
 
-@nb.njit(inline="always", cache=True)
-def _tap_weight(rho, stab, k0, f, ch, x_idx, x_frac, py, px):  # type: ignore[no-untyped-def]
-    """S at the tap's true angle times the cell-mean / centre-value ratio ``rho``."""
-    t0 = stab[ch, k0]
-    t1 = stab[ch, k0 + 1]
-    s0 = t0[x_idx] * (1.0 - x_frac) + t0[x_idx + 1] * x_frac
-    s1 = t1[x_idx] * (1.0 - x_frac) + t1[x_idx + 1] * x_frac
-    return (1 - f) * s0 * rho[ch, k0, py, px] + f * s1 * rho[ch, k0 + 1, py, px]
-
-
-@nb.njit(inline="always", cache=True)
-def _alpha_index(rays, i, j, la0, dla, n):  # type: ignore[no-untyped-def]
-    """Table index and fraction of log(alpha_ij), alpha the angle between two pixel rays.
-
-    For the few-pixel separations of the near field alpha = |d_i - d_j| to O(alpha^3)."""
-    ex = rays[i, 0] - rays[j, 0]
-    ey = rays[i, 1] - rays[j, 1]
-    ez = rays[i, 2] - rays[j, 2]
-    a2 = ex * ex + ey * ey + ez * ez
-    x = (0.5 * math.log(max(a2, 1e-300)) - la0) / dla
-    if x <= 0.0:
-        return 0, 0.0
-    if x >= n - 1.000001:
-        x = n - 1.000001
-    k = int(x)
-    return k, x - k
-
-
-@nb.njit(cache=True)
-def _near_tap(  # type: ignore[no-untyped-def]
-    i, j, ch, k0, f, oy, ox, xk, xf, ty, tx, selfw, amp, kcn, gscale, rho, stab
-):
-    """Near-field weight of source j for receiver i in channel ch: amp_i (S - g_i Kc), with
-    the pixel's own cone mean for j = i (the one formula of the stored and fused paths)."""
-    kc = gscale[i] * ((1 - f) * kcn[ch, k0, oy, ox] + f * kcn[ch, k0 + 1, oy, ox])
-    if j == i:
-        sv = selfw[i, ch]
-    else:
-        sv = _tap_weight(rho, stab, k0, f, ch, xk, xf, ty, tx)
-    return (sv - kc) * amp[i, ch]
-
-
 @nb.njit(parallel=True, cache=True)
 def near_weights(  # type: ignore[no-untyped-def]
     row0,
@@ -125,6 +83,9 @@ def near_weights(  # type: ignore[no-untyped-def]
     Returns ((row1 - row0) * W, (2R+1)^2, C) float32: for receiver i and the source at
     offset (dy, dx), amp_i * (S(D_i, alpha_ij) rho - g_i Kc(cell_j - cell_i)), with the
     pixel's own cone mean ``selfw`` for j = i; 0 where the source is off the image.
+    The receiver's terms (range level, grid scale, cell, ray) are read once per receiver;
+    alpha_ij is |d_i - d_j| (exact to O(alpha^3) at these few-pixel separations). The
+    arithmetic is the one of :func:`near_forward`, which builds the same weights on the fly.
     """
     nc = stab.shape[0]
     na = stab.shape[2]
@@ -138,27 +99,55 @@ def near_weights(  # type: ignore[no-untyped-def]
         yi = i // W
         xi = i - yi * W
         k0 = lev0[i]
+        k1 = k0 + 1
         f = levf[i]
+        g = 1.0 - f
+        gs = gscale[i]
+        cyi = cell_y[i] - rc
+        cxi = cell_x[i] - rc
+        r0 = rays[i, 0]
+        r1 = rays[i, 1]
+        r2 = rays[i, 2]
         for dy in range(-R, R + 1):
             yj = yi + dy
             if yj < 0 or yj >= H:
                 continue
+            ty = dy + R
             for dx in range(-R, R + 1):
                 xj = xi + dx
                 if xj < 0 or xj >= W:
                     continue
                 j = yj * W + xj
-                oy = cell_y[j] - cell_y[i] + rc
-                ox = cell_x[j] - cell_x[i] + rc
+                oy = cell_y[j] - cyi
+                ox = cell_x[j] - cxi
                 if oy < 0 or ox < 0 or oy > 2 * rc or ox > 2 * rc:
                     continue
-                t = (dy + R) * side + (dx + R)
-                xk, xf = _alpha_index(rays, i, j, la0, dla, na)  # unused for j = i
+                tx = dx + R
+                t = ty * side + tx
+                if j == i:
+                    for ch in range(nc):
+                        kc = gs * (g * kcn[ch, k0, oy, ox] + f * kcn[ch, k1, oy, ox])
+                        out[ii, t, ch] = (selfw[i, ch] - kc) * amp[i, ch]
+                    continue
+                ex = r0 - rays[j, 0]
+                ey = r1 - rays[j, 1]
+                ez = r2 - rays[j, 2]
+                a2 = ex * ex + ey * ey + ez * ez
+                x = (0.5 * math.log(max(a2, 1e-300)) - la0) / dla
+                if x <= 0.0:
+                    xk = 0
+                    xf = 0.0
+                else:
+                    if x >= na - 1.000001:
+                        x = na - 1.000001
+                    xk = int(x)
+                    xf = x - xk
                 for ch in range(nc):
-                    out[ii, t, ch] = _near_tap(
-                        i, j, ch, k0, f, oy, ox, xk, xf, dy + R, dx + R,
-                        selfw, amp, kcn, gscale, rho, stab,
-                    )  # fmt: skip
+                    kc = gs * (g * kcn[ch, k0, oy, ox] + f * kcn[ch, k1, oy, ox])
+                    s0 = stab[ch, k0, xk] * (1.0 - xf) + stab[ch, k0, xk + 1] * xf
+                    s1 = stab[ch, k1, xk] * (1.0 - xf) + stab[ch, k1, xk + 1] * xf
+                    sv = g * s0 * rho[ch, k0, ty, tx] + f * s1 * rho[ch, k1, ty, tx]
+                    out[ii, t, ch] = (sv - kc) * amp[i, ch]
     return out
 
 
@@ -187,8 +176,8 @@ def near_forward(  # type: ignore[no-untyped-def]
     """out_i += sum_j w_ij X_j with the weights of :func:`near_weights` built on the fly
     (one forward application without storing the (N, (2R+1)^2, C) weights).
 
-    The arithmetic of each weight is that of :func:`_near_tap`, written out with the
-    receiver's terms hoisted out of the tap loop (parallel over image rows)."""
+    Each weight is computed with the same operations as in :func:`near_weights` and
+    rounded through float32 like the stored ones (parallel over image rows)."""
     nc = stab.shape[0]
     na = stab.shape[2]
     for yi in nb.prange(H):
