@@ -347,14 +347,11 @@ def main() -> None:
         cells = "".join(f"{wall.get(s, 0):>7.2f}/{cpu.get(s, 0):<7.2f}" for s in steps)
         print(f"  {name:<18}{cells}{wall['total'] / unit:>8.1f}", flush=True)
     if not args.no_breakdown:
-        print("blur parts and illumination-scatter points (cpu s; x: / fronto-hg's blur build)")
-        print(
-            f"  {'scene':<18}{'build':>8}{'outside':>9}{'far':>8}{'near':>8}{'isc':>8}{'points':>9}"
-        )
-        ref_build = None
+        print("blur parts and illumination-scatter points, cpu s (x unit: build + far + near)")
+        cols = ("build", "outside", "far", "near", "isc", "points")
+        print(f"  {'scene':<18}" + "".join(f"{c:>9}" for c in cols))
         for name in args.scenes.split(","):
             b = blur_breakdown(bench_scene(name, w, h))
-            ref_build = b["build"] if ref_build is None else ref_build
             print(
                 f"  {name:<18}{b['build']:>9.2f}{b['outside']:>9.2f}{b['far']:>9.2f}"
                 f"{b['near']:>9.2f}{b['isc']:>9.2f}{b['isc_points']:>9.0f}"
