@@ -1,12 +1,15 @@
-"""Benchmark: a full water fit (6 frames, 32 walkers, >= 50 autocorrelation times).
+"""Benchmark: a full water fit (6 frames at 480x360, 32 walkers, >= 50 autocorrelation times).
 
-    python bench/calibrate.py [--steps N] [--frames 6]
+    python bench/calibrate.py [--steps N] [--frames 6] [--size 480x360] [--old]
 
-Simulates 6 board frames at 0.6 .. 1.5 m (fixtures/calib_sessions rig, board and water,
-rendered by uwlab.model.render through the sensor model), then times the fit
-(registration, first estimate, surrogate tabulation, MAP, emcee). Prints the time of each
-stage and ratios to a baseline measured in the same process: one direct render of one
-frame (the model's own cost) and one vectorised likelihood call of 32 walkers.
+Simulates 6 board frames at 0.6 .. 1.5 m (fixtures/calib_sessions rig with its camera
+scaled to ``--size``, board and water, rendered by uwlab.model.render through the sensor
+model), then times the fit as ``uwlab calibrate water`` runs it with its defaults
+(registration and binning to the fit resolution, first estimate, surrogate tabulation,
+MAP, Laplace start, emcee until 50 autocorrelation times). Prints the time of each stage
+and ratios to baselines measured in the same process: one direct render of one frame (the
+model's own cost), one vectorised likelihood call of 32 walkers and, with ``--old``, the
+fit as it ran before (a fixed chain of ``--steps`` from a small ball).
 """
 
 from __future__ import annotations
@@ -44,8 +47,27 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--walkers", type=int, default=32)
     ap.add_argument("--frames", type=int, default=6)
+    ap.add_argument("--size", default="480x360", help="camera size WxH (default 480x360)")
+    ap.add_argument(
+        "--old", action="store_true", help="also time the fixed 3000-step chain (before)"
+    )
     args = ap.parse_args()
     rig = load_rig(HERE / "rig.toml")
+    w_px, h_px = (int(v) for v in args.size.lower().split("x"))
+    f = w_px / rig.camera.width
+    cam = rig.camera
+    rig = dataclasses.replace(
+        rig,
+        camera=dataclasses.replace(
+            cam,
+            width=w_px,
+            height=h_px,
+            fx=cam.fx * f,
+            fy=cam.fy * f,
+            cx=(cam.cx + 0.5) * f - 0.5,
+            cy=(cam.cy + 0.5) * f - 0.5,
+        ),
+    )
     water = load_water(HERE / "water.toml")
     board = load_board(HERE / "board.toml")
     poses = [pose_from_rt(rv, centred_tvec(board, d, rv)) for d, rv in POSES[: args.frames]]
@@ -59,16 +81,26 @@ def main() -> None:
     render(Scene(rig, water, [board_plane(board, poses[0].R, poses[0].t)]))
     t_render = time.perf_counter() - t0
     t0 = time.perf_counter()
-    frames, _, cam = prepare_frames(
-        frames_in, board, rig.camera, dataclasses.replace(rig.sensor), bin_factor=1
-    )
+    frames, _, cam = prepare_frames(frames_in, board, rig.camera, dataclasses.replace(rig.sensor))
     t_prep = time.perf_counter() - t0
+    t_old = None
     with warnings.catch_warnings(record=True) as wl:
         warnings.simplefilter("always")
+        k_rig = np.asarray(rig.sensor.k)
+        if args.old:
+            t0 = time.perf_counter()
+            old = FitOptions(
+                steps=3000,
+                walkers=args.walkers,
+                seed=1,
+                k_ref=k_rig,
+                stop_when_converged=False,
+                laplace_start=False,
+            )
+            fit_old = fit_water(frames, board, cam, old)
+            t_old = t_prep + time.perf_counter() - t0
         t0 = time.perf_counter()
-        opts = FitOptions(
-            steps=args.steps, walkers=args.walkers, seed=1, k_ref=np.asarray(rig.sensor.k)
-        )
+        opts = FitOptions(steps=args.steps, walkers=args.walkers, seed=1, k_ref=k_rig)
         fit = fit_water(frames, board, cam, opts)
         t_fit = time.perf_counter() - t0
     # baseline 2: one vectorised likelihood call of all walkers
@@ -82,11 +114,13 @@ def main() -> None:
     t_sur = sum(v for k, v in fit.seconds.items() if k.startswith("surrogate"))
     tau = float(np.nanmax(fit.tau))
     print(
-        f"frames {len(frames)}, observations {lik.obs.n_obs}, walkers {args.walkers}, "
-        f"steps {args.steps} (burn-in {fit.burn_in})"
+        f"frames {len(frames)} at {args.size} (fit resolution {cam.width}x{cam.height}), "
+        f"observations {lik.obs.n_obs}, walkers {args.walkers}, "
+        f"steps {fit.n_steps} of at most {args.steps} (burn-in {fit.burn_in})"
     )
     print(f"simulation of the session (not timed as fit): {t_sim:.1f} s")
-    print(f"full water fit: {total:.1f} s  (target < 180 s on the 2-core machine)")
+    print(f"full water fit: {total:.1f} s  (target <= 60 s on the 2-core machine)")
+    print(f"  registration     {t_prep:7.1f} s")
     for k, v in fit.seconds.items():
         print(f"  {k:16s} {v:7.1f} s")
     print(
@@ -98,6 +132,12 @@ def main() -> None:
         f"baseline: one render of one frame {t_render:.2f} s; "
         f"one likelihood call ({args.walkers} walkers) {t_like * 1e3:.2f} ms"
     )
+    if t_old is not None:
+        print(
+            f"before (fixed 3000 steps from a small ball): {t_old:.1f} s, "
+            f"{(fit_old.n_steps - fit_old.burn_in) / float(np.nanmax(fit_old.tau)):.0f} tau "
+            f"after burn-in; now / before = {total / t_old:.2f}"
+        )
     print(
         f"ratios: fit / render = {total / t_render:.1f}; "
         f"fit / likelihood call = {total / t_like:.0f}; "

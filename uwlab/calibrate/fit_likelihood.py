@@ -4,7 +4,11 @@ Per observation (a block mean of ``n_eff`` raw pixels) the expected DN above bla
 surrogate radiance times ``k``, gain, exposure and the light scale. The variance is the
 sensor noise of the mean (shot ``gain * mu``, read and quantisation noise, divided by
 ``n_eff``) plus a relative model-error term ``(model_error * mu)^2``; the residual enters
-a Student-t of ``nu`` degrees of freedom. The prior is uniform inside the bounds of the
+a Student-t of ``nu`` degrees of freedom whose squared scale is that variance times
+``(nu + 1) / (nu + 3)``: the scale at which the t carries the Fisher information of a
+normal of that variance, so that Gaussian residuals give intervals of the right width
+(at scale = sigma the t would widen them by ``sqrt((nu + 3) / (nu + 1))``, 15 % at nu = 5)
+while outlying blocks still weigh little. The prior is uniform inside the bounds of the
 sampling coordinates (:class:`~uwlab.calibrate.fit_parameters.ParameterSpace`).
 """
 
@@ -25,7 +29,7 @@ from uwlab.calibrate.surrogate import Surrogate
 STUDENT_NU = 5.0
 #: default relative model error added (in quadrature) to the sensor noise
 MODEL_ERROR = 0.01
-#: the chain should be at least this many autocorrelation times long
+#: variance of the quantisation error of one DN
 QUANT_VAR = 1.0 / 12.0
 
 
@@ -57,6 +61,8 @@ class Likelihood:
         from scipy.special import gammaln
 
         self.t_norm = float(gammaln((nu + 1) / 2) - gammaln(nu / 2) - 0.5 * math.log(nu * math.pi))
+        #: squared t scale per unit noise variance (Fisher information of the normal)
+        self.scale2 = (nu + 1) / (nu + 3)
 
     def physical(self, theta: NDArray[np.float64]) -> dict[str, NDArray[np.float64]]:
         return self.space.unpack(theta)
@@ -95,7 +101,7 @@ class Likelihood:
         mu = self.expected_dn(th[inside])  # (W, M, C)
         g = self.gain[None, :, None]
         var = (g * np.maximum(mu, 0.0)) / self.n_eff[None, :, None] + self.const_var[None, :, None]
-        var = var + (self.model_error * mu) ** 2
+        var = (var + (self.model_error * mu) ** 2) * self.scale2
         r2 = (self.obs.observed[None] - mu) ** 2 / var
         nu = self.nu
         ll = self.t_norm - 0.5 * np.log(var) - 0.5 * (nu + 1) * np.log1p(r2 / nu)
@@ -110,24 +116,33 @@ class Likelihood:
         return self.log_prob(theta)
 
 
-#: median of chi-square with one degree of freedom (a normal residual's r^2 / sigma^2)
-_CHI2_1_MEDIAN = 0.454936
 #: smallest relative model error the estimate returns (the surrogate's own accuracy)
 MODEL_ERROR_FLOOR = 0.002
+#: largest relative model error the estimate considers
+MODEL_ERROR_CEIL = 0.5
 
 
 def estimate_model_error(lik: Likelihood, theta: NDArray[np.float64]) -> float:
     """Relative model error estimated from the residuals at ``theta`` (the MAP point).
 
-    The part of the squared residuals the sensor noise does not explain, relative to the
-    prediction: eps^2 = median((obs - mu)^2 - var_noise) / mu^2) / median(chi2_1), robust to
-    the outlying blocks the Student-t likelihood is there for; at least
-    :data:`MODEL_ERROR_FLOOR`.
+    The maximum-likelihood value of ``eps`` in the fit's own likelihood (the Student-t of
+    the sensor variance plus ``(eps mu)^2``) with every other parameter held at
+    ``theta``: a 1-D search on a grid in log eps (:data:`MODEL_ERROR_FLOOR` ..
+    :data:`MODEL_ERROR_CEIL`, 2 % steps), over the observations in ``lik.use``. Unlike a
+    median of the squared residuals less the noise, it is not biased low where the sensor
+    noise and the model error are of the same size.
     """
     mu = lik.expected_dn(np.atleast_2d(theta))[0]  # (M, C)
-    var = lik.gain[:, None] * np.maximum(mu, 0.0) / lik.n_eff[:, None] + lik.const_var[:, None]
-    excess = ((lik.obs.observed - mu) ** 2 - var) / np.maximum(mu, 1e-12) ** 2
+    var0 = lik.gain[:, None] * np.maximum(mu, 0.0) / lik.n_eff[:, None] + lik.const_var[:, None]
+    r2 = (lik.obs.observed - mu) ** 2
     if lik.use is not None:
-        excess = excess[lik.use]
-    eps2 = float(np.median(excess)) / _CHI2_1_MEDIAN
-    return float(max(MODEL_ERROR_FLOOR, np.sqrt(max(eps2, 0.0))))
+        mu, var0, r2 = mu[lik.use], var0[lik.use], r2[lik.use]
+    nu = lik.nu
+    grid = np.exp(np.arange(np.log(MODEL_ERROR_FLOOR), np.log(MODEL_ERROR_CEIL), 0.02))
+    best, best_ll = float(grid[0]), -np.inf
+    for eps in grid:
+        var = (var0 + (eps * mu) ** 2) * lik.scale2
+        ll = float(np.sum(-0.5 * np.log(var) - 0.5 * (nu + 1) * np.log1p(r2 / (var * nu))))
+        if ll > best_ll:
+            best, best_ll = float(eps), ll
+    return best

@@ -1,12 +1,17 @@
 """The sampler of the water fit: ``emcee.EnsembleSampler`` and its convergence diagnostics.
 
-The walkers start in a small ball around the maximum a posteriori point; the sampler is
-vectorised over walkers, seeded (the initial ball from ``numpy.random.default_rng(seed)``,
-emcee's moves from a ``RandomState(seed)``) and by default mixes differential-evolution
-moves (:func:`default_moves`). ``moves=`` and ``backend=`` are passed through to
+The walkers start around the maximum a posteriori point: drawn from the Laplace
+approximation of the posterior there (:func:`laplace_covariance`, a Gaussian whose
+covariance is the inverse Hessian of the log posterior) when it is given, else in a small
+ball; the sampler is vectorised over walkers, seeded (the initial walkers from
+``numpy.random.default_rng(seed)``, emcee's moves from a ``RandomState(seed)``) and by
+default mixes differential-evolution moves (:func:`default_moves`). ``moves=`` and
+``backend=`` are passed through to
 ``emcee.EnsembleSampler``. The diagnostics are the acceptance fraction per walker and the
 integrated autocorrelation time per parameter; a chain shorter than
-:data:`MIN_TAU_MULTIPLE` autocorrelation times after burn-in is reported.
+:data:`MIN_TAU_MULTIPLE` autocorrelation times after burn-in is reported. With
+``stop_when_converged`` the chain ends as soon as it passes that check (tested every
+:data:`CHECK_EVERY` steps), ``steps`` being the most it runs.
 """
 
 from __future__ import annotations
@@ -25,6 +30,11 @@ from uwlab.errors import InputError
 MIN_TAU_MULTIPLE = 50.0
 #: spread of the initial walker ball around the start point (sampling coordinates)
 INITIAL_SPREAD = 1e-3
+#: steps between two convergence checks of a chain that stops when converged
+CHECK_EVERY = 100
+#: fewest steps before a chain may stop (the autocorrelation estimate of a shorter chain
+#: is too noisy to trust)
+MIN_STEPS = 400
 
 
 class ShortChainWarning(UserWarning):
@@ -51,24 +61,70 @@ class SamplerRun:
     short_chain: str | None = None  # the message when the chain is too short, else None
 
 
+def laplace_covariance(
+    log_prob: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+    x0: NDArray[np.float64],
+    *,
+    h: float = 1e-4,
+) -> NDArray[np.float64] | None:
+    """Covariance of the Laplace approximation at ``x0``: the inverse of minus the Hessian
+    of ``log_prob`` by central differences of step ``h`` (one vectorised call of
+    1 + 2n + 2n(n - 1) points); None when it is not finite or not positive definite."""
+    n = x0.size
+    eye = np.eye(n) * h
+    pts = [x0]
+    for i in range(n):
+        pts += [x0 + eye[i], x0 - eye[i]]
+    pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+    for i, j in pairs:
+        pts += [x0 + eye[i] + eye[j], x0 + eye[i] - eye[j], x0 - eye[i] + eye[j]]
+        pts += [x0 - eye[i] - eye[j]]
+    v = np.asarray(log_prob(np.array(pts)), np.float64)
+    if not np.all(np.isfinite(v)):
+        return None
+    f0 = v[0]
+    hess = np.empty((n, n))
+    for i in range(n):
+        hess[i, i] = (v[1 + 2 * i] - 2 * f0 + v[2 + 2 * i]) / h**2
+    base = 1 + 2 * n
+    for k, (i, j) in enumerate(pairs):
+        pp, pm, mp, mm = v[base + 4 * k : base + 4 * k + 4]
+        hess[i, j] = hess[j, i] = (pp - pm - mp + mm) / (4 * h**2)
+    try:
+        cov = np.linalg.inv(-hess)
+        np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        return None
+    return np.asarray(0.5 * (cov + cov.T), np.float64)
+
+
 def initial_walkers(
     log_prob: Callable[[NDArray[np.float64]], NDArray[np.float64]],
     x0: NDArray[np.float64],
     walkers: int,
     seed: int | None,
+    cov: NDArray[np.float64] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """(walkers, n) positions in a ball of :data:`INITIAL_SPREAD` around ``x0`` with finite
-    log probability (redrawn up to 100 times), and their log probabilities."""
+    """(walkers, n) positions with finite log probability (redrawn up to 100 times), and
+    their log probabilities: drawn from N(x0, cov), or without ``cov`` in a ball of
+    :data:`INITIAL_SPREAD` around ``x0``."""
     ndim = x0.size
     rng = np.random.default_rng(seed)
-    scale = np.full(ndim, INITIAL_SPREAD)
-    p0 = x0[None, :] + scale[None, :] * rng.standard_normal((walkers, ndim))
+    if cov is None:
+        chol = np.eye(ndim) * INITIAL_SPREAD
+    else:
+        chol = np.linalg.cholesky(np.asarray(cov, np.float64))
+
+    def draw(k: int) -> NDArray[np.float64]:
+        return np.asarray(x0[None, :] + rng.standard_normal((k, ndim)) @ chol.T, np.float64)
+
+    p0 = draw(walkers)
     lp0 = log_prob(p0)
     for _ in range(100):
         bad = ~np.isfinite(lp0)
         if not np.any(bad):
             break
-        p0[bad] = x0 + scale * rng.standard_normal((int(bad.sum()), ndim))
+        p0[bad] = draw(int(bad.sum()))
         lp0[bad] = log_prob(p0[bad])
     return p0, lp0
 
@@ -115,6 +171,8 @@ def run_sampler(
     moves: Any = None,
     backend: Any = None,
     progress: Callable[[int, int], None] | None = None,
+    cov: NDArray[np.float64] | None = None,
+    stop_when_converged: bool = False,
 ) -> SamplerRun:
     """Sample ``log_prob`` (vectorised: (W, n) -> (W,)) with emcee from a ball around ``x0``.
 
@@ -134,10 +192,20 @@ def run_sampler(
         ``backend`` default: emcee's in-memory backend).
     progress : callable (i, steps), optional
         Called every 50 steps and at the last.
+    cov : (n, n) ndarray, optional
+        Covariance of the initial walkers around ``x0`` (the Laplace approximation,
+        :func:`laplace_covariance`); default a ball of :data:`INITIAL_SPREAD`.
+    stop_when_converged : bool
+        End the chain once it passes the :data:`MIN_TAU_MULTIPLE` check (burn-in the
+        same fraction of the steps run as ``burn_in`` of ``steps``), tested every
+        :data:`CHECK_EVERY` steps from :data:`MIN_STEPS` on; ``steps`` is then the most.
     """
     import emcee
 
-    p0, lp0 = initial_walkers(log_prob, x0, walkers, seed)
+    burn_frac = 0.25 if burn_in is None else int(burn_in) / max(steps, 1)
+    if not 0 <= burn_frac < 1:
+        raise InputError(f"`burn_in` must be in [0, steps), got {burn_in}")
+    p0, lp0 = initial_walkers(log_prob, x0, walkers, seed, cov)
     sampler = emcee.EnsembleSampler(
         walkers,
         x0.size,
@@ -150,14 +218,23 @@ def run_sampler(
     sampler.random_state = rstate
     state = emcee.State(p0, log_prob=lp0, random_state=rstate)
     t1 = time.perf_counter()
+    ran = steps
     for i, _ in enumerate(sampler.sample(state, iterations=steps, skip_initial_state_check=True)):
         if progress is not None and (i % 50 == 0 or i == steps - 1):
             progress(i + 1, steps)
+        n = i + 1
+        if stop_when_converged and n < steps and n >= MIN_STEPS and n % CHECK_EVERY == 0:
+            part = sampler.get_chain()
+            if convergence(part, int(n * burn_frac))[1] is None:
+                ran = n
+                if progress is not None:
+                    progress(n, n)
+                break
     seconds = time.perf_counter() - t1
     chain = sampler.get_chain()
     lp = sampler.get_log_prob()
-    burn = steps // 4 if burn_in is None else int(burn_in)
-    if not 0 <= burn < steps:
+    burn = ran // 4 if burn_in is None else (int(burn_in) if ran == steps else int(ran * burn_frac))
+    if not 0 <= burn < ran:
         raise InputError(f"`burn_in` must be in [0, steps), got {burn}")
     tau, msg = convergence(chain, burn)
     return SamplerRun(

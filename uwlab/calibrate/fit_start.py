@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -239,6 +239,7 @@ def locate_map(
     n_c_scatter: int = 7,
     board_shadow: bool = True,
     seconds: dict[str, float] | None = None,
+    note: Callable[[str], None] | None = None,
 ) -> MapSearch:
     """Build surrogate tables around the estimate of c and search the MAP on each.
 
@@ -246,8 +247,9 @@ def locate_map(
     contrast estimate ignores the albedo-proportional scatter); the next ones span
     ``c_map / c_window_factor .. c_map * c_window_factor`` and +/- 0.25 in the phase
     coordinate and must hold the MAP well inside. ``seconds`` receives the times
-    (``surrogate_<i>``, ``map_<i>``).
+    (``surrogate_<i>``, ``map_<i>``); ``note`` a line per stage (progress).
     """
+    say = note if note is not None else (lambda _msg: None)
     secs = {} if seconds is None else seconds
     chans = space.channels
     phase = space.phase
@@ -275,6 +277,10 @@ def locate_map(
         # further up
         up, down = first_window if attempt == 0 else (c_window_factor, c_window_factor)
         windows = [(max(lo * 0.9, cc / down), min(hi * 1.1, cc * up)) for cc in centre]
+        say(
+            f"tabulating the model for {obs.n_obs} observations (table {attempt + 1}, "
+            f"c {', '.join(f'{a:.3g}-{b:.3g}' for a, b in windows)} 1/m)"
+        )
         t1 = time.perf_counter()
         sur = build_surrogate(
             frames,
@@ -303,6 +309,7 @@ def locate_map(
                 nm = f"c_{c}"
                 if nm in space.free:
                     x0[space.free.index(nm)] = math.log(centre[i])
+        say(f"maximum a posteriori search (table {attempt + 1})")
         t1 = time.perf_counter()
         # a few starts in w and phase; keep the best
         cands = _start_candidates(space, x0)

@@ -62,7 +62,12 @@ from uwlab.calibrate.fit_parameters import (
     phase_of,
     phase_to_x,
 )
-from uwlab.calibrate.fit_sampler import MIN_TAU_MULTIPLE, ShortChainWarning, run_sampler
+from uwlab.calibrate.fit_sampler import (
+    MIN_TAU_MULTIPLE,
+    ShortChainWarning,
+    laplace_covariance,
+    run_sampler,
+)
 from uwlab.calibrate.fit_start import contrast_estimate, first_estimate, locate_map
 from uwlab.calibrate.surrogate import Surrogate
 from uwlab.errors import CalibrationError, InputError
@@ -114,7 +119,13 @@ class FitOptions:
         Reference k (the rig's) centring the k prior (+/- a factor 100); default from the
         contrast estimate.
     walkers, steps, burn_in, seed
-        emcee settings; ``burn_in`` default: ``steps // 4``.
+        emcee settings; ``burn_in`` default: ``steps // 4`` (of the steps run).
+    stop_when_converged : bool
+        ``steps`` is the most: the chain ends once it is :data:`MIN_TAU_MULTIPLE`
+        autocorrelation times long after burn-in (checked every 100 steps from 400 on).
+    laplace_start : bool
+        Start the walkers from the Laplace approximation at the MAP (the inverse Hessian
+        of the log posterior) instead of a small ball: the chain starts near equilibrium.
     moves, backend : optional
         Passed to ``emcee.EnsembleSampler`` (default: DEMove 0.8, DESnookerMove 0.2, and
         the in-memory backend).
@@ -150,6 +161,8 @@ class FitOptions:
     steps: int = 3000
     burn_in: int | None = None
     seed: int | None = 0
+    stop_when_converged: bool = True
+    laplace_start: bool = True
     moves: Any = None
     backend: Any = None
     block: int | None = None
@@ -276,6 +289,7 @@ def fit_water(
     options: FitOptions | None = None,
     *,
     progress: Callable[[int, int], None] | None = None,
+    note: Callable[[str], None] | None = None,
 ) -> WaterFit:
     """Fit the water to registered frames by MCMC (emcee).
 
@@ -290,6 +304,9 @@ def fit_water(
         The fit's settings (default ``FitOptions()``).
     progress : callable (i, steps), optional
         Called during sampling.
+    note : callable (str), optional
+        Called with one line at the start of each stage (first estimate, each surrogate
+        table, each MAP search, sampling).
 
     Returns
     -------
@@ -309,6 +326,8 @@ def fit_water(
     obs = build_observations(frames, block=blk, board=board)
     secs["observations"] = time.perf_counter() - t0
     fixed_d = fixed_values(opt.fixed, chans, opt.free_light_scale)
+    say = note if note is not None else (lambda _msg: None)
+    say(f"first estimate of c from the board contrast ({obs.n_obs} observations)")
     t1 = time.perf_counter()
     start = first_estimate(frames, obs, board, camera, opt.k_ref)
     secs["first_estimate"] = time.perf_counter() - t1
@@ -330,6 +349,7 @@ def fit_water(
         n_c_scatter=opt.n_c_scatter,
         board_shadow=opt.board_shadow,
         seconds=secs,
+        note=note,
     )
     warn_list = list(start.warnings) + found.warnings
     if opt.hold_back > 0:
@@ -337,6 +357,14 @@ def fit_water(
         found.likelihood.use = (np.arange(obs.n_obs) % every) != every - 1
     if opt.model_error_from_residuals:
         found.likelihood.model_error = estimate_model_error(found.likelihood, found.x)
+    t1 = time.perf_counter()
+    cov = laplace_covariance(found.likelihood.log_prob, found.x) if opt.laplace_start else None
+    secs["laplace"] = time.perf_counter() - t1
+    say(
+        f"model error {found.likelihood.model_error:.2%} (from the residuals); sampling "
+        f"{opt.walkers} walkers, at most {opt.steps} steps"
+        + (", until converged" if opt.stop_when_converged else "")
+    )
     run = run_sampler(
         found.likelihood.log_prob,
         found.x,
@@ -347,6 +375,8 @@ def fit_water(
         moves=opt.moves,
         backend=opt.backend,
         progress=progress,
+        cov=cov,
+        stop_when_converged=opt.stop_when_converged,
     )
     secs["mcmc"] = run.seconds
     if run.short_chain is not None:
