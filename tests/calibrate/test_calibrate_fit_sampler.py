@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import uwlab.calibrate.water_fit
-from uwlab.calibrate.fit_sampler import convergence, run_sampler
+from uwlab.calibrate.fit_sampler import convergence, laplace_covariance, laplace_move, run_sampler
 from uwlab.errors import InputError
 
 #: a 2-D Gaussian log density (vectorised over walkers)
@@ -63,3 +63,57 @@ def test_short_chain_is_reported():
 def test_water_fit_docstring_examples():
     result = doctest.testmod(uwlab.calibrate.water_fit)
     assert result.attempted > 0 and result.failed == 0
+
+
+#: a correlated 6-D Gaussian target (vectorised log density)
+_A = np.random.default_rng(3).standard_normal((6, 6))
+COV6 = _A @ _A.T / 6 + 0.05 * np.eye(6)
+PREC6 = np.linalg.inv(COV6)
+
+
+def log_prob6(theta: np.ndarray) -> np.ndarray:
+    t = np.atleast_2d(theta)
+    return -0.5 * np.einsum("ij,jk,ik->i", t, PREC6, t)
+
+
+def test_laplace_covariance_is_the_inverse_hessian():
+    cov = laplace_covariance(log_prob6, np.full(6, 0.1), h=1e-3)
+    assert cov is not None
+    np.testing.assert_allclose(cov, COV6, rtol=1e-6, atol=1e-9)
+    # not a maximum: no Laplace approximation
+    assert laplace_covariance(lambda t: -log_prob6(t), np.zeros(6), h=1e-3) is None
+
+
+def test_laplace_moves_sample_the_target_and_stop_once_converged():
+    run = run_sampler(
+        log_prob6, np.zeros(6), walkers=24, steps=3000, seed=2, cov=COV6, stop_when_converged=True
+    )
+    assert run.short_chain is None
+    assert run.chain.shape[0] < 1000  # stopped early: nearly independent proposals
+    assert run.burn_in == run.chain.shape[0] // 4
+    s = run.chain[run.burn_in :].reshape(-1, 6)
+    sd = np.sqrt(np.diag(COV6))
+    np.testing.assert_allclose(s.mean(axis=0) / sd, 0.0, atol=0.1)
+    np.testing.assert_allclose(np.cov(s.T) / np.outer(sd, sd), COV6 / np.outer(sd, sd), atol=0.1)
+
+
+def test_laplace_move_targets_the_posterior_not_its_proposal():
+    # the proposal is off (shifted, too narrow in one direction): the Metropolis-Hastings
+    # ratio still gives the target's mean and covariance
+    wrong = COV6.copy()
+    wrong[0, :] *= 0.5
+    wrong[:, 0] *= 0.5
+    x0 = 0.3 * np.sqrt(np.diag(COV6))
+    run = run_sampler(
+        log_prob6,
+        x0,
+        walkers=24,
+        steps=1500,
+        seed=5,
+        moves=[(laplace_move(x0, wrong), 1.0)],
+        cov=COV6,
+    )
+    s = run.chain[run.burn_in :].reshape(-1, 6)
+    sd = np.sqrt(np.diag(COV6))
+    np.testing.assert_allclose(s.mean(axis=0) / sd, 0.0, atol=0.12)
+    np.testing.assert_allclose(np.std(s, axis=0) / sd, 1.0, atol=0.1)

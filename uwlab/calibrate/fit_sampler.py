@@ -48,6 +48,64 @@ def default_moves() -> list[tuple[Any, float]]:
     return [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]
 
 
+#: degrees of freedom and widening of the multivariate-t proposal of :func:`laplace_move`
+LAPLACE_DF = 5.0
+LAPLACE_WIDEN = 1.2
+
+
+def laplace_move(
+    mean: NDArray[np.float64],
+    cov: NDArray[np.float64],
+    *,
+    df: float = LAPLACE_DF,
+    widen: float = LAPLACE_WIDEN,
+) -> Any:
+    """An independence Metropolis-Hastings move (``emcee.moves.MHMove``) whose proposal
+    is a multivariate t (``df`` degrees of freedom) centred on ``mean`` with scale matrix
+    ``widen^2 cov``: the Laplace approximation with heavier tails.
+
+    Every walker proposes a fresh draw, accepted with the Metropolis-Hastings ratio
+    ``p(y) q(x) / (p(x) q(y))``: the chain targets the exact posterior whatever the
+    proposal, and where the posterior is close to its Laplace approximation nearly every
+    proposal is accepted and successive steps are nearly independent (autocorrelation
+    times of a few steps instead of tens for differential evolution alone).
+    """
+    import emcee
+    from scipy.linalg import solve_triangular
+
+    mean = np.asarray(mean, np.float64)
+    chol = np.linalg.cholesky(np.asarray(cov, np.float64)) * widen
+    n = mean.size
+
+    def log_q(x: NDArray[np.float64]) -> NDArray[np.float64]:
+        d = solve_triangular(chol, (x - mean).T, lower=True)
+        return np.asarray(-0.5 * (df + n) * np.log1p(np.sum(d * d, axis=0) / df), np.float64)
+
+    def proposal(
+        x0: NDArray[np.float64], random: np.random.RandomState
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        k = x0.shape[0]
+        z = random.standard_normal((k, n))
+        u = random.chisquare(df, k)
+        y = mean + (z @ chol.T) * np.sqrt(df / u)[:, None]
+        return y, log_q(x0) - log_q(y)
+
+    return emcee.moves.MHMove(proposal)
+
+
+def laplace_moves(mean: NDArray[np.float64], cov: NDArray[np.float64]) -> list[tuple[Any, float]]:
+    """The fit's moves with a Laplace approximation: :func:`laplace_move` 50 %,
+    ``DEMove`` 40 %, ``DESnookerMove`` 10 % (differential evolution keeps the chain
+    mixing where the posterior is far from Gaussian)."""
+    import emcee
+
+    return [
+        (laplace_move(mean, cov), 0.5),
+        (emcee.moves.DEMove(), 0.4),
+        (emcee.moves.DESnookerMove(), 0.1),
+    ]
+
+
 @dataclass
 class SamplerRun:
     """Chain and diagnostics of :func:`run_sampler`."""
@@ -194,7 +252,8 @@ def run_sampler(
         Called every 50 steps and at the last.
     cov : (n, n) ndarray, optional
         Covariance of the initial walkers around ``x0`` (the Laplace approximation,
-        :func:`laplace_covariance`); default a ball of :data:`INITIAL_SPREAD`.
+        :func:`laplace_covariance`); default a ball of :data:`INITIAL_SPREAD`. With it
+        the default moves are :func:`laplace_moves`.
     stop_when_converged : bool
         End the chain once it passes the :data:`MIN_TAU_MULTIPLE` check (burn-in the
         same fraction of the steps run as ``burn_in`` of ``steps``), tested every
@@ -211,7 +270,9 @@ def run_sampler(
         x0.size,
         log_prob,
         vectorize=True,
-        moves=default_moves() if moves is None else moves,
+        moves=(default_moves() if cov is None else laplace_moves(x0, cov))
+        if moves is None
+        else moves,
         backend=backend,
     )
     rstate = np.random.RandomState(None if seed is None else int(seed) % (2**32)).get_state()

@@ -59,7 +59,13 @@ def add_parser(sub: Any) -> None:
         help="phase function: Henyey-Greenstein g or Fournier-Forand backscatter "
         "fraction B (default hg)",
     )
-    p.add_argument("--steps", type=int, default=2000, help="MCMC steps (default 2000)")
+    p.add_argument(
+        "--steps",
+        type=int,
+        default=3000,
+        help="most MCMC steps (default 3000); the chain stops once it is 50 "
+        "autocorrelation times long",
+    )
     p.add_argument("--walkers", type=int, default=32, help="walkers (default 32)")
     p.add_argument("--burn-in", type=int, default=None, help="steps discarded (default steps/4)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
@@ -84,7 +90,8 @@ def add_parser(sub: Any) -> None:
         "--model-error",
         type=float,
         default=None,
-        help="relative model error added to the noise (default 0.01)",
+        help="relative model error while the MAP is searched (default 0.01); the sampling "
+        "uses the one estimated from the residuals there",
     )
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
@@ -165,6 +172,13 @@ def _contributions(fit: Any, names: list[str]) -> list[dict[str, Any]]:
 
 
 def run(args: argparse.Namespace) -> int:
+    # the first line comes before the fit's imports (seconds on a busy machine)
+    if not args.quiet:
+        print(
+            f"uwlab calibrate water: {len(args.inputs)} input(s); loading the fit",
+            file=sys.stderr,
+            flush=True,
+        )
     from uwlab.calibrate.fit_frames import prepare_frames
     from uwlab.calibrate.fit_likelihood import MODEL_ERROR
     from uwlab.calibrate.fit_parameters import parse_fix
@@ -212,16 +226,18 @@ def run(args: argparse.Namespace) -> int:
     fixed = parse_fix(args.fix, channels, args.phase, k_rig)
     if args.free_light_scale and not all(f"k_{c}" in fixed for c in channels):
         raise InputError("--free-light-scale needs k fixed (--fix k=rig or values)")
-    progress = not args.quiet and sys.stderr.isatty()
+    progress = not args.quiet
+    tty = sys.stderr.isatty()
     t0 = time.perf_counter()
-    inputs, early_skipped = _load_inputs(args, rig)
-    if not inputs and not early_skipped:
-        raise InputError("no frames given")
 
     def note(msg: str) -> None:
         if not args.quiet:
-            print(msg, file=sys.stderr, flush=True)
+            print(f"[{time.perf_counter() - t0:5.1f} s] {msg}", file=sys.stderr, flush=True)
 
+    note("reading the frames")
+    inputs, early_skipped = _load_inputs(args, rig)
+    if not inputs and not early_skipped:
+        raise InputError("no frames given")
     note(f"registering {len(inputs)} frames")
     frames, skipped, cam_fit = prepare_frames(
         inputs, board, rig.camera, rig.sensor, bin_factor=args.bin, progress=note
@@ -251,26 +267,34 @@ def run(args: argparse.Namespace) -> int:
     )
 
     t_first: list[float] = []
+    last_line = [-1.0]
 
     def say(i: int, n: int) -> None:
         now = time.perf_counter()
         if not t_first:
             t_first.append(now - 1e-9)
         eta = (now - t_first[0]) / max(i - 1, 1) * (n - i) if i > 1 else float("nan")
-        eta_s = f", about {eta:.0f} s left" if math.isfinite(eta) else ""
-        print(f"\rsampling {i}/{n}{eta_s}   ", end="", file=sys.stderr, flush=True)
+        eta_s = f", at most about {eta:.0f} s left" if math.isfinite(eta) and i < n else ""
+        msg = f"sampling step {i}/{n}{eta_s}"
+        if tty:
+            print(f"\r{msg}   ", end="" if i < n else "\n", file=sys.stderr, flush=True)
+        elif i == n or now - last_line[0] >= 5.0:  # a log file: a line every 5 s
+            last_line[0] = now
+            note(msg)
 
-    note(
-        f"{len(frames)} frames registered; tabulating the model and locating the maximum "
-        "a posteriori point"
-    )
+    note(f"{len(frames)} frames registered")
 
     with warnings.catch_warnings():  # the CLI reports fit.warnings itself
         warnings.simplefilter("ignore", ShortChainWarning)
-        fit = fit_water(frames, board, cam_fit, options, progress=say if progress else None)
+        fit = fit_water(
+            frames,
+            board,
+            cam_fit,
+            options,
+            progress=say if progress else None,
+            note=note if progress else None,
+        )
         fixed = dict(fit.space.fixed)
-    if progress:
-        print(file=sys.stderr)
     contributions = _contributions(fit, [f.name for f in frames])
     for row in contributions:
         note(
