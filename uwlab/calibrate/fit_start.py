@@ -106,7 +106,13 @@ def contrast_estimate(
     c_est = np.empty(nc)
     k_est = np.empty(nc)
     for ch in range(nc):
-        good = o[:, ch] > 0
+        good = (o[:, ch] > 0) & (a[:, ch] > 0)
+        if int(good.sum()) < 4:
+            # no usable contrast in this channel (dark or saturated): no estimate, not c = 0
+            raise CalibrationError(
+                f"channel {ch}: {int(good.sum())} white/black block pairs with a positive "
+                "contrast, too few for a first estimate of c"
+            )
         y = np.log(o[good, ch] / (a[good, ch] * sc[good]))
         best = (np.inf, 0.0, 0.0)
         for jn, cv in enumerate(c_nodes):

@@ -1,0 +1,38 @@
+"""Simulation-based calibration of the water fit, reduced (the full run: bench/water_fit_sbc.py).
+
+Sessions drawn from the prior's box (uwlab.calibrate.fit_sbc), rendered by uwlab's model
+with a 1 % per-pixel model error and sensor noise, fitted with the defaults: the 68 % and
+95 % intervals must hold the truth about as often as they say. With 12 trials x 10
+parameters the pooled coverage has a binomial sd of ~4 % (68 %) and ~2 % (95 %); the
+bounds are about 3 sd wide (trials share the parameters' correlations).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uwlab.calibrate.fit_sbc import coverage, run_sbc, scaled_rig
+from uwlab.scene import load_board, load_rig
+
+FIX = Path(__file__).resolve().parents[2] / "fixtures" / "calib_sessions"
+
+
+@pytest.mark.slow
+def test_sbc_intervals_cover_the_truth():
+    rig = scaled_rig(load_rig(FIX / "rig.toml"), 64)
+    board = load_board(FIX / "board.toml")
+    trials = run_sbc(rig, board, 12, seed0=2000, model_error=0.01)
+    cov = coverage(trials)
+    c68 = float(np.mean([v[0] for v in cov.values()]))
+    c95 = float(np.mean([v[1] for v in cov.values()]))
+    assert 0.55 <= c68 <= 0.81, cov
+    assert 0.89 <= c95 <= 0.995, cov
+    # the model error is estimated from the residuals, not assumed: the injected 1 % per
+    # pixel is 0.5 % on 2x2-pixel blocks, plus nothing the sensor noise explains
+    me = np.median([t.model_error for t in trials])
+    assert 0.002 <= me <= 0.01
+    # the chains pass the fit's own convergence check
+    assert min(t.tau_multiple for t in trials) >= 50
