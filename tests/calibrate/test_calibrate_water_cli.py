@@ -60,7 +60,18 @@ def test_cli_fit_writes_water_chain_report(sim_session, capsys):
     # the open-water frame (no board) is listed and skipped
     assert [s["name"] for s in doc["frames_skipped"]] == ["f00002"]
     assert "skipped f00002" in captured.err
-    assert "sampling" not in captured.err  # no progress off a TTY
+    # progress off a TTY: a first line before the fit's imports, then one per stage
+    assert captured.err.splitlines()[0].startswith("uwlab calibrate water: 1 input(s)")
+    for stage in (
+        "registering 3 frames",
+        "first estimate of c",
+        "tabulating the model",
+        "maximum a posteriori search",
+        "from the residuals); sampling 24 walkers",
+        "sampling step 60/60",
+    ):
+        assert stage in captured.err, stage
+    assert "N/50" not in captured.err and "tau:" not in captured.err  # emcee's own text
     water, post = load_water_file(out)
     assert post is not None
     assert set(post) >= {"c_R", "w_G", "g", "k_B", "a_R", "b_B", "sampler", "chain"}
@@ -89,6 +100,9 @@ def test_cli_fit_writes_water_chain_report(sim_session, capsys):
     assert main(args[:-1]) == 2
     assert out.read_bytes() == before
     assert "--overwrite" in capsys.readouterr().err
+    # --quiet: nothing on stderr (the skipped frame and warnings are in the outputs)
+    assert main([*args[:-1], "--overwrite", "--quiet"]) == 0
+    assert capsys.readouterr().err == ""
 
 
 def test_cli_too_few_frames_is_exit_2(sim_session, capsys):

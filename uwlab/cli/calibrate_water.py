@@ -95,7 +95,11 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
-    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.add_argument(
+        "--quiet",
+        action="store_true",
+        help="nothing on stderr but errors (warnings and skipped frames stay in --out)",
+    )
     p.set_defaults(func=run, calibrate_func=run)
 
 
@@ -182,7 +186,6 @@ def run(args: argparse.Namespace) -> int:
     from uwlab.calibrate.fit_frames import prepare_frames
     from uwlab.calibrate.fit_likelihood import MODEL_ERROR
     from uwlab.calibrate.fit_parameters import parse_fix
-    from uwlab.calibrate.fit_sampler import ShortChainWarning
     from uwlab.calibrate.report import save_chain, water_table, write_report
     from uwlab.calibrate.water_fit import FitOptions, fit_water
     from uwlab.io.atomic import write_text_atomic
@@ -244,7 +247,8 @@ def run(args: argparse.Namespace) -> int:
     )
     all_skipped = [(n, r) for n, r in early_skipped] + [(s.name, s.reason) for s in skipped]
     for name, reason in all_skipped:
-        print(f"skipped {name}: {reason}", file=sys.stderr)
+        if not args.quiet:
+            print(f"skipped {name}: {reason}", file=sys.stderr)
     if len(frames) < args.min_frames:
         raise InputError(
             f"board registered in {len(frames)} of {len(frames) + len(all_skipped)} frames, "
@@ -284,8 +288,10 @@ def run(args: argparse.Namespace) -> int:
 
     note(f"{len(frames)} frames registered")
 
-    with warnings.catch_warnings():  # the CLI reports fit.warnings itself
-        warnings.simplefilter("ignore", ShortChainWarning)
+    # the CLI reports fit.warnings itself, in its own words; no library's warning text
+    # (numpy's overflow notes, emcee's) reaches stderr
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
         fit = fit_water(
             frames,
             board,
@@ -341,8 +347,9 @@ def run(args: argparse.Namespace) -> int:
             f"acceptance {np.mean(fit.acceptance):.3f}; max tau {np.nanmax(fit.tau):.1f} "
             f"steps; chain {fit.n_steps} steps x {fit.chain.shape[1]} walkers"
         )
-        for w in fit.warnings:
-            print(f"warning: {w}", file=sys.stderr)
+        if not args.quiet:  # the warnings are also in water.toml's [posterior]
+            for w in fit.warnings:
+                print(f"warning: {w}", file=sys.stderr)
         print(
             f"wrote {out} and {chain_path}"
             + (f" and {len(figures)} figures in {report}" if report else "")
