@@ -79,14 +79,25 @@ def main() -> int:
     ap.add_argument("--model-error", type=float, default=0.01)
     ap.add_argument("--seed0", type=int, default=1000)
     ap.add_argument("--plot", type=Path, default=None)
-    ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--json", type=Path, default=None, help="trials so far, after each")
+    ap.add_argument(
+        "--from-json",
+        type=Path,
+        nargs="+",
+        default=None,
+        help="no new trials: summarise and plot these runs' trials",
+    )
     args = ap.parse_args()
     rig = scaled_rig(load_rig(HERE / "rig.toml"), args.width)
     board = load_board(HERE / "board.toml")
     t0 = time.perf_counter()
+    done: list[SbcTrial] = []
 
     def say(i: int, n: int, tr: SbcTrial) -> None:
         el = time.perf_counter() - t0
+        done.append(tr)
+        if args.json is not None:  # after every trial: a partial run is not lost
+            args.json.write_text(json.dumps([t.__dict__ for t in done], indent=1))
         print(
             f"trial {i}/{n}: {tr.seconds:.0f} s, {tr.n_steps} steps ({tr.tau_multiple:.0f} tau), "
             f"model error {tr.model_error:.2%}, in 95 %: "
@@ -95,9 +106,12 @@ def main() -> int:
             flush=True,
         )
 
-    trials = run_sbc(
-        rig, board, args.trials, seed0=args.seed0, model_error=args.model_error, progress=say
-    )
+    if args.from_json:
+        trials = [SbcTrial(**d) for f in args.from_json for d in json.loads(f.read_text())]
+    else:
+        trials = run_sbc(
+            rig, board, args.trials, seed0=args.seed0, model_error=args.model_error, progress=say
+        )
     cov = coverage(trials)
     print(f"SBC: {len(trials)} trials, {time.perf_counter() - t0:.0f} s")
     print(f"{'parameter':12s} {'68 %':>6s} {'95 %':>6s}  (ratio to nominal)")
@@ -114,8 +128,6 @@ def main() -> int:
         f"chains: median {np.median([t.n_steps for t in trials]):.0f} steps, "
         f"min {min(t.tau_multiple for t in trials):.0f} tau after burn-in"
     )
-    if args.json is not None:
-        args.json.write_text(json.dumps([t.__dict__ for t in trials], indent=1))
     if args.plot is not None:
         plot(trials, args.plot, args.width, args.model_error)
         print(f"wrote {args.plot}")

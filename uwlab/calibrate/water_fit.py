@@ -68,7 +68,12 @@ from uwlab.calibrate.fit_sampler import (
     laplace_covariance,
     run_sampler,
 )
-from uwlab.calibrate.fit_start import contrast_estimate, first_estimate, locate_map
+from uwlab.calibrate.fit_start import (
+    contrast_estimate,
+    first_estimate,
+    locate_map,
+    maximize_posterior,
+)
 from uwlab.calibrate.surrogate import Surrogate
 from uwlab.errors import CalibrationError, InputError
 from uwlab.optics.water import Water
@@ -355,10 +360,18 @@ def fit_water(
     if opt.hold_back > 0:
         every = max(2, int(round(1.0 / opt.hold_back)))
         found.likelihood.use = (np.arange(obs.n_obs) % every) != every - 1
+    x_map = found.x
     if opt.model_error_from_residuals:
-        found.likelihood.model_error = estimate_model_error(found.likelihood, found.x)
+        lik = found.likelihood
+        lik.model_error = estimate_model_error(lik, x_map)
+        # the MAP of the likelihood that is sampled (its model error, without the held-back
+        # observations): the centre of the Laplace approximation; then eps once more there
+        t1 = time.perf_counter()
+        x_map = maximize_posterior(lik, x_map)
+        lik.model_error = estimate_model_error(lik, x_map)
+        secs["map_final"] = time.perf_counter() - t1
     t1 = time.perf_counter()
-    cov = laplace_covariance(found.likelihood.log_prob, found.x) if opt.laplace_start else None
+    cov = laplace_covariance(found.likelihood.log_prob, x_map) if opt.laplace_start else None
     secs["laplace"] = time.perf_counter() - t1
     say(
         f"model error {found.likelihood.model_error:.2%} (from the residuals); sampling "
@@ -367,7 +380,7 @@ def fit_water(
     )
     run = run_sampler(
         found.likelihood.log_prob,
-        found.x,
+        x_map,
         walkers=opt.walkers,
         steps=opt.steps,
         seed=opt.seed,
@@ -389,7 +402,7 @@ def fit_water(
         burn_in=run.burn_in,
         acceptance=run.acceptance,
         tau=run.tau,
-        map_theta=found.x,
+        map_theta=x_map,
         seed=opt.seed,
         seconds=secs,
         surrogate=found.surrogate,
