@@ -136,7 +136,7 @@ def simulate_session(
     sensor = dataclasses.replace(rig.sensor, k=k)
     frames = []
     for i, ((dist, rv), t) in enumerate(zip(poses, exposures_s, strict=True)):
-        pose = pose_from_rt(rv, centred_tvec(board, dist, rv))
+        pose = pose_from_rt(rv, [float(v) for v in centred_tvec(board, dist, rv)])
         scene = Scene(rig, water, [board_plane(board, pose.R, pose.t)])
         rad = np.asarray(render(scene, orders="single")["total"], np.float64)
         rad = rad * (1.0 + model_error * rng.standard_normal(rad.shape))
