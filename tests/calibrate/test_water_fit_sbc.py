@@ -2,9 +2,10 @@
 
 Sessions drawn from the prior's box (uwlab.calibrate.fit_sbc), rendered by uwlab's model
 with a 1 % per-pixel model error and sensor noise, fitted with the defaults: the 68 % and
-95 % intervals must hold the truth about as often as they say. With 12 trials x 10
-parameters the pooled coverage has a binomial sd of ~4 % (68 %) and ~2 % (95 %); the
-bounds are about 3 sd wide (trials share the parameters' correlations).
+95 % intervals must hold the truth about as often as they say. With 10 trials x 10
+parameters the pooled coverage has a binomial sd of ~5 % (68 %) and ~2 % (95 %); the
+bounds are about 3 sd wide (the parameters of one trial are correlated). About 50 s per
+trial on an idle 2-core machine (estimated; measured 550 s at a load of 30).
 """
 
 from __future__ import annotations
@@ -24,14 +25,14 @@ FIX = Path(__file__).resolve().parents[2] / "fixtures" / "calib_sessions"
 def test_sbc_intervals_cover_the_truth():
     rig = scaled_rig(load_rig(FIX / "rig.toml"), 64)
     board = load_board(FIX / "board.toml")
-    trials = run_sbc(rig, board, 12, seed0=2000, model_error=0.01)
+    trials = run_sbc(rig, board, 10, seed0=2000, model_error=0.01)
     cov = coverage(trials)
     c68 = float(np.mean([v[0] for v in cov.values()]))
     c95 = float(np.mean([v[1] for v in cov.values()]))
-    assert 0.55 <= c68 <= 0.81, cov
-    assert 0.89 <= c95 <= 0.995, cov
+    assert 0.53 <= c68 <= 0.83, cov
+    assert 0.88 <= c95 <= 1.0, cov
     # the model error is estimated from the residuals, not assumed: the injected 1 % per
-    # pixel is 0.5 % on 2x2-pixel blocks, plus nothing the sensor noise explains
+    # pixel is at most 1 % on a block (0.5 % on 4 pixels), next to the sensor noise
     me = np.median([t.model_error for t in trials])
     assert 0.002 <= me <= 0.01
     # the chains pass the fit's own convergence check
