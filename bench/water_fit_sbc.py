@@ -48,6 +48,7 @@ def plot(trials: list[SbcTrial], path: Path, width: int, model_error: float) -> 
     sd = np.sqrt(n / bins * (1 - 1 / bins))
     ax.axhspan(exp - 2 * sd, exp + 2 * sd, color="0.85", zorder=0)
     ax.axhline(exp, color="0.5", lw=0.8)
+    ax.set_ylim(bottom=0)
     ax.set_xticks(range(len(names)), names)
     ax.set_ylabel("trials per rank decile")
     ax.set_title(
