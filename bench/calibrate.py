@@ -96,11 +96,15 @@ def main() -> None:
                 k_ref=k_rig,
                 stop_when_converged=False,
                 laplace_start=False,
+                board_shadow=False,
             )
             fit_old = fit_water(frames, board, cam, old)
             t_old = t_prep + time.perf_counter() - t0
         t0 = time.perf_counter()
-        opts = FitOptions(steps=args.steps, walkers=args.walkers, seed=1, k_ref=k_rig)
+        # the session is a uwlab render, which has no visibility term: no board shadow
+        opts = FitOptions(
+            steps=args.steps, walkers=args.walkers, seed=1, k_ref=k_rig, board_shadow=False
+        )
         fit = fit_water(frames, board, cam, opts)
         t_fit = time.perf_counter() - t0
     # baseline 2: one vectorised likelihood call of all walkers
