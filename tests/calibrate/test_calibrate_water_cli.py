@@ -63,7 +63,7 @@ def test_cli_fit_writes_water_chain_report(sim_session, capsys):
     # progress off a TTY: a first line before the fit's imports, then one per stage
     assert captured.err.splitlines()[0].startswith("uwlab calibrate water: 1 input(s)")
     for stage in (
-        "registering 3 frames",
+        "registering 2 frames",  # the open-water frame is skipped from its sidecar
         "first estimate of c",
         "tabulating the model",
         "maximum a posteriori search",
