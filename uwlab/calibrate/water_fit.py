@@ -228,11 +228,14 @@ class WaterFit:
         return out
 
     def water(self) -> Water:
-        """The posterior-median water."""
+        """The posterior-median water: median c and w per channel, a = c (1 - w), b = c w
+        (so that its extinction is the median c; median a + median b is not)."""
         s = self.summary()
         ch = self.space.channels
-        a = np.array([s[f"a_{x}"]["median"] for x in ch])
-        b = np.array([s[f"b_{x}"]["median"] for x in ch])
+        c = np.array([s[f"c_{x}"]["median"] for x in ch])
+        w = np.array([s[f"w_{x}"]["median"] for x in ch])
+        a = c * (1 - w)
+        b = c * w
         return Water(a, b, phase_of(self.space.phase, s[self.space.phase_name]["median"]), ch)
 
     @property
