@@ -57,6 +57,9 @@ class FrameData:
     #: the pixel-centre classes of the registration (margin from every albedo edge)
     pattern: NDArray[np.float64] | None = None
     cover: NDArray[np.float64] | None = None
+    #: no board (and no other surface) in view: every pixel is open water, a
+    #: backscatter-only observation (the registration holds no board pixels)
+    open_water: bool = False
 
     def pixel_albedo(self, board: Board) -> NDArray[np.float64] | None:
         """(H * W, C) footprint-mean albedo, or None without a footprint pattern."""

@@ -10,7 +10,7 @@ operator of :mod:`uwlab.model`, as :func:`uwlab.model.render` does.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from uwlab.calibrate.registration import Registration, board_plane
 from uwlab.errors import CalibrationError
 from uwlab.model.blur import BlurOperator
-from uwlab.model.geometry import Geometry, light_geometry
+from uwlab.model.geometry import Geometry, LightGeometry, light_geometry
 from uwlab.model.tables import LightTable
 from uwlab.optics.phase import PhaseFunction
 from uwlab.optics.water import Water
@@ -98,10 +98,37 @@ def grid_water(c_nodes: NDArray[np.float64], phase: PhaseFunction) -> Water:
     return Water(c * (1 - W_REF), c * W_REF, phase, tuple(f"n{i}" for i in range(c.size)))
 
 
+#: a blur source: (points (K, 3), normals (K, 3), light geometry, lights) -> irradiance
+#: (K, n) [W/m^2] at those surface points, one column per water channel
+BlurSource = Callable[
+    [NDArray[np.float64], NDArray[np.float64], LightGeometry, LightTable], NDArray[np.float64]
+]
+
+
 def blur_basis(
     camera: Camera, plane: Plane, geom: Geometry, water: Water, lights: LightTable
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Blur (N, n) of the two basis textures, as :func:`uwlab.model.render` forms it."""
+    return blur_bases(camera, plane, geom, water, lights)[0]
+
+
+def blur_bases(
+    camera: Camera,
+    plane: Plane,
+    geom: Geometry,
+    water: Water,
+    lights: LightTable,
+    sources: Sequence[BlurSource] | None = None,
+) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
+    """Blur (N, n) of the two basis textures lit by each of ``sources``, one operator.
+
+    The operator is the blur of ``water`` (its scattering, phase function and extinction);
+    a source gives the irradiance of the surface points whose reflected light it blurs.
+    Default: one source, the direct irradiance in ``water`` (what
+    :func:`uwlab.model.render` forms for single scattering). The all-orders model blurs
+    with the scattered water the light of the quasi-direct irradiance E(c1) plus the
+    wide-angle scattered irradiance E_sc (:class:`uwlab.model.multiple.AllOrdersAssembly`).
+    """
     op = BlurOperator(
         geom.rays,
         geom.solid_angle,
@@ -114,35 +141,54 @@ def blur_basis(
         normals=geom.hit.normal,
     )
     n = water.n_channels
-    e = geom.light_geom.irradiance(lights.intensity, water.extinction)  # (N, n)
-    outs: list[NDArray[np.float64]] = []
+    if sources is None:
+
+        def direct(
+            pts: NDArray[np.float64],
+            nrm: NDArray[np.float64],
+            lg: LightGeometry,
+            lt: LightTable,
+        ) -> NDArray[np.float64]:
+            return lg.irradiance(lt.intensity, water.extinction)
+
+        sources = [direct]
+    if not op.enabled:
+        zero = np.zeros((geom.n_pixels, n))
+        return [(zero, zero.copy()) for _ in sources]
     outside_hits = []
-    if op.enabled:
-        for r in op.outside_rays():
-            hit = plane.intersect(r, 2)
-            valid = np.isfinite(hit.t)
-            pts = r * np.where(valid, hit.t, 0.0)[:, None]
-            lg = light_geometry(pts, hit.normal, lights)
-            lg.g[:, ~valid] = 0.0
-            eo = lg.irradiance(lights.intensity, water.extinction)
-            outside_hits.append((hit.albedo, eo, valid, np.where(valid, hit.t, 1.0)))
-    for j in range(2):
-        lout = geom.hit.albedo[:, j : j + 1] * e / np.pi
-        lout[~geom.valid] = 0.0
-        outside = outside_range = None
-        if op.enabled:
+    for r in op.outside_rays():
+        hit = plane.intersect(r, 2)
+        valid = np.isfinite(hit.t)
+        pts = r * np.where(valid, hit.t, 0.0)[:, None]
+        lg = light_geometry(pts, hit.normal, lights)
+        lg.g[:, ~valid] = 0.0
+        outside_hits.append((hit, pts, lg, valid, np.where(valid, hit.t, 1.0)))
+    out: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = []
+    for src in sources:
+        e = src(geom.points, geom.hit.normal, geom.light_geom, lights)  # (N, n)
+        e_out = []
+        for hit, pts, lg, valid, _ in outside_hits:
+            eo = np.zeros((pts.shape[0], n))
+            if np.any(valid):
+                eo[valid] = src(pts[valid], hit.normal[valid], _subset(lg, valid), lights)
+            e_out.append(eo)
+        pair = []
+        for j in range(2):
+            lout = geom.hit.albedo[:, j : j + 1] * e / np.pi
+            lout[~geom.valid] = 0.0
             outside, outside_range = [], []
-            for alb, eo, valid, rng in outside_hits:
-                o = alb[:, j : j + 1] * eo / np.pi
+            for (hit, _, _, valid, rng), eo in zip(outside_hits, e_out, strict=True):
+                o = hit.albedo[:, j : j + 1] * eo / np.pi
                 o[~valid] = 0.0
                 outside.append(o)
                 outside_range.append(rng)
-        outs.append(
-            op.forward(lout * geom.solid_angle[:, None], outside, outside_range)
-            if op.enabled
-            else np.zeros((geom.n_pixels, n))
-        )
-    return outs[0], outs[1]
+            pair.append(op.forward(lout * geom.solid_angle[:, None], outside, outside_range))
+        out.append((pair[0], pair[1]))
+    return out
+
+
+def _subset(lg: LightGeometry, keep: NDArray[np.bool_]) -> LightGeometry:
+    return LightGeometry(lg.s[:, keep], lg.g[:, keep])
 
 
 def block_mean(
