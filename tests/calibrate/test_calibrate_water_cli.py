@@ -57,9 +57,16 @@ def test_cli_fit_writes_water_chain_report(sim_session, capsys):
     assert main(args) == 0
     captured = capsys.readouterr()
     doc = json.loads(captured.out)
-    # the open-water frame (no board) is listed and skipped
-    assert [s["name"] for s in doc["frames_skipped"]] == ["f00002"]
-    assert "skipped f00002" in captured.err
+    # the open-water frame (no board; its sidecar's target is null) enters the fit as
+    # backscatter-only observations, and the report says so
+    assert doc["frames_skipped"] == []
+    assert doc["frames_used"] == ["f00000", "f00001", "f00002"]
+    roles = {r["name"]: r for r in doc["frame_contributions"]}
+    assert roles["f00002"]["role"] == "open water (backscatter only)"
+    assert roles["f00002"]["board_observations"] == 0
+    assert roles["f00002"]["water_observations"] > 50
+    assert roles["f00000"]["role"] == "board" and roles["f00000"]["board_observations"] > 50
+    assert "f00002: open water, backscatter only" in captured.err
     assert "sampling" not in captured.err  # no progress off a TTY
     water, post = load_water_file(out)
     assert post is not None
@@ -106,11 +113,11 @@ def test_cli_too_few_frames_is_exit_2(sim_session, capsys):
         "--pose",
         "sidecar",
         "--min-frames",
-        "3",
+        "4",
     ]
     assert main(args) == 2
     err = capsys.readouterr().err
-    assert "board registered in 2 of 3 frames, need at least 3" in err
+    assert "board registered in 3 of 3 frames (open water in 1), need at least 4" in err
     assert not (root / "w3.toml").exists()
 
 

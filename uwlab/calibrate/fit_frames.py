@@ -117,6 +117,9 @@ class FrameInput:
     gain_e: float
     lights: list[Light]  # intensities as applied (rig intensity x relative output)
     pose: Pose | None = None  # known pose (skips detection)
+    #: the frame shows open water only (the plan's or sidecar's scene has no board): every
+    #: pixel is a backscatter-only observation; a board found in it is an error
+    open_water: bool = False
 
 
 def auto_bin(camera: Camera, target_width: int = 160) -> int:
@@ -135,6 +138,10 @@ def prepare_frames(
     progress: Callable[[str], None] | None = None,
 ) -> tuple[list[FrameData], list[SkippedFrame], Camera]:
     """Pose, bin and register every frame; frames without the board are listed and skipped.
+
+    Frames declared open water (``FrameInput.open_water``: the plan's or sidecar's scene
+    has no board) are kept: every pixel is open water, a backscatter-only observation
+    (:func:`open_water_registration`); one in which the board is detected is skipped.
 
     With ``footprint`` (default) every fit pixel whose footprint lies wholly on the board is
     used, with its box-filtered albedo (:func:`footprint_pattern`), and open-water pixels
@@ -174,6 +181,45 @@ def prepare_frames(
                 f"{fin.name}: Bayer mosaic frames are not supported by the water fit; "
                 "give demosaiced (H, W, 3) frames"
             )
+        if fin.open_water:
+            if fin.pose is not None:
+                raise InputError(f"{fin.name}: an open-water frame has no board pose")
+            try:
+                det = detect(img, board, name=fin.name)
+                estimate_pose(det, board, camera)
+            except BoardNotFoundError:
+                pass
+            else:
+                skipped.append(
+                    SkippedFrame(fin.name, "declared open water, but the board is in view")
+                )
+                if progress is not None:
+                    progress(f"{fin.name}: skipped (declared open water, but the board is in view)")
+                continue
+            if progress is not None:
+                progress(f"{fin.name}: open water (backscatter only)")
+            small = bin_image(img, s)
+            sat_b = bin_mask_any(
+                np.any(img.astype(np.float64) >= sensor.white_level - 0.5, axis=-1), s
+            )
+            frames.append(
+                FrameData(
+                    name=fin.name,
+                    registration=open_water_registration(small, cam_fit, fin.lights, fin.name),
+                    image=small,
+                    saturated=sat_b,
+                    lights=list(fin.lights),
+                    exposure_s=float(fin.exposure_s),
+                    gain_e=float(fin.gain_e),
+                    black_level=float(sensor.black_level),
+                    white_level=float(sensor.white_level),
+                    read_noise_dn=float(sensor.read_noise_dn),
+                    npix=s * s,
+                    flat=flat,
+                    open_water=True,
+                )
+            )
+            continue
         pose = fin.pose
         how = "pose given"
         if pose is None:
@@ -220,6 +266,55 @@ def prepare_frames(
             )
         )
     return frames, skipped, cam_fit
+
+
+#: where the open-water registration puts the (absent) board: behind the camera, so that
+#: no pixel ray meets its plane
+_NO_BOARD_T = np.array([0.0, 0.0, -1.0e6])
+
+
+def open_water_registration(
+    image: NDArray[np.float64], camera: Camera, lights: Sequence[Light], name: str
+) -> Registration:
+    """The registration of a frame with no surface in view: no board pixels, every pixel
+    open water (the pose is a placeholder behind the camera; ``n_corners`` is 0)."""
+    h, w = camera.shape
+    img = np.asarray(image, np.float32)
+    if img.ndim == 2:
+        img = img[..., None]
+    nl = len(lights)
+    rows, cols = np.nonzero(np.ones((h, w), bool))
+    empty_i = np.zeros(0, np.intp)
+    return Registration(
+        image_shape=(h, w),
+        R=np.eye(3),
+        t=_NO_BOARD_T.copy(),
+        pose_rms_px=0.0,
+        n_corners=0,
+        margin_px=0.0,
+        margin_m=0.0,
+        rows=empty_i,
+        cols=empty_i.copy(),
+        board_xy=np.zeros((0, 2)),
+        albedo_class=np.zeros(0, np.int8),
+        albedo=np.zeros((0, img.shape[-1])),
+        range_m=np.zeros(0),
+        points=np.zeros((0, 3)),
+        normal=np.array([0.0, 0.0, -1.0]),
+        cos_camera=np.zeros(0),
+        cos_lights=np.zeros((0, nl)),
+        light_range_m=np.zeros((0, nl)),
+        edge_distance_px=np.zeros(0),
+        observed=np.zeros((0, img.shape[-1]), np.float32),
+        water_rows=rows,
+        water_cols=cols,
+        water_observed=img[rows, cols],
+        board_mask=np.zeros((h, w), bool),
+        sample_mask=np.zeros((h, w), bool),
+        water_mask=np.ones((h, w), bool),
+        light_names=tuple(lt.name for lt in lights),
+        name=name,
+    )
 
 
 @dataclass

@@ -89,7 +89,8 @@ class Likelihood:
         ch = self.space.channels
         c = np.stack([p[f"c_{x}"] for x in ch], axis=1)
         x = phase_to_x(self.space.phase, p[self.space.phase_name])
-        inside = self.surrogate.inside(c, x)
+        w = np.stack([p[f"w_{x}"] for x in ch], axis=1)
+        inside = self.surrogate.inside(c, x, c * w)
         if not np.any(inside):
             return out
         mu = self.expected_dn(th[inside])  # (W, M, C)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -239,6 +239,8 @@ def locate_map(
     n_c_scatter: int = 7,
     board_shadow: bool = True,
     seconds: dict[str, float] | None = None,
+    orders: str = "single",
+    progress: Callable[[str], None] | None = None,
 ) -> MapSearch:
     """Build surrogate tables around the estimate of c and search the MAP on each.
 
@@ -267,6 +269,7 @@ def locate_map(
     x_prior = x_window
     x_half = 0.25  # half-width of the refined phase window (atanh g | log B)
     centre = start.c.copy()
+    w_wins = [(0.05, 0.95)] * len(chans)
     x0 = None
     window_log: list[Any] = []
     for attempt in range(3):
@@ -287,6 +290,9 @@ def locate_map(
             n_x=n_x if attempt > 0 else 5,
             n_c_scatter=n_c_scatter + (first_extra if attempt == 0 else 0),
             board_shadow=board_shadow,
+            orders=orders,
+            w_windows=w_wins,
+            progress=progress,
         )
         secs[f"surrogate_{attempt}"] = time.perf_counter() - t1
         lik = Likelihood(space, sur, obs, frames, model_error=model_error)
@@ -313,8 +319,11 @@ def locate_map(
         bhi = np.array([lik.hi[i] for i in range(len(space.free))])
         for i, nm in enumerate(space.free):
             if nm.startswith("c_"):
-                gsc = sur.c_scatter[chans.index(nm[2:])]
-                blo[i], bhi[i] = gsc.lo + 1e-6, gsc.hi - 1e-6
+                clo, chi = sur.c_bounds[chans.index(nm[2:])]
+                blo[i], bhi[i] = clo + 1e-6, chi - 1e-6
+            if nm.startswith("w_") and orders != "single":
+                wlo, whi = sur.w_bounds[chans.index(nm[2:])]
+                blo[i], bhi[i] = max(blo[i], wlo + 1e-6), min(bhi[i], whi - 1e-6)
             if nm == space.phase_name:
                 blo[i], bhi[i] = sur.x.lo + 1e-6, sur.x.hi - 1e-6
         for j in order[:2]:
@@ -334,9 +343,19 @@ def locate_map(
         window_log.append((windows, c_map.tolist(), pos.tolist(), float(xpos)))
         # the first table is coarse (it only locates the MAP); later ones must hold the
         # MAP well inside
-        if attempt > 0 and np.all((pos > 0.05) & (pos < 0.95)) and 0.05 < xpos < 0.95:
+        w_ok = True
+        if orders != "single":
+            for i, c in enumerate(chans):
+                wv = float(p[f"w_{c}"][0])
+                wlo, whi = sur.w_bounds[i]
+                if f"w_{c}" not in fixed_d and whi > wlo:
+                    wp = (wv - wlo) / (whi - wlo)
+                    w_ok &= (0.05 < wp < 0.95) or (whi >= 0.99 and wp >= 0.05)
+        if attempt > 0 and np.all((pos > 0.05) & (pos < 0.95)) and 0.05 < xpos < 0.95 and w_ok:
             break
         centre = c_map
+        w_map = [float(p[f"w_{c}"][0]) for c in chans]
+        w_wins = [(w / c_window_factor, min(0.99, w * c_window_factor)) for w in w_map]
         if space.phase_name not in fixed_d:
             x_window = (max(x_prior[0], xm_ - x_half), min(x_prior[1], xm_ + x_half))
     else:

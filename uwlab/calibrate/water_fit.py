@@ -131,6 +131,9 @@ class FitOptions:
         Open-water lines of sight lose the stretch the board shades from each light
         (:func:`~uwlab.calibrate.fit_footprint.shadow_interval`); False matches
         :func:`uwlab.model.render`, which has no visibility term (uwlab-made sessions).
+    orders : {"multiple", "single"}
+        Scattering orders of the fit's model: every order (default, the model's
+        default) or single scattering (the paper's); take the rig's ``[model] orders``.
     hold_back : float
         Fraction of the observations (every n-th) left out of the sampled posterior, for
         the report's posterior-predictive check (``fit.likelihood.use``); 0: none.
@@ -161,6 +164,9 @@ class FitOptions:
     n_x: int = 8
     n_c_scatter: int = 7
     board_shadow: bool = True
+    #: the model's scattering orders, as the rig's or scene's ``[model] orders``: "multiple"
+    #: (every order, :mod:`uwlab.model.multiple`, the default) or "single" (the paper's)
+    orders: str = "multiple"
 
 
 @dataclass
@@ -255,12 +261,16 @@ def _window_edge_warnings(fit: WaterFit) -> list[str]:
     ps = fit.physical_samples()
     for ch in chans:
         cs = ps[f"c_{ch}"]
-        g = sur.c_scatter[chans.index(ch)]
-        if (
-            np.mean(np.log(cs) < g.lo + 0.5 * g.dx) > 0.01
-            or np.mean(np.log(cs) > g.hi - 0.5 * g.dx) > 0.01
-        ):
+        lo, hi = sur.c_bounds[chans.index(ch)]
+        cedge = 0.08 * (hi - lo)
+        if np.mean(np.log(cs) < lo + cedge) > 0.01 or np.mean(np.log(cs) > hi - cedge) > 0.01:
             out.append(f"c_{ch}: posterior reaches the edge of the tabulated window")
+        if sur.orders != "single":
+            ws = ps[f"w_{ch}"]
+            wlo, whi = sur.w_bounds[chans.index(ch)]
+            wedge = 0.08 * (whi - wlo)
+            if np.mean(ws < wlo + wedge) > 0.01 or np.mean(ws > min(whi, 0.99) - wedge) > 0.01:
+                out.append(f"w_{ch}: posterior reaches the edge of the tabulated window")
     if space.phase_name in space.free:
         xs = phase_to_x(space.phase, ps[space.phase_name])
         edge = (xs < sur.x.lo + 0.5 * sur.x.dx) | (xs > sur.x.hi - 0.5 * sur.x.dx)
@@ -330,6 +340,7 @@ def fit_water(
         n_c_scatter=opt.n_c_scatter,
         board_shadow=opt.board_shadow,
         seconds=secs,
+        orders=opt.orders,
     )
     warn_list = list(start.warnings) + found.warnings
     if opt.hold_back > 0:

@@ -86,6 +86,13 @@ def add_parser(sub: Any) -> None:
         default=None,
         help="relative model error added to the noise (default 0.01)",
     )
+    p.add_argument(
+        "--orders",
+        choices=("single", "multiple"),
+        default=None,
+        help="scattering orders of the fit's model: multiple (every order) or single "
+        "(the paper's); default: the rig's [model] orders, else multiple",
+    )
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
@@ -124,13 +131,18 @@ def _load_inputs(args: argparse.Namespace, rig: Any) -> tuple[list[Any], list[tu
             gain = float(s.get("gain_e", sensor.gain_e))
             expo = float(side.get("exposure_s", sensor.exposure_s))
             pose = None
-            if args.pose == "sidecar":
+            # a sidecar whose target is null states a frame of open water (no board): it
+            # enters the fit as backscatter-only observations
+            open_water = "target" in side and side["target"] is None
+            if args.pose == "sidecar" and not open_water:
                 tgt = side.get("target")
                 if tgt is None:
-                    skipped.append((name, "no board in this frame (sidecar target is null)"))
+                    skipped.append((name, "the sidecar gives no target pose"))
                     continue
                 pose = pose_from_rt(tgt["rvec"], tgt["tvec"])
-            frames.append(FrameInput(name, img, expo, gain, lights, pose=pose))
+            frames.append(
+                FrameInput(name, img, expo, gain, lights, pose=pose, open_water=open_water)
+            )
         return frames, skipped
     if args.pose == "sidecar":
         raise InputError("--pose sidecar needs a capture session directory")
@@ -155,6 +167,7 @@ def _contributions(fit: Any, names: list[str]) -> list[dict[str, Any]]:
         out.append(
             {
                 "name": name,
+                "role": "board" if np.any(board) else "open water (backscatter only)",
                 "board_observations": int(board.sum()),
                 "water_observations": int(water.sum()),
                 "board_pixels": int(sum(obs.members[j].size for j in np.flatnonzero(board))),
@@ -229,10 +242,12 @@ def run(args: argparse.Namespace) -> int:
     all_skipped = [(n, r) for n, r in early_skipped] + [(s.name, s.reason) for s in skipped]
     for name, reason in all_skipped:
         print(f"skipped {name}: {reason}", file=sys.stderr)
+    n_open = sum(1 for f in frames if f.open_water)
     if len(frames) < args.min_frames:
         raise InputError(
-            f"board registered in {len(frames)} of {len(frames) + len(all_skipped)} frames, "
-            f"need at least {args.min_frames}"
+            f"board registered in {len(frames)} of {len(frames) + len(all_skipped)} frames"
+            + (f" (open water in {n_open})" if n_open else "")
+            + f", need at least {args.min_frames}"
         )
 
     options = FitOptions(
@@ -248,6 +263,7 @@ def run(args: argparse.Namespace) -> int:
         block=args.block,
         model_error=model_error,
         min_frames=args.min_frames,
+        orders=args.orders or rig.orders or "multiple",
     )
 
     t_first: list[float] = []
@@ -273,11 +289,17 @@ def run(args: argparse.Namespace) -> int:
         print(file=sys.stderr)
     contributions = _contributions(fit, [f.name for f in frames])
     for row in contributions:
-        note(
-            f"{row['name']}: {row['board_observations']} board and "
-            f"{row['water_observations']} open-water observations "
-            f"({row['board_pixels']} + {row['water_pixels']} fit pixels)"
-        )
+        if row["board_observations"]:
+            note(
+                f"{row['name']}: {row['board_observations']} board and "
+                f"{row['water_observations']} open-water observations "
+                f"({row['board_pixels']} + {row['water_pixels']} fit pixels)"
+            )
+        else:
+            note(
+                f"{row['name']}: open water, backscatter only: "
+                f"{row['water_observations']} observations ({row['water_pixels']} fit pixels)"
+            )
     save_chain(fit, chain_path)
     names = ", ".join(f.name for f in frames)
     desc = f"fitted by uwlab calibrate water from {len(frames)} frames ({names})"
