@@ -109,6 +109,7 @@ def run_fit(session, seed, steps):
             seed=seed,
             k_ref=np.asarray(rig.sensor.k),
             board_shadow=False,  # render() has no visibility term either
+            orders=rig.orders or "multiple",  # the rig's [model] orders, as the CLI does
         )
         return fit_water(frames, board, cam, opts)
 
@@ -145,14 +146,17 @@ def test_recovery_several_seeds(session, seed):
     check_recovery(fit, truth_of(session))
 
 
-def test_surrogate_matches_direct_renders(session):
-    """Block means of render() at random parameter points vs the surrogate.
+@pytest.mark.parametrize("orders", ["single", "multiple"])
+def test_surrogate_matches_direct_renders(session, orders):
+    """Block means of render() at random parameter points vs the surrogate, for both model
+    orders (every order: the same similar waters, SimilarWaters.of, as render()).
 
     With the pixel-centre classes (``footprint=False``: render() point-samples the texture
     too) and on the board only (the surrogate's open water sees the board's shadow, which
     render() has no term for; both are checked against reftrace in
     test_water_fit_reftrace.py)."""
     rig, _, board, data = session
+    rig = dataclasses.replace(rig, orders=orders)
     frames, _, cam = prepare_frames(
         noisy_frames(session, 3, n=1), board, rig.camera, rig.sensor, bin_factor=1, footprint=False
     )
@@ -161,8 +165,17 @@ def test_surrogate_matches_direct_renders(session):
     c0 = np.array([0.5, 0.4, 0.45])
     windows = [(c / 1.3, c * 1.3) for c in c0]
     xc = float(phase_to_x("hg", 0.85))
+    w_windows = [(0.2, 0.8)] * 3  # every order: the tables also span w
     sur = build_surrogate(
-        frames, obs, board, cam, phase="hg", c_windows=windows, x_window=(xc - 0.25, xc + 0.25)
+        frames,
+        obs,
+        board,
+        cam,
+        phase="hg",
+        c_windows=windows,
+        x_window=(xc - 0.25, xc + 0.25),
+        orders=orders,
+        w_windows=w_windows,
     )
     gen = np.random.default_rng(7)
     errs = []
@@ -172,7 +185,9 @@ def test_surrogate_matches_direct_renders(session):
         g = float(gen.uniform(0.78, 0.9))
         water = Water(c * (1 - w), c * w, HenyeyGreenstein(g))
         plane = board_plane(board, frames[0].registration.R, frames[0].registration.t)
-        ref = render(Scene(rig, water, [plane]))["total"].reshape(-1, 3).astype(np.float64)
+        out = render(Scene(rig, water, [plane]))
+        assert ("multiple" in out) == (orders == "multiple")
+        ref = out["total"].reshape(-1, 3).astype(np.float64)
         ref_obs = np.array([ref[m].mean(axis=0) for m in obs.members])
         got = sur.radiance(c[None], (c * w)[None], np.array([phase_to_x("hg", g)]))[0]
         rel = np.abs(got - ref_obs) / np.maximum(ref_obs, 1e-12)

@@ -8,6 +8,11 @@ scenes and the exact commands. Sensor noise (model.md's sensor model) is drawn h
 Stage check (fast): the fit's forward model at the *true* parameters against the
 reference's noise-free observations, per frame and kind (board / open water). Recovery
 (slow): the whole fit, poses detected, against the issue's bar.
+
+Every order (issue 10 item 3): hg-9x6 rendered again with ``--max-depth 64``
+(``all_orders`` in frames.npz, make_sessions.py ``collect-orders``), open water included.
+The fit uses the model's orders (FitOptions.orders): "single" on the single-scattering
+control, "multiple" on the all-orders data.
 """
 
 from __future__ import annotations
@@ -40,26 +45,31 @@ K_REL_TOL = 0.05
 STAGE_MEDIAN_TOL = 0.02
 
 
-def load_session(name: str):
+def load_session(name: str, data: str = "single"):
+    """rig, water, board, plan entries and radiance (F, H, W, 3) of the frames of ``data``:
+    "single" (the single-scattering control) or "all" (every scattering order)."""
     d = ROOT / name
     rig = load_rig(d / "rig.toml")
     water = load_water(d / "water.toml")
     board = load_board(d / "board.toml")
+    key_names, key_rad = ("names", "single") if data == "single" else ("all_names", "all_orders")
     with np.load(d / "frames.npz") as z:
-        single = z["single"].astype(np.float64)
-        names = [str(n) for n in z["names"]]
+        single = z[key_rad].astype(np.float64)
+        names = [str(n) for n in z[key_names]]
     by_name = {e["name"]: e for e in json.loads((d / "plan.json").read_text())["frames"]}
     plan = [by_name[n] for n in names]
     return rig, water, board, plan, single
 
 
-def frame_inputs(session, *, seed: int | None, poses: bool):
+def frame_inputs(session, *, seed: int | None, poses: bool, open_water: bool = False):
+    """FrameInputs in DN with sensor noise of ``seed`` (None: noise-free); the open-water
+    frames (no board in the plan) only with ``open_water``, declared as such."""
     rig, _, _, plan, single = session
     s = rig.sensor
     gen = np.random.default_rng(seed)
     out = []
     for e, rad in zip(plan, single, strict=True):
-        if "rvec" not in e:
+        if "rvec" not in e and not open_water:
             continue
         lam = np.asarray(s.k)[None, None] * rad * e["exposure_s"]
         if seed is None:
@@ -71,9 +81,18 @@ def frame_inputs(session, *, seed: int | None, poses: bool):
                 + gen.normal(0, s.read_noise_dn, lam.shape)
             )
             dn = np.clip(np.round(dn), 0, s.white_level)
-        pose = pose_from_rt(e["rvec"], e["tvec"]) if poses else None
+        ow = "rvec" not in e
+        pose = pose_from_rt(e["rvec"], e["tvec"]) if poses and not ow else None
         out.append(
-            FrameInput(e["name"], dn, e["exposure_s"], s.gain_e, list(rig.lights), pose=pose)
+            FrameInput(
+                e["name"],
+                dn,
+                e["exposure_s"],
+                s.gain_e,
+                list(rig.lights),
+                pose=pose,
+                open_water=ow,
+            )
         )
     return out
 
@@ -139,7 +158,9 @@ def test_recovery_on_reference_session(name):
             frames,
             board,
             cam,
-            FitOptions(phase=kind, steps=1200, seed=3, k_ref=np.asarray(rig.sensor.k)),
+            FitOptions(
+                phase=kind, steps=1200, seed=3, k_ref=np.asarray(rig.sensor.k), orders="single"
+            ),
         )
     s = fit.summary()
     msgs = []
@@ -158,3 +179,95 @@ def test_recovery_on_reference_session(name):
     else:
         assert abs(m / pv - 1) < 0.15, (m, pv)
     print("\n".join(msgs))
+
+
+def truth_stage(session, frames, cam, orders):
+    """The fit's model at the true water (W, M, C) and the observations, in radiance."""
+    rig, water, board, _, _ = session
+    obs = build_observations(frames, block=6, board=board)
+    kind, _, pv = phase_truth(water)
+    x = float(phase_to_x(kind, pv))
+    c, w = water.extinction, water.albedo
+    sur = build_surrogate(
+        frames,
+        obs,
+        board,
+        cam,
+        phase=kind,
+        c_windows=[(v / 1.2, v * 1.2) for v in c],
+        x_window=(x - 0.1, x + 0.1),
+        n_x=4,
+        n_c_scatter=4,
+        n_c_direct=4,
+        orders=orders,
+        w_windows=[(v / 1.2, min(0.99, v * 1.2)) for v in w],
+    )
+    rad = sur.radiance(c[None], water.scattering[None], np.array([x]))[0]
+    scale = np.array([frames[i].gain_e * frames[i].exposure_s for i in obs.frame])[:, None]
+    return obs, obs.observed / (scale * np.asarray(rig.sensor.k)[None]), rad
+
+
+def test_open_water_all_orders_backscatter_stage():
+    """Open water seen with every order (no board: backscatter only, the frame the fit
+    used to drop): the all-orders model at the true water is within 5 % of reftrace's sum
+    of all orders (block medians), single scattering is 20-30 % short of it."""
+    session = load_session("hg-9x6", "all")
+    rig, _, board, plan, rad = session
+    sel = [i for i, e in enumerate(plan) if "rvec" not in e]
+    assert len(sel) == 1
+    one = (rig, session[1], board, [plan[sel[0]]], rad[sel[0] : sel[0] + 1])
+    frames, skipped, cam = prepare_frames(
+        frame_inputs(one, seed=None, poses=True, open_water=True), board, rig.camera, rig.sensor
+    )
+    assert not skipped and frames[0].open_water
+    meds = {}
+    for orders in ("single", "multiple"):
+        obs, seen, model = truth_stage(one, frames, cam, orders)
+        assert np.all(obs.kind == 0) and obs.n_obs >= 100
+        meds[orders] = np.median(seen / model, axis=0) - 1
+        print(orders, "observed / model - 1 (R, G, B):", np.round(meds[orders], 4))
+    assert np.all(np.abs(meds["multiple"]) < 0.05), meds
+    assert np.all(meds["single"] > 0.20), meds
+
+
+@pytest.mark.slow
+def test_recovery_on_all_orders_session():
+    """The fit with the all-orders model on hg-9x6 rendered with every order (board frames
+    d0.6, d0.9, d1.4 and open water; poses detected; sensor noise drawn here): the issue's
+    bar."""
+    session = load_session("hg-9x6", "all")
+    rig, water, board, _, _ = session
+    frames, skipped, cam = prepare_frames(
+        frame_inputs(session, seed=7, poses=False, open_water=True),
+        board,
+        rig.camera,
+        rig.sensor,
+    )
+    assert not skipped and sum(f.open_water for f in frames) == 1
+    kind, pname, pv = phase_truth(water)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fit = fit_water(
+            frames,
+            board,
+            cam,
+            FitOptions(
+                phase=kind, steps=1200, seed=3, k_ref=np.asarray(rig.sensor.k), orders="multiple"
+            ),
+        )
+    s = fit.summary()
+    msgs = []
+    ok = True
+    for i, ch in enumerate("RGB"):
+        for par, truth, tol in (
+            ("c", water.extinction[i], C_REL_TOL),
+            ("b", water.scattering[i], B_REL_TOL),
+            ("k", rig.sensor.k[i], K_REL_TOL),
+        ):
+            m = s[f"{par}_{ch}"]["median"]
+            msgs.append(f"{par}_{ch} {m:.4g} truth {truth:.4g} ({m / truth - 1:+.1%})")
+            ok &= abs(m / truth - 1) < tol
+    m = s[pname]["median"]
+    msgs.append(f"{pname} {m:.4f} truth {pv:.4f}")
+    print("\n".join(msgs))
+    assert ok and abs(m - pv) < G_ABS_TOL, msgs
