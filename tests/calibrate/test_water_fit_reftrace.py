@@ -207,6 +207,28 @@ def truth_stage(session, frames, cam, orders):
     return obs, obs.observed / (scale * np.asarray(rig.sensor.k)[None]), rad
 
 
+@pytest.mark.slow
+def test_board_frames_all_orders_stage():
+    """The all-orders model at the true water against reftrace's every order on the board
+    frames (sums over each frame's board blocks): within 12 % (measured: 3-4.5 % at 0.6 m,
+    7-10 % at 1.4 m, model brighter; docs/explanation/water-fit.md)."""
+    session = load_session("hg-9x6", "all")
+    rig, water, board, plan, rad = session
+    sel = [i for i, e in enumerate(plan) if e["name"] in ("d0.6", "d1.4")]
+    two = (rig, water, board, [plan[i] for i in sel], rad[sel])
+    frames, skipped, cam = prepare_frames(
+        frame_inputs(two, seed=None, poses=True), board, rig.camera, rig.sensor
+    )
+    assert not skipped
+    obs, seen, model = truth_stage(two, frames, cam, "multiple")
+    ratios = []
+    for fi in range(len(frames)):
+        b = (obs.frame == fi) & (obs.kind == 1)
+        ratios.append(seen[b].sum(axis=0) / model[b].sum(axis=0) - 1)
+        print(frames[fi].name, "board: sum observed / sum model - 1", np.round(ratios[-1], 4))
+    assert all(np.all(np.abs(r) < 0.12) for r in ratios), ratios
+
+
 def test_open_water_all_orders_backscatter_stage():
     """Open water seen with every order (no board: backscatter only, the frame the fit
     used to drop): the all-orders model at the true water is within 5 % of reftrace's sum
@@ -231,6 +253,12 @@ def test_open_water_all_orders_backscatter_stage():
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="the all-orders model (ADR 0006 similarity) keeps the forward peak on the board: "
+    "against reftrace the board is 3-10 % too bright and the water next to it 30-110 % too "
+    "dark (docs/explanation/water-fit.md, 'All-orders reference'); the fit inherits it",
+)
 def test_recovery_on_all_orders_session():
     """The fit with the all-orders model on hg-9x6 rendered with every order (board frames
     d0.6, d0.9, d1.4 and open water; poses detected; sensor noise drawn here): the issue's

@@ -346,8 +346,10 @@ def _lagrange_weights(grid: UniformGrid, sel: Sequence[int], nc: int) -> NDArray
     return out
 
 
-#: every order: one blur node per this width in log c2 (at least 3; single: 3 nodes)
+#: every order: one blur node per this width in log c2 (at least 3, at most
+#: MAX_BLUR_NODES: the wide first table only locates the MAP; single: 3 nodes)
 BLUR_NODE_SPAN = 0.3
+MAX_BLUR_NODES = 6
 
 
 def _expand_blur(values: NDArray[np.float64], weights: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -566,7 +568,7 @@ def build_surrogate(
     n_blur = 3
     if multiple:
         span = max(g.hi - g.lo for g in gs)
-        n_blur = int(np.clip(np.ceil(span / BLUR_NODE_SPAN) + 1, 3, n_cs))
+        n_blur = int(np.clip(np.ceil(span / BLUR_NODE_SPAN) + 1, 3, min(n_cs, MAX_BLUR_NODES)))
     bsel = (
         [0, (n_cs - 1) // 2, n_cs - 1]
         if n_blur == 3
