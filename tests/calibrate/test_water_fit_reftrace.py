@@ -229,11 +229,13 @@ def test_board_frames_all_orders_stage():
     assert all(np.all(np.abs(r) < 0.12) for r in ratios), ratios
 
 
-def test_open_water_all_orders_backscatter_stage():
+@pytest.mark.parametrize("name", SESSIONS)
+def test_open_water_all_orders_backscatter_stage(name):
     """Open water seen with every order (no board: backscatter only, the frame the fit
     used to drop): the all-orders model at the true water is within 5 % of reftrace's sum
-    of all orders (block medians), single scattering is 20-30 % short of it."""
-    session = load_session("hg-9x6", "all")
+    of all orders (block medians; measured 1.9-3.2 %), single scattering falls short of
+    it by a fifth or more (hg: observed +26 / +39 / +46 %, ff: +57 / +78 / +87 %)."""
+    session = load_session(name, "all")
     rig, _, board, plan, rad = session
     sel = [i for i, e in enumerate(plan) if "rvec" not in e]
     assert len(sel) == 1
