@@ -93,6 +93,13 @@ def add_parser(sub: Any) -> None:
         help="relative model error while the MAP is searched (default 0.01); the sampling "
         "uses the one estimated from the residuals there",
     )
+    p.add_argument(
+        "--orders",
+        choices=("single", "multiple"),
+        default=None,
+        help="scattering orders of the fit's model: multiple (every order) or single "
+        "(the paper's); default: the rig's [model] orders, else multiple",
+    )
     p.add_argument("--overwrite", action="store_true", help="replace existing outputs")
     p.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     p.add_argument(
@@ -135,13 +142,18 @@ def _load_inputs(args: argparse.Namespace, rig: Any) -> tuple[list[Any], list[tu
             gain = float(s.get("gain_e", sensor.gain_e))
             expo = float(side.get("exposure_s", sensor.exposure_s))
             pose = None
-            if args.pose == "sidecar":
+            # a sidecar whose target is null states a frame of open water (no board): it
+            # enters the fit as backscatter-only observations
+            open_water = "target" in side and side["target"] is None
+            if args.pose == "sidecar" and not open_water:
                 tgt = side.get("target")
                 if tgt is None:
-                    skipped.append((name, "no board in this frame (sidecar target is null)"))
+                    skipped.append((name, "the sidecar gives no target pose"))
                     continue
                 pose = pose_from_rt(tgt["rvec"], tgt["tvec"])
-            frames.append(FrameInput(name, img, expo, gain, lights, pose=pose))
+            frames.append(
+                FrameInput(name, img, expo, gain, lights, pose=pose, open_water=open_water)
+            )
         return frames, skipped
     if args.pose == "sidecar":
         raise InputError("--pose sidecar needs a capture session directory")
@@ -166,6 +178,7 @@ def _contributions(fit: Any, names: list[str]) -> list[dict[str, Any]]:
         out.append(
             {
                 "name": name,
+                "role": "board" if np.any(board) else "open water (backscatter only)",
                 "board_observations": int(board.sum()),
                 "water_observations": int(water.sum()),
                 "board_pixels": int(sum(obs.members[j].size for j in np.flatnonzero(board))),
@@ -249,10 +262,12 @@ def run(args: argparse.Namespace) -> int:
     for name, reason in all_skipped:
         if not args.quiet:
             print(f"skipped {name}: {reason}", file=sys.stderr)
+    n_open = sum(1 for f in frames if f.open_water)
     if len(frames) < args.min_frames:
         raise InputError(
-            f"board registered in {len(frames)} of {len(frames) + len(all_skipped)} frames, "
-            f"need at least {args.min_frames}"
+            f"board registered in {len(frames)} of {len(frames) + len(all_skipped)} frames"
+            + (f" (open water in {n_open})" if n_open else "")
+            + f", need at least {args.min_frames}"
         )
 
     options = FitOptions(
@@ -268,6 +283,7 @@ def run(args: argparse.Namespace) -> int:
         block=args.block,
         model_error=model_error,
         min_frames=args.min_frames,
+        orders=args.orders or rig.orders or "multiple",
     )
 
     t_first: list[float] = []
@@ -303,11 +319,17 @@ def run(args: argparse.Namespace) -> int:
         fixed = dict(fit.space.fixed)
     contributions = _contributions(fit, [f.name for f in frames])
     for row in contributions:
-        note(
-            f"{row['name']}: {row['board_observations']} board and "
-            f"{row['water_observations']} open-water observations "
-            f"({row['board_pixels']} + {row['water_pixels']} fit pixels)"
-        )
+        if row["board_observations"]:
+            note(
+                f"{row['name']}: {row['board_observations']} board and "
+                f"{row['water_observations']} open-water observations "
+                f"({row['board_pixels']} + {row['water_pixels']} fit pixels)"
+            )
+        else:
+            note(
+                f"{row['name']}: open water, backscatter only: "
+                f"{row['water_observations']} observations ({row['water_pixels']} fit pixels)"
+            )
     save_chain(fit, chain_path)
     names = ", ".join(f.name for f in frames)
     desc = f"fitted by uwlab calibrate water from {len(frames)} frames ({names})"
