@@ -96,6 +96,7 @@ def main() -> None:
                 k_ref=k_rig,
                 stop_when_converged=False,
                 laplace_start=False,
+                orders=rig.orders or "multiple",
                 board_shadow=False,
             )
             fit_old = fit_water(frames, board, cam, old)
@@ -103,7 +104,12 @@ def main() -> None:
         t0 = time.perf_counter()
         # the session is a uwlab render, which has no visibility term: no board shadow
         opts = FitOptions(
-            steps=args.steps, walkers=args.walkers, seed=1, k_ref=k_rig, board_shadow=False
+            steps=args.steps,
+            walkers=args.walkers,
+            seed=1,
+            k_ref=k_rig,
+            board_shadow=False,
+            orders=rig.orders or "multiple",  # the frames were rendered with these
         )
         fit = fit_water(frames, board, cam, opts)
         t_fit = time.perf_counter() - t0

@@ -187,7 +187,16 @@ def run_trial(
     # visibility term: fit them with the pixel-centre classes and without the board's
     # shadow on open-water sight lines (as the recovery tests do)
     frames, _, cam = prepare_frames(frames_in, board, rig.camera, rig.sensor, footprint=False)
-    opt = options if options is not None else FitOptions(seed=seed, k_ref=k_rig, board_shadow=False)
+    opt = (
+        options
+        if options is not None
+        else FitOptions(
+            seed=seed,
+            k_ref=k_rig,
+            board_shadow=False,
+            orders="single",  # rendered single above
+        )
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         fit = fit_water(frames, board, cam, opt)
