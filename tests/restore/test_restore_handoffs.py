@@ -163,3 +163,39 @@ def test_rig_set_camera_and_set_sensor(tmp_path, capsys):
     wrong = tmp_path / "wrong.toml"
     wrong.write_text(cam.read_text().replace("width = 64", "width = 80"))
     assert main(["rig", "set-camera", str(RIG), str(wrong), "--out", str(tmp_path / "y.toml")]) == 2
+
+
+def test_rerun_redoes_a_frame_whose_capture_sidecar_changed(session, tmp_path):
+    # the sidecar gives exposure, gain and board pose: a rerun after it changed must not
+    # keep the outputs made with the old values (issue 12)
+    from uwlab.restore.batch import BatchConfig, run_batch
+
+    s = tmp_path / "s"
+    shutil.copytree(session / "s", s)
+    cfg = BatchConfig(rig=str(RIG), water=str(WATER), out_dir=str(tmp_path / "r"),
+                      poses=str(s), method="direct")  # fmt: skip
+    image = [str(s / "frames" / "f00000.png")]
+    assert run_batch(image, cfg)[0]["status"] == "ok"
+    first = np.load(tmp_path / "r" / "f00000.albedo.npy")
+    assert run_batch(image, cfg)[0]["status"] == "skipped"  # nothing changed
+    side_path = s / "frames" / "f00000.json"
+    side = json.loads(side_path.read_text())
+    side["exposure_s"] = 2 * side["exposure_s"]
+    side_path.write_text(json.dumps(side))
+    assert run_batch(image, cfg)[0]["status"] == "ok"
+    out = json.loads((tmp_path / "r" / "f00000.json").read_text())
+    assert out["inputs"]["exposure_s"] == side["exposure_s"]
+    again = np.load(tmp_path / "r" / "f00000.albedo.npy")
+    ok = np.isfinite(first) & np.isfinite(again) & (first > 0.05) & (first < 0.95)
+    # twice the exposure for the same pixels: half the radiance, half the albedo
+    np.testing.assert_allclose(np.median(again[ok] / first[ok]), 0.5, rtol=0.02)
+    # a changed board pose (the geometry) redoes it too
+    assert run_batch(image, cfg)[0]["status"] == "skipped"
+    side["target"]["tvec"][2] += 0.05
+    side_path.write_text(json.dumps(side))
+    assert run_batch(image, cfg)[0]["status"] == "ok"
+    # and so does a changed board file of the session
+    assert run_batch(image, cfg)[0]["status"] == "skipped"
+    board = s / "board.toml"
+    board.write_text(board.read_text() + "\n# edited\n")
+    assert run_batch(image, cfg)[0]["status"] == "ok"

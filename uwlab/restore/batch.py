@@ -129,13 +129,19 @@ def outputs_of(image: str | Path, cfg: BatchConfig) -> dict[str, Path]:
 
 
 def fingerprint_of(image: str | Path, cfg: BatchConfig) -> str:
-    """What decides the outputs of ``image``: method, options, rig, water, geometry."""
+    """What decides the outputs of ``image``: method, options, rig, water, geometry, and
+    the frame's capture sidecar (exposure, gain, board pose) and the ``--poses`` board."""
     geometry = cfg.nav
     if cfg.depth_dir is not None:
         try:
             geometry = str(geo.find_depth_file(image, cfg.depth_dir))
         except InputError:
             geometry = None
+    try:
+        frame = fr.sidecar_file(image, cfg.poses)
+    except InputError:  # unreadable: no fingerprint matches, the image fails in its task
+        frame = Path(f"unreadable:{image}")
+    board = None if cfg.poses is None else Path(cfg.poses) / "board.toml"
     return out_files.fingerprint(
         method=cfg.method,
         options=cfg.options,
@@ -145,6 +151,8 @@ def fingerprint_of(image: str | Path, cfg: BatchConfig) -> str:
         rig=cfg.rig,
         water=cfg.water,
         geometry=geometry,
+        frame=frame,
+        board=board,
     )
 
 

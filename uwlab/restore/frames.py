@@ -25,7 +25,14 @@ from uwlab.errors import GeometryError, InputError
 from uwlab.scene.board import Board
 from uwlab.scene.camera import Camera
 
-__all__ = ["FRAME_SCHEMA", "FrameExposure", "board_depth", "frame_sidecar", "pose_of"]
+__all__ = [
+    "FRAME_SCHEMA",
+    "FrameExposure",
+    "board_depth",
+    "frame_sidecar",
+    "pose_of",
+    "sidecar_file",
+]
 
 #: schema of a capture sidecar (uwlab.capture.store.FRAME_SCHEMA)
 FRAME_SCHEMA = "uwlab.capture-frame/1"
@@ -45,6 +52,19 @@ def frame_sidecar(image: str | Path, session: str | Path | None = None) -> dict[
 
     Returns None when there is none or it is not a ``uwlab.capture-frame/1`` sidecar.
     """
+    found = _find_sidecar(image, session)
+    return None if found is None else found[1]
+
+
+def sidecar_file(image: str | Path, session: str | Path | None = None) -> Path | None:
+    """The path of the capture sidecar :func:`frame_sidecar` reads, or None."""
+    found = _find_sidecar(image, session)
+    return None if found is None else found[0]
+
+
+def _find_sidecar(
+    image: str | Path, session: str | Path | None
+) -> tuple[Path, dict[str, Any]] | None:
     p = Path(image)
     stem = p.name.rsplit(".", 1)[0]
     cands = [p.with_name(stem + ".json")]
@@ -58,7 +78,7 @@ def frame_sidecar(image: str | Path, session: str | Path | None = None) -> dict[
         except (OSError, ValueError) as exc:
             raise InputError(f"{c}: unreadable capture sidecar ({exc})") from exc
         if isinstance(doc, dict) and doc.get("schema") == FRAME_SCHEMA:
-            return doc
+            return c, doc
     return None
 
 

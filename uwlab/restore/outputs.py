@@ -10,7 +10,8 @@ records the :func:`fingerprint` of the options that made them. So
   replaced without ``overwrite`` (:func:`check_outputs`, before anything is written);
 - an image counts as finished only when its sidecar says ``"ok"`` *with the same
   fingerprint* (:func:`finished`): a rerun with another method, other options, another
-  rig or water file redoes it;
+  rig or water file, geometry, capture sidecar (exposure, gain, board pose) or board
+  file redoes it;
 - two inputs with the same stem would share their outputs: an error naming both.
 """
 
@@ -62,8 +63,15 @@ def fingerprint(
     rig: str,
     water: str,
     geometry: str | None,
+    frame: str | Path | None = None,
+    board: str | Path | None = None,
 ) -> str:
-    """SHA-256 of everything that decides an image's outputs (options and input files)."""
+    """SHA-256 of everything that decides an image's outputs (options and input files).
+
+    ``frame`` is the image's capture sidecar (exposure, analogue gain, board pose) and
+    ``board`` the board file of a ``--poses`` session; each enters only when given, so
+    the fingerprint of a run without them is what it always was.
+    """
     record = {
         "method": method,
         "options": to_jsonable(options),
@@ -74,6 +82,9 @@ def fingerprint(
         "water": _file_digest(water),
         "geometry": None if geometry is None else _file_digest(geometry) or geometry,
     }
+    for key, path in (("frame", frame), ("board", board)):
+        if path is not None:
+            record[key] = _file_digest(str(path)) or str(path)
     return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()
 
 
