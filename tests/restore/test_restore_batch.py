@@ -209,3 +209,34 @@ def test_npy_radiance_input(survey, standin, tmp_path):
     got = np.load(tmp / "out" / "IMG_0.albedo.npy")
     direct = (op.apply(a) - op.offset) / op.forward(np.ones(op.shape, np.float32))  # ADR 0055
     np.testing.assert_allclose(got, np.clip(direct, 0, 1), atol=1e-5)
+
+
+def test_operator_built_once_per_depth_layout(survey, standin, tmp_path):
+    # frames at one altitude share their operator: built once per worker, and the
+    # albedo is the same as with an operator built for each frame (issue 12)
+    tmp, names = survey
+    built = []
+
+    def counting(scene):
+        built.append(scene)
+        return standin.factory(scene)
+
+    fresh = []
+    for n in names:  # one batch per image: nothing to reuse
+        run_batch([n], _cfg(tmp, out_dir=str(tmp_path / "one"), operator_factory=counting))
+        fresh.append(np.load(tmp_path / "one" / f"{n.rsplit('/', 1)[1][:-4]}.albedo.npy"))
+    assert len(built) == 3
+    rows = run_batch(names, _cfg(tmp, out_dir=str(tmp_path / "all"), operator_factory=counting))
+    assert [r["status"] for r in rows] == ["ok"] * 3
+    assert len(built) == 4  # one build for the three frames at 2.0 m
+    for n, a in zip(names, fresh, strict=True):
+        stem = n.rsplit("/", 1)[1][:-4]
+        np.testing.assert_array_equal(np.load(tmp_path / "all" / f"{stem}.albedo.npy"), a)
+    side = [json.loads((tmp_path / "all" / f"IMG_{i}.json").read_text()) for i in range(3)]
+    assert [s["solver"]["operator_reused"] for s in side] == [False, True, True]
+    # another altitude is another depth layout: a new operator for that frame
+    nav = tmp / "nav.csv"
+    nav.write_text(nav.read_text().replace("IMG_1.png,2.0", "IMG_1.png,2.5"))
+    run_batch(names, _cfg(tmp, out_dir=str(tmp_path / "alt"), operator_factory=counting))
+    assert len(built) == 7  # 2.0, 2.5, 2.0 in turn: the cache holds the last one
+    assert {round(float(np.nanmedian(s.surfaces[0].depth)), 2) for s in built[4:]} == {2.0, 2.5}

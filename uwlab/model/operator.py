@@ -6,8 +6,10 @@ applied through :class:`uwlab.model.blur.BlurOperator`, never as a dense matrix)
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,6 +34,9 @@ class AffineOperator:
         surfaces outside the field of view
     valid : (H, W) bool, the pixel sees a surface
     source_gain : (N, C) E / pi * Omega, albedo -> source flux of the blur
+    timings : dict
+        Seconds per stage of :func:`build_operator` (trace, gains, backscatter, blur set-up,
+        near-field taps, blur offset), for profiling.
     """
 
     shape: tuple[int, int, int]
@@ -41,6 +46,7 @@ class AffineOperator:
     source_gain: NDArray[np.float64]
     blur: BlurOperator
     geometry: Geometry
+    timings: dict[str, float] = field(default_factory=dict)
 
     def _check(self, x: NDArray[np.floating], name: str) -> NDArray[np.float64]:
         arr: NDArray[np.float64] = np.asarray(x, dtype=np.float64)
@@ -102,23 +108,37 @@ def build_operator(
     if orders not in ORDERS:
         raise ValueError(f"`orders` must be one of {', '.join(ORDERS)}, got {orders!r}")
     quad = comp.Quadrature.named(quality)
-    geom = trace(scene)
+    timings: dict[str, float] = {}
+    clock = [time.perf_counter()]
+
+    def stage(name: str, value: Any) -> Any:
+        now = time.perf_counter()
+        timings[name] = now - clock[0]
+        clock[0] = now
+        return value
+
+    geom = stage("trace", trace(scene))
     h, w = geom.shape
     nc = scene.n_channels
     parts: ModelAssembly = assembly(scene, geom, quad, orders)
-    diag = parts.direct_gain + parts.scatter_gain
-    blur = parts.blur
-    blur.precompute_near()  # the operator is applied many times: store the near-field taps
-    offset = parts.backscatter + parts.emission_direct
-    blur_offset = parts.blur_offset()
+    direct = stage("direct_gain", parts.direct_gain)
+    diag = stage("scatter_gain", direct + parts.scatter_gain)
+    blur = stage("blur_setup", parts.blur)
+    # the operator is applied many times: store the near-field taps
+    stage("near_taps", blur.precompute_near())
+    offset = stage("backscatter", parts.backscatter + parts.emission_direct)
+    blur_offset = stage("blur_offset", parts.blur_offset())
     if blur_offset is not None:
         offset = offset + blur_offset
+    source_gain = stage("source_gain", parts.source_gain)
+    timings["total"] = sum(timings.values())
     return AffineOperator(
         (h, w, nc),
         diag.reshape(h, w, nc),
         offset.reshape(h, w, nc),
         geom.valid.reshape(h, w),
-        parts.source_gain,
+        source_gain,
         blur,
         geom,
+        timings,
     )

@@ -19,6 +19,7 @@ and the batch goes on.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import multiprocessing
 import os
 import time
@@ -121,6 +122,53 @@ def resolve_factory(spec: OperatorFactory | str | None) -> OperatorFactory:
 
 def _default_factory(scene: Any) -> Any:
     return build_operator(scene)
+
+
+class OperatorCache:
+    """The last ``size`` operators a worker built, by :func:`_operator_key`.
+
+    A survey's frames share the rig and the water, and often the depth layout (a nav
+    altitude held constant, a board at a fixed pose): the operator, its near-field taps
+    and Gamma 1 are then built once per worker, not once per image (issue 12). The key
+    holds everything the operator depends on; the sensor (exposure, gain) is not part of
+    the operator. ``size = 0`` disables it. An operator at 1280x800 holds ~0.5 GB.
+    """
+
+    def __init__(self, size: int = 1):
+        self.size = size
+        self._ops: dict[str, Any] = {}
+
+    def get(self, key: str | None) -> Any:
+        return None if key is None else self._ops.get(key)
+
+    def put(self, key: str | None, op: Any) -> None:
+        if key is None or self.size <= 0:
+            return
+        self._ops.pop(key, None)
+        self._ops[key] = op
+        while len(self._ops) > self.size:
+            self._ops.pop(next(iter(self._ops)))
+
+    def clear(self) -> None:
+        self._ops.clear()
+
+
+#: this process's operators (each local worker or Dask worker has its own)
+_CACHE = OperatorCache()
+
+
+def _operator_key(cfg: BatchConfig, depth: NDArray[np.float64]) -> str | None:
+    """What the operator of an image depends on: the factory, the rig and water files
+    (camera, lights, orders, water and phase) and the depth map; None: do not cache."""
+    spec = cfg.operator_factory
+    if spec is not None and not isinstance(spec, str):
+        spec = f"{getattr(spec, '__module__', '')}.{getattr(spec, '__qualname__', '')}:{id(spec)}"
+    rig, water = out_files.file_digest(cfg.rig), out_files.file_digest(cfg.water)
+    if rig is None or water is None:
+        return None
+    h = hashlib.sha256(f"{spec}|{rig}|{water}|{depth.shape}|{depth.dtype}".encode())
+    h.update(np.ascontiguousarray(depth).tobytes())
+    return h.hexdigest()
 
 
 def outputs_of(image: str | Path, cfg: BatchConfig) -> dict[str, Path]:
@@ -270,13 +318,18 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
     if rig.sensor is not None and rig.sensor.k is not None:
         var = sensor_noise_variance(radiance, rig.sensor)
 
-    def run(w: Any) -> Any:
-        scene = Scene(rig, w, [geo.depth_surface(cam, depth, w.n_channels)])
-        op = factory(scene)
+    def run(w: Any, key: str | None = None) -> Any:
+        op = _CACHE.get(key)
+        if op is None:
+            scene = Scene(rig, w, [geo.depth_surface(cam, depth, w.n_channels)])
+            op = factory(scene)
+            _CACHE.put(key, op)
         return restore(radiance, op, cfg.method, noise_variance=var, mask=~saturated, **cfg.options)
 
     t_load = time.perf_counter() - t0
-    res = run(water)
+    key = _operator_key(cfg, depth)
+    reused = _CACHE.get(key) is not None
+    res = run(water, key)
     side: dict[str, Any] = {
         "schema": out_files.SIDECAR_SCHEMA,
         "status": "ok",
@@ -303,6 +356,7 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
             "iterations": res.iterations,
             "residual_chi2_per_n": res.residual if np.isfinite(res.residual) else None,
             "converged": res.converged,
+            "operator_reused": reused,
             "info": {k: v for k, v in res.info.items() if is_jsonable(v)},
         },
         "pixels": {
@@ -379,8 +433,11 @@ def run_batch(
         cfg = replace(cfg, threads=max(1, (os.cpu_count() or 1) // workers))
     Path(cfg.out_dir).mkdir(parents=True, exist_ok=True)
     rows: dict[int, dict[str, Any]] = {}
-    for i, row in _iter_rows(images, cfg, workers, scheduler, progress):
-        rows[i] = row
+    try:
+        for i, row in _iter_rows(images, cfg, workers, scheduler, progress):
+            rows[i] = row
+    finally:
+        _CACHE.clear()  # in-process runs: do not hold the last operator past the batch
     return [rows[i] for i in range(len(images))]
 
 

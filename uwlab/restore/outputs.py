@@ -46,7 +46,8 @@ def outputs_of(image: str | Path, out_dir: str | Path, output_format: str) -> di
     }
 
 
-def _file_digest(path: str) -> str | None:
+def file_digest(path: str) -> str | None:
+    """SHA-256 of a file's bytes, or None when it cannot be read."""
     try:
         return hashlib.sha256(Path(path).read_bytes()).hexdigest()
     except OSError:
@@ -78,13 +79,13 @@ def fingerprint(
         "draws": draws,
         "seed": seed if draws else None,
         "format": output_format,
-        "rig": _file_digest(rig),
-        "water": _file_digest(water),
-        "geometry": None if geometry is None else _file_digest(geometry) or geometry,
+        "rig": file_digest(rig),
+        "water": file_digest(water),
+        "geometry": None if geometry is None else file_digest(geometry) or geometry,
     }
     for key, path in (("frame", frame), ("board", board)):
         if path is not None:
-            record[key] = _file_digest(str(path)) or str(path)
+            record[key] = file_digest(str(path)) or str(path)
     return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()
 
 
