@@ -1,20 +1,33 @@
 """Benchmark of the restoration solvers and the batch runner (prints ratios, not a test).
 
-    python bench/restore.py [--size 1280x800] [--images 4] [--real] [--no-baseline]
+    python bench/restore.py [--size 1280x800] [--real] [--images 4] [--batch-size 640x400]
+                            [--pre-issue-12] [--no-dask]
 
-Per-method time and RMSE for one RGB image of the given size, and batch throughput
-(images/minute) with 1 and 2 local workers and on a Dask LocalCluster (2 workers of one
-thread, on 127.0.0.1, started here). The operator is the test suite's stand-in
-(tests/restore/_standin.py: diagonal gain + two space-variant Gaussian blurs + offset)
-unless --real is given (``uwlab.model.build_operator``: a fronto-parallel seafloor at 2 m
-seen by the rig below). Each method also runs as it was before issue 12 (``direct``
-with ``gain="diagonal"``, TV and Tikhonov with ``surrogate=False``; "old" rows) in the
-same process, and the new rows print their time and RMSE as ratios against the old ones.
+Per-method wall and CPU time and RMSE for one RGB image of the given size, and batch
+throughput (images/minute) with 1 and 2 local workers and on a Dask LocalCluster (2
+workers of one thread, on 127.0.0.1, started here). The operator is the test suite's
+stand-in (tests/restore/_standin.py: diagonal gain + two space-variant Gaussian blurs +
+offset) unless --real is given (``uwlab.model.build_operator``: a fronto-parallel
+seafloor at 2 m seen by the rig below; its build time is printed per stage, and the
+batch then builds it in each worker, once per depth layout).
+
+Baselines run in the same process and the new rows print time and RMSE as ratios
+against them:
+
+- "main" rows: the algorithm before this change (TV refreshing the surrogate's defect
+  every 10 steps, Tikhonov's surrogate solves by scipy's ``cg``);
+- "old" rows (``--pre-issue-12``): before issue 12 (``direct`` with ``gain="diagonal"``,
+  TV and Tikhonov with ``surrogate=False``; slow: minutes per method at 1280x800).
+
+The machine is shared: CPU seconds (all threads of this process) are printed next to the
+wall seconds, and the load average before and after; on a loaded machine compare the CPU
+seconds and the ratios, not the wall seconds against a target.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
 import os
 import sys
@@ -61,19 +74,27 @@ def _real_operator(h, w):
     water = Water(np.array([0.35, 0.08, 0.06]), np.array([0.25, 0.27, 0.30]))
     depth = np.full((h, w), 2.0)
     scene = Scene(Rig(cam, lights), water, [depth_surface(cam, depth, 3)])
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     op = build_operator(scene)
-    print(f"build_operator {h}x{w}: {time.perf_counter() - t:.2f} s")
+    wall, cpu = time.perf_counter() - t, time.process_time() - c
+    stages = ", ".join(f"{k} {v:.2f}" for k, v in op.timings.items() if k != "total")
+    print(f"build_operator {w}x{h}: {wall:.2f} s wall, {cpu:.2f} s CPU ({stages} s wall)")
+    t, c = time.perf_counter(), time.process_time()
+    _ = op.unit_response  # one forward, kept on the operator (direct, TV and Tikhonov use it)
+    wall, cpu = time.perf_counter() - t, time.process_time() - c
+    print(f"unit_response (one forward): {wall:.2f} s wall, {cpu:.2f} s CPU")
     return op
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", default="1280x800")
-    ap.add_argument("--images", type=int, default=4)
+    ap.add_argument("--images", type=int, default=4, help="images per batch row (0: none)")
+    ap.add_argument("--batch-size", default=None, help="image size of the batch rows")
     ap.add_argument("--real", action="store_true", help="use uwlab.model.build_operator")
     ap.add_argument("--methods", default="direct,tikhonov,wiener,tv,richardson-lucy")
-    ap.add_argument("--no-baseline", action="store_true", help="skip the pre-issue-12 rows")
+    ap.add_argument("--no-baseline", action="store_true", help="skip the baseline rows")
+    ap.add_argument("--pre-issue-12", action="store_true", help="also the pre-issue-12 rows")
     ap.add_argument("--no-dask", action="store_true", help="skip the Dask batch row")
     args = ap.parse_args()
     print(f"load: {os.getloadavg()} on {os.cpu_count()} cores")
@@ -82,6 +103,10 @@ def main() -> int:
     from uwlab.restore.metrics import rmse
     from uwlab.restore.solvers import restore
 
+    methods = args.methods.split(",")
+    _warm_up(st, restore, methods)
+    if args.real:
+        _real_operator(24, 32)  # compile (or load) the model's kernels before timing
     op = _real_operator(h, w) if args.real else st.StandInOperator(h, w)
     truth = st.test_albedo(h, w)
     sensor = dict(st.SENSOR)
@@ -90,18 +115,24 @@ def main() -> int:
         sensor["k"] = (12000.0 / (sensor["gain_e"] * sensor["t"] * peak),) * 3
     g, var, sat = st.simulate(op, truth, sensor=sensor)
     print(f"operator: {'uwlab.model' if args.real else 'stand-in'}, image {w}x{h}x3")
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     op.forward(truth)
     op.adjoint(truth)
-    print(f"one forward + adjoint: {time.perf_counter() - t:.3f} s")
-    _warm_up(st, restore, args.methods.split(","))
-    for m in args.methods.split(","):
-        old = None
-        if m in OLD and not args.no_baseline:
-            old = _run(restore, rmse, g, op, var, sat, truth, m, OLD[m], f"{m} (old)")
-        _run(restore, rmse, g, op, var, sat, truth, m, {}, m, old)
-    if args.images > 0 and not args.real:
-        _batch(st, h, w, args.images, dask=not args.no_dask)
+    print(
+        f"one forward + adjoint: {time.perf_counter() - t:.3f} s wall, "
+        f"{time.process_time() - c:.3f} s CPU"
+    )
+    for m in methods:
+        base = None
+        if m in OLD and args.pre_issue_12:
+            _run(restore, rmse, g, op, var, sat, truth, m, OLD[m], f"{m} (old)")
+        if m in MAIN and not args.no_baseline:
+            with MAIN[m]() as opts:
+                base = _run(restore, rmse, g, op, var, sat, truth, m, opts, f"{m} (main)")
+        _run(restore, rmse, g, op, var, sat, truth, m, {}, m, base)
+    if args.images > 0:
+        bw, bh = (int(x) for x in (args.batch_size or args.size).lower().split("x"))
+        _batch(st, bh, bw, args.images, dask=not args.no_dask, real=args.real)
     print(f"load: {os.getloadavg()}")
     return 0
 
@@ -114,6 +145,49 @@ OLD = {
 }
 
 
+@contextlib.contextmanager
+def _tv_main():
+    yield {"refresh": 10}  # a true forward every 10 steps, as before
+
+
+def _scipy_pcg(a, lam, b, x0, *, rtol, max_iter):
+    """Tikhonov's surrogate solve as it was: scipy's cg, preconditioner 1 / (a + 8 lam)."""
+    from scipy.sparse.linalg import LinearOperator, cg
+
+    from uwlab.restore import tv_kernels
+
+    shape, size = b.shape, b.size
+    pre = (1.0 / (a + 8.0 * lam)).astype(np.float64).ravel()
+    A = LinearOperator(
+        (size, size),
+        matvec=lambda v: tv_kernels.screened_matvec(v.reshape(shape), a, lam).ravel(),
+        dtype=np.float64,
+    )
+    M = LinearOperator((size, size), matvec=lambda v: pre * v, dtype=np.float64)
+    count = [0]
+    sol, info = cg(
+        A, b.ravel(), x0=np.asarray(x0, np.float64).ravel(), rtol=rtol, maxiter=max_iter,
+        M=M, callback=lambda _: count.__setitem__(0, count[0] + 1),
+    )  # fmt: skip
+    return sol.reshape(shape), count[0], info == 0
+
+
+@contextlib.contextmanager
+def _tikhonov_main():
+    from uwlab.restore import tv_kernels
+
+    fused = tv_kernels.screened_pcg
+    tv_kernels.screened_pcg = _scipy_pcg
+    try:
+        yield {}
+    finally:
+        tv_kernels.screened_pcg = fused
+
+
+#: the algorithm on main before this change, for the methods this change touches
+MAIN = {"tv": _tv_main, "tikhonov": _tikhonov_main}
+
+
 def _warm_up(st, restore, methods):
     """Compile the numba kernels (or load their cache) before anything is timed."""
     op = st.StandInOperator(16, 24)
@@ -123,52 +197,76 @@ def _warm_up(st, restore, methods):
             restore(g, op, m, noise_variance=1e-6, **opts)
 
 
-def _run(restore, rmse, g, op, var, sat, truth, m, opts, label, old=None):
-    t = time.perf_counter()
+def _run(restore, rmse, g, op, var, sat, truth, m, opts, label, base=None):
+    t, c = time.perf_counter(), time.process_time()
     r = restore(g, op, m, noise_variance=var, mask=~sat, **opts)
-    dt = time.perf_counter() - t
+    dt, cpu = time.perf_counter() - t, time.process_time() - c
     e = rmse(r.albedo, truth)
     apps = r.info.get("operator_applications", "")
     line = (
-        f"{label:18s} {dt:7.2f} s  iters {r.iterations:4d}  applications {apps!s:>4s}"
-        f"  chi2/N {r.residual:.3f}  rmse {e:.4f}"
+        f"{label:18s} {dt:7.2f} s wall {cpu:7.2f} s CPU  iters {r.iterations:4d}"
+        f"  applications {apps!s:>3s}  chi2/N {r.residual:.3f}  rmse {e:.4f}"
     )
-    if old is not None:
-        line += f"  time x{dt / old[0]:.3f}, rmse x{e / old[1]:.3f} of old"
+    if base is not None:
+        line += (
+            f"  wall x{dt / base[0]:.3f}, CPU x{cpu / base[1]:.3f}, rmse x{e / base[2]:.3f} of main"
+        )
     print(line, flush=True)
-    return dt, e
+    return dt, cpu, e
 
 
-def _batch(st, h, w, n, dask=True):
+def _batch(st, h, w, n, dask=True, real=False):
     import cv2
 
     from uwlab.restore.batch import BatchConfig, run_batch
 
+    print(f"batch: {n} images of {w}x{h}, tv, {'uwlab.model' if real else 'stand-in'} operator")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
+        if real:
+            op = _real_operator(h, w)
+            truth = st.test_albedo(h, w)
+            k = 12000.0 / (0.5 * 0.01 * float(np.percentile(op.apply(truth), 99.5)))
+        else:
+            op = st.StandInOperator(h, w, invalid_corner=False)
+            k = 5e7
+        lights = "".join(
+            f'[[lights]]\nname = "l{i}"\nposition = [{x}, 0.0, 0.0]\ndirection = [{-x}, 0.0, 1.0]\n'
+            "intensity = [20.0, 20.0, 20.0]\n"
+            'profile = { model = "spot", beam_deg = 30.0, cutoff_deg = 45.0 }\n'
+            for i, x in enumerate((-0.3, 0.3))
+        )
         (tmp / "rig.toml").write_text(
             f'schema = "uwlab.rig/1"\n[camera]\nwidth = {w}\nheight = {h}\nfx = {0.8 * w}\n'
             f"fy = {0.8 * w}\ncx = {(w - 1) / 2}\ncy = {(h - 1) / 2}\n[sensor]\nblack_level = 256\n"
-            "white_level = 16383\ngain_e = 0.5\nread_noise_dn = 2.0\nk = [5e7, 5e7, 5e7]\n"
-            "exposure_s = 0.01\n"
+            f"white_level = 16383\ngain_e = 0.5\nread_noise_dn = 2.0\nk = [{k}, {k}, {k}]\n"
+            f'exposure_s = 0.01\nk_source = "bench"\n{lights}'
         )
         (tmp / "water.toml").write_text(
             'schema = "uwlab.water/1"\nabsorption = [0.35, 0.08, 0.06]\n'
             'scattering = [0.25, 0.27, 0.30]\nphase = { model = "hg", g = 0.9 }\n'
         )
-        op = st.StandInOperator(h, w, invalid_corner=False)
         names = []
         nav = ["image,altitude_m,roll_deg,pitch_deg"]
         for i in range(n):
             L = op.apply(st.test_albedo(h, w, rng=i)).astype(np.float64)
-            dn = 256 + 0.5 * np.random.default_rng(i).poisson(5e7 * 0.01 * L)
+            dn = 256 + 0.5 * np.random.default_rng(i).poisson(k * 0.01 * L)
             p = tmp / f"IMG_{i}.png"
             cv2.imwrite(str(p), np.clip(dn, 0, 16383).astype(np.uint16)[..., ::-1])
             names.append(str(p))
             nav.append(f"IMG_{i}.png,2.0,0,0")
         (tmp / "nav.csv").write_text("\n".join(nav) + "\n")
+        # a survey whose altitude changes from frame to frame: no operator to reuse
+        varied = [nav[0]] + [f"IMG_{i}.png,{2.0 + 0.01 * i},0,0" for i in range(n)]
+        (tmp / "nav_varied.csv").write_text("\n".join(varied) + "\n")
+        factory = None if real else f"{st.__file__}:factory"
         rates = {}
-        runs = [("1 worker", 1, None), ("2 workers", 2, None)]
+        runs = [
+            ("1 worker", 1, None, "nav.csv"),
+            ("2 workers", 2, None, "nav.csv"),
+        ]
+        if real:
+            runs.append(("1 worker, new depth each", 1, None, "nav_varied.csv"))
         cluster = None
         if dask:
             from dask.distributed import LocalCluster
@@ -176,17 +274,18 @@ def _batch(st, h, w, n, dask=True):
             cluster = LocalCluster(
                 n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None
             )
-            runs.append(("dask, 2 workers", 2, cluster.scheduler_address))
+            runs.append(("dask, 2 workers", 2, cluster.scheduler_address, "nav.csv"))
         try:
-            for label, workers, sched in runs:
+            for label, workers, sched, nav_name in runs:
                 cfg = BatchConfig(
                     rig=str(tmp / "rig.toml"),
                     water=str(tmp / "water.toml"),
                     out_dir=str(tmp / f"out-{len(rates)}"),
-                    nav=str(tmp / "nav.csv"),
+                    nav=str(tmp / nav_name),
                     method="tv",
-                    operator_factory=f"{st.__file__}:factory",
+                    operator_factory=factory,
                 )
+                load0 = os.getloadavg()[0]
                 t = time.perf_counter()
                 rows = run_batch(names, cfg, workers=workers, scheduler=sched)
                 dt = time.perf_counter() - t
@@ -195,10 +294,11 @@ def _batch(st, h, w, n, dask=True):
                 first = rates["1 worker"]
                 task = float(np.mean([r["seconds"] for r in rows]))  # inside the worker
                 print(
-                    f"batch tv, {label:16s}: {rates[label]:7.1f} images/min "
+                    f"batch tv, {label:24s}: {rates[label]:7.2f} images/min "
                     f"(x{rates[label] / first:.2f} vs 1 worker, "
                     f"{rates[label] / workers / first:.2f} per worker), "
-                    f"{task:.2f} s per image in its worker, load {os.getloadavg()[0]:.1f}",
+                    f"{task:.2f} s per image in its worker, load {load0:.1f} -> "
+                    f"{os.getloadavg()[0]:.1f}",
                     flush=True,
                 )
         finally:

@@ -223,6 +223,15 @@ def test_numba_kernels_match_numpy():
     K.tv_primal_step(got_x, got_xbar, at, got_p, 0.5, tau, 0.1, 0.9, 1.0)
     np.testing.assert_allclose(got_x, ref_x, atol=1e-6)
     np.testing.assert_allclose(got_xbar, 2 * ref_x - x, atol=1e-6)
+    # the surrogate's fused adjoint: scale * at in the pass
+    scale = rng.uniform(0.5, 1.5, x.shape).astype(np.float32)
+    ref_s = np.clip(x - tau * (scale * at - 0.5 * divergence(got_p)), 0.1, 0.9)
+    got_s = x.copy()
+    K.tv_primal_step(got_s, got_xbar, at, got_p, 0.5, tau, 0.1, 0.9, 1.0, scale=scale)
+    np.testing.assert_allclose(got_s, ref_s, atol=1e-6)
+    y = at.copy()
+    K.axpby(y, x, -0.9, 1.7)
+    np.testing.assert_allclose(y, -0.9 * at + 1.7 * x, atol=1e-6)
 
 
 def test_tv_stops_when_the_discrepancy_is_unreachable(standin):
@@ -295,3 +304,35 @@ def test_limit_threads_caps_numba():
         helper._cpu_count = fft_before
         limit_threads(None)  # None leaves everything alone
         assert numba.get_num_threads() == before
+
+
+def test_fused_pcg_solves_the_screened_system():
+    """The fused PCG of Tikhonov's surrogate against a sparse direct solve of
+    (diag(a) - lam div grad) x = b (Neumann boundary, per channel), masked pixels a = 0."""
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import spsolve
+
+    from uwlab.restore import tv_kernels as K
+
+    h, w, c = 13, 17, 3
+    rng = np.random.default_rng(5)
+    a = rng.uniform(0.5, 2.0, (h, w, c)).astype(np.float32)
+    a[2:5, 3:9] = 0.0  # masked: filled by the smoothness term alone
+    b = rng.standard_normal((h, w, c)) * (a > 0)
+    lam = 0.7
+
+    def lap1(n):
+        d = sp.diags([-np.ones(n - 1), np.ones(n - 1)], [0, 1], shape=(n - 1, n))
+        return d.T @ d  # grad^T grad with Neumann ends
+
+    L = sp.kron(lap1(h), sp.eye(w)) + sp.kron(sp.eye(h), lap1(w))
+    x_ref = np.stack(
+        [spsolve((sp.diags(a[..., k].ravel().astype(float)) + lam * L).tocsc(), b[..., k].ravel())
+         for k in range(c)], axis=-1).reshape(h, w, c)  # fmt: skip
+    x, it, ok = K.screened_pcg(a, lam, b, np.zeros((h, w, c)), rtol=1e-10, max_iter=500)
+    assert ok and 0 < it < 500
+    np.testing.assert_allclose(x, x_ref, rtol=1e-7, atol=1e-8)
+    # the same map as the one-pass matvec of the normal equations
+    np.testing.assert_allclose(K.screened_matvec(x, a, lam), b, atol=1e-8)
+    # a start that already solves it: no iteration
+    assert K.screened_pcg(a, lam, b, x_ref, rtol=1e-6, max_iter=5)[1] == 0

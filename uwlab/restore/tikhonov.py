@@ -250,7 +250,23 @@ def _solve(
     b = np.asarray(op.adjoint(prob.w * prob.y), dtype=np.float64).ravel()
     wd2 = prob.w * prob.diag * prob.diag
 
+    a_sur = None
+    if isinstance(op, DiagonalSurrogate):
+        a_sur = (prob.w * op.gamma1 * op.gamma1).astype(np.float32)
+
     def solve(lam_: float, x0: F32 | None) -> tuple[F32, float, int]:
+        if x0 is not None:
+            start = x0
+        else:
+            start = prob.direct() if x_start is None else x_start
+        if a_sur is not None:  # the screened normal map: fused PCG, no operator
+            sol64, n_it, _ = tv_kernels.screened_pcg(
+                a_sur, lam_, b.reshape(shape), start, rtol=rtol_cg, max_iter=max_iter
+            )
+            x = sol64.astype(np.float32)
+            if not np.all(np.isfinite(x)):
+                raise SolverError("tikhonov: CG produced non-finite values")
+            return x, prob.chi2(x), n_it
         pre = (1.0 / (wd2 + 8.0 * lam_)).astype(np.float64).ravel()
         A = LinearOperator((size, size), matvec=normal_matvec(op, prob.w, lam_), dtype=np.float64)
         M = LinearOperator((size, size), matvec=lambda v: pre * v, dtype=np.float64)
@@ -259,10 +275,6 @@ def _solve(
         def cb(_: Any) -> None:
             count[0] += 1
 
-        if x0 is not None:
-            start = x0
-        else:
-            start = prob.direct() if x_start is None else x_start
         sol, info = cg(
             A,
             b,

@@ -23,6 +23,7 @@ def restore_tv(
     stall: float = 0.3,
     x0: NDArray[np.floating] | None = None,
     surrogate: bool = True,
+    refresh: int = 30,
 ) -> RestoreResult:
     """Total variation by the (diagonally preconditioned) Chambolle-Pock primal-dual method.
 
@@ -58,9 +59,13 @@ def restore_tv(
         Starting albedo (default: the direct estimate (g - b) / (Gamma 1), clipped).
     surrogate : bool
         Iterate with the diagonal surrogate diag(Gamma 1) and correct its defect
-        (Gamma - diag(Gamma 1)) x with one true forward every 10 steps (default, ADR
+        (Gamma - diag(Gamma 1)) x with one true forward every ``refresh`` steps (default, ADR
         0055: about 20 times fewer operator applications); False: the true operator in
         every step (forward and adjoint, the pre-issue-12 algorithm).
+    refresh : int
+        Steps between the surrogate's true forwards (a multiple of 10; default 30). The
+        convergence test in between uses the linearised chi2, and a stop is confirmed by
+        a true forward, so the result meets the discrepancy with the true operator.
 
     Notes
     -----
@@ -85,6 +90,8 @@ def restore_tv(
         if not (np.isfinite(lam) and lam > 0):
             raise InputError(f"`lam` must be > 0, got {lam}")
         mu = float(lam)
+    if refresh < CHECK or refresh % CHECK:
+        raise InputError(f"`refresh` must be a positive multiple of {CHECK}, got {refresh}")
     if not 0.0 < relax < 2.0:
         raise InputError(f"`relax` must be in (0, 2), got {relax}")
     tau_p = (1.0 / (col + 4.0 * mu)).astype(np.float32)
@@ -107,42 +114,57 @@ def restore_tv(
     q = np.empty_like(x)
     changes: list[float] = []
     applications = 0
-    s_g1 = s * gamma1
+    s_g1 = np.ascontiguousarray(s * gamma1, dtype=np.float32)
+    x_ref = x
+    gx_ref = gamma1 * x
+    k_ref = 1
     for k in range(1, max_iter + 1):
         if surrogate and k % CHECK == 1:
             # defect correction: the data seen by the diagonal surrogate diag(Gamma 1) is
-            # y - (Gamma - diag(Gamma 1)) x, refreshed with one true forward every CHECK
-            # steps; the same forward gives the true chi2 of the convergence test
-            gx_true = np.asarray(op.forward(x), dtype=np.float32)
-            applications += 1
-            if k > 1:
-                c2 = prob.chi2(x, gx_true)
-                if _stop(changes, tol, stall, c2, prob.target, lam is None):
-                    converged = _met(c2, prob.target, tol, lam is None)
-                    break
-            sy = s * (prob.y - (gx_true - gamma1 * x))
+            # y - (Gamma - diag(Gamma 1)) x, refreshed with one true forward every
+            # ``refresh`` steps. Between refreshes the convergence test takes chi2 of the
+            # linearised model Gamma x_ref + Gamma 1 (x - x_ref); a stop it allows is
+            # confirmed by a true forward (which also refreshes the defect)
+            fresh = k == 1 or (k - 1) % refresh == 0
+            if not fresh:
+                c2 = prob.chi2(x, gx_ref + gamma1 * (x - x_ref))
+                fresh = _stop(changes, tol, stall, c2, prob.target, lam is None)
+            if fresh:
+                gx_true = np.asarray(op.forward(x), dtype=np.float32)
+                applications += 1
+                if k > 1:
+                    c2 = prob.chi2(x, gx_true)
+                    met = _met(c2, prob.target, tol, lam is None)
+                    # a stall counts only under a defect refreshed at the previous check:
+                    # otherwise x may have settled on the stale surrogate problem
+                    if _stop(changes, tol, stall, c2, prob.target, lam is None) and (
+                        met or k - k_ref == CHECK
+                    ):
+                        converged = met
+                        break
+                x_ref, gx_ref, k_ref = x.copy(), gx_true, k
+                sy = s * (prob.y - (gx_true - gamma1 * x))
         it = k
         # primal step (prox of the box = clip), extrapolation and over-relaxation
-        if surrogate:
-            at = s_g1 * p1
+        if surrogate:  # the adjoint S Gamma~ p1 = (S Gamma 1) p1, fused into the step
+            tv_kernels.tv_primal_step(x, xbar, p1, p2, mu, tau_p, lo, hi, relax, scale=s_g1)
         else:
             at = np.ascontiguousarray(op.adjoint(s * p1), dtype=np.float32)
             applications += 1
-        tv_kernels.tv_primal_step(x, xbar, at, p2, mu, tau_p, lo, hi, relax)
+            tv_kernels.tv_primal_step(x, xbar, at, p2, mu, tau_p, lo, hi, relax)
         # data dual: q = p1 + sig (S Gamma xbar - S y), then the prox of F*
-        if surrogate:
-            gx = np.ascontiguousarray(gamma1 * xbar)
+        if surrogate:  # S Gamma~ xbar = (S Gamma 1) xbar, fused into the pass
+            q2 = tv_kernels.data_dual_q(q, p1, s_g1, xbar, sy, sig_d)
         else:
             gx = np.ascontiguousarray(op.forward(xbar), dtype=np.float32)
             applications += 1
-        q2 = tv_kernels.data_dual_q(q, p1, s, gx, sy, sig_d)
+            q2 = tv_kernels.data_dual_q(q, p1, s, gx, sy, sig_d)
         if lam is None:  # q - sig proj_ball(q / sig): shrink q by the ball radius
             nz = float(np.sqrt(q2)) / sig_d
             shrink = 1.0 - eps / nz if nz > eps else 0.0
         else:
             shrink = 1.0 / (1.0 + sig_d)
-        p1 *= np.float32(1.0 - relax)
-        p1 += np.float32(relax * shrink) * q
+        tv_kernels.axpby(p1, q, 1.0 - relax, relax * shrink)
         tv_kernels.tv_dual_step(xbar, p2, sig_t * mu, relax)
         if k % CHECK == 0:
             dx = float(np.linalg.norm((x - x_check)[prob.mask]))

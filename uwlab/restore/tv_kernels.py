@@ -53,6 +53,8 @@ def _primal(
     hi: float,
     rho: float,
     c: int,
+    sc: NDArray[np.float32],
+    scaled: bool,
 ) -> None:
     h, n = x.shape
     muf, lof, hif, rf = np.float32(mu), np.float32(lo), np.float32(hi), np.float32(rho)
@@ -68,7 +70,8 @@ def _primal(
             if i > 0:
                 d -= py[i - 1, m]
             old = x[i, m]
-            v = min(max(old - tau[i, m] * (at[i, m] - muf * d), lof), hif)
+            a_im = at[i, m] * sc[i, m] if scaled else at[i, m]
+            v = min(max(old - tau[i, m] * (a_im - muf * d), lof), hif)
             x[i, m] = old + rf * (v - old)
             xb[i, m] = np.float32(2.0) * v - old
 
@@ -119,8 +122,13 @@ def tv_primal_step(
     lo: float,
     hi: float,
     rho: float = 1.0,
+    scale: NDArray[np.float32] | None = None,
 ) -> None:
-    """xt = clip(x - tau (at - mu div p)); xbar = 2 xt - x; x <- x + rho (xt - x) in place."""
+    """xt = clip(x - tau (at - mu div p)); xbar = 2 xt - x; x <- x + rho (xt - x) in place.
+
+    With ``scale``, ``at`` is replaced by ``scale * at`` (the surrogate's element-wise
+    adjoint, fused into the pass)."""
+    sc = at if scale is None else scale
     _primal(
         _rows(x),
         _rows(xbar),
@@ -133,7 +141,23 @@ def tv_primal_step(
         float(hi),
         float(rho),
         int(x.shape[2]),
+        _rows(sc),
+        scale is not None,
     )
+
+
+@numba.njit(parallel=True, cache=True)
+def _axpby(y: NDArray[np.float32], x: NDArray[np.float32], a: float, b: float) -> None:
+    h, n = y.shape
+    af, bf = np.float32(a), np.float32(b)
+    for i in numba.prange(h):
+        for m in range(n):
+            y[i, m] = af * y[i, m] + bf * x[i, m]
+
+
+def axpby(y: NDArray[np.float32], x: NDArray[np.float32], a: float, b: float) -> None:
+    """y <- a y + b x in place (float32, one parallel pass)."""
+    _axpby(_rows(y), _rows(x), float(a), float(b))
 
 
 def data_dual_q(
@@ -181,3 +205,139 @@ def screened_matvec(
     xx = np.ascontiguousarray(x, dtype=np.float64)
     _screened(_rows(xx), _rows(np.ascontiguousarray(a)), float(lam), int(x.shape[2]), _rows(out))
     return out
+
+
+# -- preconditioned CG on the screened normal map (Tikhonov with the diagonal surrogate) --
+
+
+@numba.njit(inline="always")
+def _stencil(x: NDArray[np.float64], i: int, m: int, h: int, n: int, c: int) -> tuple[float, int]:
+    """sum over the (up to 4) neighbours of (x_i - x_nb) and the number of neighbours."""
+    v = x[i, m]
+    d = 0.0
+    k = 0
+    if m >= c:
+        d += v - x[i, m - c]
+        k += 1
+    if m < n - c:
+        d += v - x[i, m + c]
+        k += 1
+    if i > 0:
+        d += v - x[i - 1, m]
+        k += 1
+    if i < h - 1:
+        d += v - x[i + 1, m]
+        k += 1
+    return d, k
+
+
+@numba.njit(parallel=True, cache=True)
+def _pcg_start(x, a, lam, c, b, inv_d, r, z, p):  # type: ignore[no-untyped-def]
+    h, n = x.shape
+    acc = np.zeros((h, 3))
+    for i in numba.prange(h):
+        rz = 0.0
+        bb = 0.0
+        r2 = 0.0
+        for m in range(n):
+            d, k = _stencil(x, i, m, h, n, c)
+            aii = a[i, m] + lam * k
+            inv_d[i, m] = 1.0 / aii if aii > 0 else 0.0
+            rr = b[i, m] - (a[i, m] * x[i, m] + lam * d)
+            r[i, m] = rr
+            zz = inv_d[i, m] * rr
+            z[i, m] = zz
+            p[i, m] = zz
+            rz += rr * zz
+            bb += b[i, m] * b[i, m]
+            r2 += rr * rr
+        acc[i, 0] = rz
+        acc[i, 1] = bb
+        acc[i, 2] = r2
+    return acc[:, 0].sum(), acc[:, 1].sum(), acc[:, 2].sum()
+
+
+@numba.njit(parallel=True, cache=True)
+def _pcg_ap(p, a, lam, c, ap):  # type: ignore[no-untyped-def]
+    h, n = p.shape
+    acc = np.zeros(h)
+    for i in numba.prange(h):
+        t = 0.0
+        for m in range(n):
+            d, _ = _stencil(p, i, m, h, n, c)
+            v = a[i, m] * p[i, m] + lam * d
+            ap[i, m] = v
+            t += p[i, m] * v
+        acc[i] = t
+    return acc.sum()
+
+
+@numba.njit(parallel=True, cache=True)
+def _pcg_step(x, r, z, p, ap, inv_d, alpha):  # type: ignore[no-untyped-def]
+    h, n = x.shape
+    acc = np.zeros((h, 2))
+    for i in numba.prange(h):
+        rz = 0.0
+        rr = 0.0
+        for m in range(n):
+            x[i, m] += alpha * p[i, m]
+            ri = r[i, m] - alpha * ap[i, m]
+            r[i, m] = ri
+            zi = inv_d[i, m] * ri
+            z[i, m] = zi
+            rz += ri * zi
+            rr += ri * ri
+        acc[i, 0] = rz
+        acc[i, 1] = rr
+    return acc[:, 0].sum(), acc[:, 1].sum()
+
+
+@numba.njit(parallel=True, cache=True)
+def _pcg_direction(p, z, beta):  # type: ignore[no-untyped-def]
+    h, n = p.shape
+    for i in numba.prange(h):
+        for m in range(n):
+            p[i, m] = z[i, m] + beta * p[i, m]
+
+
+def screened_pcg(
+    a: NDArray[np.float32],
+    lam: float,
+    b: NDArray[np.float64],
+    x0: NDArray[np.floating],
+    *,
+    rtol: float,
+    max_iter: int,
+) -> tuple[NDArray[np.float64], int, bool]:
+    """Solve (diag(a) - lam div grad) x = b by Jacobi-preconditioned CG in fused passes.
+
+    a, b, x0 (H, W, C); the exact Jacobi diagonal a + lam (number of neighbours). Stops
+    when |r| <= rtol |b| (scipy's ``cg`` rule). Returns x (H, W, C) float64, the number
+    of iterations and whether the rule was met. Four parallel passes per iteration, no
+    temporary arrays (what scipy's ``cg`` with a ``LinearOperator`` spends most of its
+    time on at megapixel sizes).
+    """
+    shape = b.shape
+    c = int(shape[2])
+    x = np.array(x0, dtype=np.float64, order="C").reshape(shape[0], -1)
+    aa = _rows(np.ascontiguousarray(a, dtype=np.float32))
+    bb = _rows(np.ascontiguousarray(b, dtype=np.float64))
+    r, z, p, ap, inv_d = (np.empty_like(x) for _ in range(5))
+    lam = float(lam)
+    rz, b2, r2 = _pcg_start(x, aa, lam, c, bb, inv_d, r, z, p)
+    tol2 = (rtol * rtol) * b2
+    it = 0
+    ok = r2 <= tol2
+    while not ok and it < max_iter:
+        pap = _pcg_ap(p, aa, lam, c, ap)
+        if not pap > 0:
+            break
+        alpha = rz / pap
+        rz_new, rr = _pcg_step(x, r, z, p, ap, inv_d, alpha)
+        it += 1
+        if rr <= tol2:
+            ok = True
+            break
+        _pcg_direction(p, z, rz_new / rz)
+        rz = rz_new
+    return x.reshape(shape), it, ok
