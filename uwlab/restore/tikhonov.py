@@ -218,6 +218,8 @@ def restore_tikhonov(
         lam_k = lam_new if lam is None else lam
         num = float(np.linalg.norm((x_new - x)[prob.mask]))
         steps.append(num / (float(np.linalg.norm(x_new[prob.mask])) + 1e-30))
+        if num == 0.0 and np.array_equal(x_new, x):
+            break  # a fixed point to CG's tolerance: the forward of x is already done
         x = x_new
     info["surrogate"] = True
     info["outer_changes"] = steps

@@ -1,0 +1,102 @@
+"""Restoration on independent data: reftrace all-orders renders (prints RMSE, not a test).
+
+    python bench/restore_reftrace.py [NAME ...] [--pixels NAME=DIR ...]
+
+The references are fixtures/multiple/NAME (``blocks.npy``: 8x8 block means of a 64x48
+reftrace render, every scattering order tagged; fixtures/multiple/make_references.py).
+The data are the sum of all tags (what a camera sees); the truth is the scene's albedo
+at each pixel (``uwlab.model.geometry.trace``). For each scene the operator of the true
+rig and water is built with ``orders="single"`` (the paper's model) and ``"multiple"``,
+and:
+
+- blocks: the ``direct`` estimate on block means, (g - b) / (Gamma 1) per block (exact
+  for albedo constant over the blur's reach; the texture is smooth), RMSE against the
+  block means of the truth, and the unrestored image's RMSE (g / max-normalised is not an
+  albedo: the baseline printed is ``direct`` with ``gain="diagonal"``, the pre-issue-12
+  estimate);
+- pixels (``--pixels NAME=DIR``, DIR a reftrace output with tags_halfA/B.npy at full
+  resolution): direct, Tikhonov and TV restored per pixel, noise variance from the two
+  halves (smoothed over 5x5 pixels), RMSE against the truth on the valid pixels.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+REFS = ROOT / "fixtures" / "multiple"
+BLOCK = 8
+
+
+def _blocks(a):
+    h, w = a.shape[:2]
+    return a.reshape(h // BLOCK, BLOCK, w // BLOCK, BLOCK, *a.shape[2:]).mean(axis=(1, 3))
+
+
+def _truth(scene):
+    from uwlab.model.geometry import trace
+
+    geom = trace(scene)
+    h, w = geom.shape
+    alb = np.where(geom.valid[:, None], geom.hit.albedo, np.nan)
+    return alb.reshape(h, w, -1)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("names", nargs="*", default=["fronto-hg-tau1", "fronto-hg-tau2"])
+    ap.add_argument("--pixels", action="append", default=[], help="NAME=DIR of a full render")
+    args = ap.parse_args()
+    from uwlab.model import build_operator
+    from uwlab.restore.solvers import restore
+    from uwlab.scene import load_scene
+
+    pixels = dict(p.split("=", 1) for p in args.pixels)
+    for name in dict.fromkeys(list(args.names) + list(pixels)):
+        scene = load_scene(REFS / name / "scene.toml")
+        truth = _truth(scene)
+        tb = _blocks(truth)
+        ref = np.load(REFS / name / "blocks.npy").astype(np.float64).mean(axis=0)  # (6,8,8,3)
+        g_blk = ref.sum(axis=2)
+        share = ref[:, :, 5:].sum(axis=2).sum() / g_blk.sum()
+        print(f"{name}: all orders beyond single scattering {100 * share:.1f} % of the radiance")
+        for orders in ("single", "multiple"):
+            op = build_operator(scene, orders=orders)
+            b, g1, dg = (_blocks(np.asarray(a, np.float64)) for a in (op.offset,
+                         op.unit_response, op.diagonal))  # fmt: skip
+            for label, gain in (("direct", g1), ("direct diagonal", dg)):
+                est = (g_blk - b) / gain
+                e = float(np.sqrt(np.nanmean((est - tb) ** 2)))
+                bias = float(np.nanmean(est - tb))
+                print(f"  blocks  {orders:8s} {label:16s} rmse {e:.4f}  bias {bias:+.4f}")
+            if name in pixels:
+                _pixels(name, Path(pixels[name]), op, orders, truth, restore)
+    return 0
+
+
+def _pixels(name, d, op, orders, truth, restore):
+    import cv2
+
+    a = np.load(d / "tags_halfA.npy").astype(np.float64)
+    b = np.load(d / "tags_halfB.npy").astype(np.float64)
+    g = 0.5 * (a + b).sum(axis=2)
+    noise = 0.25 * (a.sum(axis=2) - b.sum(axis=2)) ** 2  # variance of the mean of the halves
+    var = np.stack([cv2.blur(noise[..., c], (5, 5)) for c in range(3)], axis=-1)
+    ok = np.isfinite(truth).all(axis=2)
+    for m in ("direct", "tikhonov", "tv"):
+        r = restore(g.astype(np.float32), op, m, noise_variance=var.astype(np.float32))
+        e = r.albedo - truth
+        good = ok & np.isfinite(r.albedo).all(axis=2)
+        rm = float(np.sqrt(np.mean(e[good] ** 2)))
+        print(
+            f"  pixels  {orders:8s} {m:16s} rmse {rm:.4f}  bias {np.mean(e[good]):+.4f}"
+            f"  chi2/N {r.residual:.3f}  converged {r.converged}"
+        )
+
+
+if __name__ == "__main__":
+    sys.exit(main())
