@@ -293,11 +293,13 @@ def _batch(st, h, w, n, dask=True, real=False):
                 rates[label] = 60.0 * n / dt
                 first = rates["1 worker"]
                 task = float(np.mean([r["seconds"] for r in rows]))  # inside the worker
+                cpu = [r.get("cpu_seconds", float("nan")) for r in rows]
                 print(
                     f"batch tv, {label:24s}: {rates[label]:7.2f} images/min "
                     f"(x{rates[label] / first:.2f} vs 1 worker, "
                     f"{rates[label] / workers / first:.2f} per worker), "
-                    f"{task:.2f} s per image in its worker, load {load0:.1f} -> "
+                    f"{task:.2f} s wall per image in its worker, CPU s per image "
+                    f"{' '.join(f'{c:.2f}' for c in cpu)}, load {load0:.1f} -> "
                     f"{os.getloadavg()[0]:.1f}",
                     flush=True,
                 )

@@ -14,6 +14,10 @@ and:
   block means of the truth, and the unrestored image's RMSE (g / max-normalised is not an
   albedo: the baseline printed is ``direct`` with ``gain="diagonal"``, the pre-issue-12
   estimate);
+- coarse: the block means *are* the image of an 8x6 camera whose pixels are the blocks
+  (fx / 8, centres at the block centres; the render is box-filtered over each pixel):
+  direct, Tikhonov and TV restore that image with the coarse camera's operator, noise
+  variance from the two halves, RMSE against the truth's block means;
 - pixels (``--pixels NAME=DIR``, DIR a reftrace output with tags_halfA/B.npy at full
   resolution): direct, Tikhonov and TV restored per pixel, noise variance from the two
   halves (smoothed over 5x5 pixels), RMSE against the truth on the valid pixels.
@@ -73,9 +77,42 @@ def main() -> int:
                 e = float(np.sqrt(np.nanmean((est - tb) ** 2)))
                 bias = float(np.nanmean(est - tb))
                 print(f"  blocks  {orders:8s} {label:16s} rmse {e:.4f}  bias {bias:+.4f}")
+            _coarse(scene, name, orders, tb, restore)
             if name in pixels:
                 _pixels(name, Path(pixels[name]), op, orders, truth, restore)
     return 0
+
+
+def _coarse(scene, name, orders, tb, restore):
+    from dataclasses import replace
+
+    from uwlab.model import build_operator
+
+    cam = scene.rig.camera
+    coarse = replace(
+        cam,
+        width=cam.width // BLOCK,
+        height=cam.height // BLOCK,
+        fx=cam.fx / BLOCK,
+        fy=cam.fy / BLOCK,
+        cx=(cam.cx - (BLOCK - 1) / 2) / BLOCK,
+        cy=(cam.cy - (BLOCK - 1) / 2) / BLOCK,
+    )
+    sc = replace(scene, rig=replace(scene.rig, camera=coarse))
+    op = build_operator(sc, orders=orders)
+    halves = np.load(REFS / name / "blocks.npy").astype(np.float64).sum(axis=3)  # (2,6,8,3)
+    g = halves.mean(axis=0)
+    # variance of the mean of two halves: (A - B)^2 / 4, averaged over the image per channel
+    var = np.broadcast_to(np.mean(0.25 * (halves[0] - halves[1]) ** 2, axis=(0, 1)), g.shape)
+    for m in ("direct", "tikhonov", "tv"):
+        r = restore(g.astype(np.float32), op, m, noise_variance=var.astype(np.float32))
+        e = r.albedo - tb
+        good = np.isfinite(e).all(axis=2)
+        rm = float(np.sqrt(np.mean(e[good] ** 2)))
+        print(
+            f"  coarse  {orders:8s} {m:16s} rmse {rm:.4f}  bias {np.mean(e[good]):+.4f}"
+            f"  chi2/N {r.residual:.3f}  converged {r.converged}"
+        )
 
 
 def _pixels(name, d, op, orders, truth, restore):

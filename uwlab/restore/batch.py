@@ -210,10 +210,10 @@ def restore_one(image: str, cfg: BatchConfig) -> dict[str, Any]:
     Returns
     -------
     dict
-        Summary row: image, status ("ok" | "skipped" | "failed"), seconds, iterations,
-        residual, error.
+        Summary row: image, status ("ok" | "skipped" | "failed"), seconds, cpu_seconds,
+        iterations, residual, error.
     """
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     limit_threads(cfg.threads)
     row: dict[str, Any] = {"image": str(image), "status": "failed", "method": cfg.method}
     paths = outputs_of(image, cfg)
@@ -229,6 +229,9 @@ def restore_one(image: str, cfg: BatchConfig) -> dict[str, Any]:
         if os.environ.get("UWLAB_DEBUG"):
             row["traceback"] = traceback.format_exc()
     row["seconds"] = round(time.perf_counter() - t0, 3)
+    # CPU seconds of the worker process (all its threads) for this image: on a shared
+    # machine a steadier measure of the work than the wall time
+    row["cpu_seconds"] = round(time.process_time() - c0, 3)
     return row
 
 
