@@ -336,3 +336,27 @@ def test_fused_pcg_solves_the_screened_system():
     np.testing.assert_allclose(K.screened_matvec(x, a, lam), b, atol=1e-8)
     # a start that already solves it: no iteration
     assert K.screened_pcg(a, lam, b, x_ref, rtol=1e-6, max_iter=5)[1] == 0
+
+
+def test_tv_refresh_every_30_steps_matches_every_10(standin):
+    """ADR 0056: refreshing the surrogate's defect every 30 steps (linearised chi2 in
+    between, the stop confirmed by a true forward) needs fewer true forwards for the
+    same accuracy and the true discrepancy."""
+    op = standin.StandInOperator(64, 96, blur_fraction=STRONG)
+    truth = standin.test_albedo(64, 96, rng=3)
+    g, var, sat = standin.simulate(op, truth, rng=4)
+    r10 = restore(g, op, "tv", noise_variance=var, mask=~sat, refresh=10)
+    r30 = restore(g, op, "tv", noise_variance=var, mask=~sat)
+    n10, n30 = r10.info["operator_applications"], r30.info["operator_applications"]
+    assert n30 < n10, (n30, n10)
+    # the constraint chi2 <= tau N (1 + 10 tol) is met (here it is not active: 0.94)
+    assert r30.converged and 0.9 < r30.residual <= 1.0 + 10 * 3e-4
+    # the reported chi2 is the true operator's
+    x = np.nan_to_num(r30.albedo)
+    m = ~sat & op.valid[..., None]
+    chi2 = np.sum((op.apply(x) - g)[m] ** 2 / var[m]) / m.sum()
+    assert chi2 == pytest.approx(r30.residual, rel=0.02)
+    ok = op.valid
+    assert rmse(r30.albedo, truth, ok) < 1.1 * rmse(r10.albedo, truth, ok)
+    with pytest.raises(InputError, match="refresh"):
+        restore(g, op, "tv", noise_variance=var, refresh=15)
