@@ -19,7 +19,6 @@ and the batch goes on.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import multiprocessing
 import os
 import time
@@ -43,6 +42,7 @@ from uwlab.restore import frames as fr
 from uwlab.restore import geometry as geo
 from uwlab.restore import outputs as out_files
 from uwlab.restore.noise import sensor_noise_variance
+from uwlab.restore.operator_cache import OperatorCache, operator_key
 from uwlab.restore.previews import compare_image, png_bytes, srgb_preview, stage_albedo
 from uwlab.restore.solvers import restore
 from uwlab.restore.uncertainty import albedo_std, draw_waters
@@ -61,6 +61,9 @@ __all__ = [
 ]
 
 OperatorFactory = Callable[[Any], Any]
+
+#: this process's operators (each local worker or Dask worker has its own; ADR 0056)
+_CACHE = OperatorCache()
 
 
 @dataclass
@@ -122,53 +125,6 @@ def resolve_factory(spec: OperatorFactory | str | None) -> OperatorFactory:
 
 def _default_factory(scene: Any) -> Any:
     return build_operator(scene)
-
-
-class OperatorCache:
-    """The last ``size`` operators a worker built, by :func:`_operator_key`.
-
-    A survey's frames share the rig and the water, and often the depth layout (a nav
-    altitude held constant, a board at a fixed pose): the operator, its near-field taps
-    and Gamma 1 are then built once per worker, not once per image (issue 12). The key
-    holds everything the operator depends on; the sensor (exposure, gain) is not part of
-    the operator. ``size = 0`` disables it. An operator at 1280x800 holds ~0.5 GB.
-    """
-
-    def __init__(self, size: int = 1):
-        self.size = size
-        self._ops: dict[str, Any] = {}
-
-    def get(self, key: str | None) -> Any:
-        return None if key is None else self._ops.get(key)
-
-    def put(self, key: str | None, op: Any) -> None:
-        if key is None or self.size <= 0:
-            return
-        self._ops.pop(key, None)
-        self._ops[key] = op
-        while len(self._ops) > self.size:
-            self._ops.pop(next(iter(self._ops)))
-
-    def clear(self) -> None:
-        self._ops.clear()
-
-
-#: this process's operators (each local worker or Dask worker has its own)
-_CACHE = OperatorCache()
-
-
-def _operator_key(cfg: BatchConfig, depth: NDArray[np.float64]) -> str | None:
-    """What the operator of an image depends on: the factory, the rig and water files
-    (camera, lights, orders, water and phase) and the depth map; None: do not cache."""
-    spec = cfg.operator_factory
-    if spec is not None and not isinstance(spec, str):
-        spec = f"{getattr(spec, '__module__', '')}.{getattr(spec, '__qualname__', '')}:{id(spec)}"
-    rig, water = out_files.file_digest(cfg.rig), out_files.file_digest(cfg.water)
-    if rig is None or water is None:
-        return None
-    h = hashlib.sha256(f"{spec}|{rig}|{water}|{depth.shape}|{depth.dtype}".encode())
-    h.update(np.ascontiguousarray(depth).tobytes())
-    return h.hexdigest()
 
 
 def outputs_of(image: str | Path, cfg: BatchConfig) -> dict[str, Path]:
@@ -330,7 +286,7 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
         return restore(radiance, op, cfg.method, noise_variance=var, mask=~saturated, **cfg.options)
 
     t_load = time.perf_counter() - t0
-    key = _operator_key(cfg, depth)
+    key = operator_key(cfg.operator_factory, cfg.rig, cfg.water, depth)
     reused = _CACHE.get(key) is not None
     res = run(water, key)
     side: dict[str, Any] = {
