@@ -42,6 +42,7 @@ from uwlab.restore import frames as fr
 from uwlab.restore import geometry as geo
 from uwlab.restore import outputs as out_files
 from uwlab.restore.noise import sensor_noise_variance
+from uwlab.restore.operator_cache import OperatorCache, operator_key
 from uwlab.restore.previews import compare_image, png_bytes, srgb_preview, stage_albedo
 from uwlab.restore.solvers import restore
 from uwlab.restore.uncertainty import albedo_std, draw_waters
@@ -60,6 +61,9 @@ __all__ = [
 ]
 
 OperatorFactory = Callable[[Any], Any]
+
+#: this process's operators (each local worker or Dask worker has its own; ADR 0056)
+_CACHE = OperatorCache()
 
 
 @dataclass
@@ -129,13 +133,19 @@ def outputs_of(image: str | Path, cfg: BatchConfig) -> dict[str, Path]:
 
 
 def fingerprint_of(image: str | Path, cfg: BatchConfig) -> str:
-    """What decides the outputs of ``image``: method, options, rig, water, geometry."""
+    """What decides the outputs of ``image``: method, options, rig, water, geometry, and
+    the frame's capture sidecar (exposure, gain, board pose) and the ``--poses`` board."""
     geometry = cfg.nav
     if cfg.depth_dir is not None:
         try:
             geometry = str(geo.find_depth_file(image, cfg.depth_dir))
         except InputError:
             geometry = None
+    try:
+        frame = fr.sidecar_file(image, cfg.poses)
+    except InputError:  # unreadable: no fingerprint matches, the image fails in its task
+        frame = Path(f"unreadable:{image}")
+    board = None if cfg.poses is None else Path(cfg.poses) / "board.toml"
     return out_files.fingerprint(
         method=cfg.method,
         options=cfg.options,
@@ -145,6 +155,8 @@ def fingerprint_of(image: str | Path, cfg: BatchConfig) -> str:
         rig=cfg.rig,
         water=cfg.water,
         geometry=geometry,
+        frame=frame,
+        board=board,
     )
 
 
@@ -154,10 +166,10 @@ def restore_one(image: str, cfg: BatchConfig) -> dict[str, Any]:
     Returns
     -------
     dict
-        Summary row: image, status ("ok" | "skipped" | "failed"), seconds, iterations,
-        residual, error.
+        Summary row: image, status ("ok" | "skipped" | "failed"), seconds, cpu_seconds,
+        iterations, residual, error.
     """
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     limit_threads(cfg.threads)
     row: dict[str, Any] = {"image": str(image), "status": "failed", "method": cfg.method}
     paths = outputs_of(image, cfg)
@@ -173,6 +185,9 @@ def restore_one(image: str, cfg: BatchConfig) -> dict[str, Any]:
         if os.environ.get("UWLAB_DEBUG"):
             row["traceback"] = traceback.format_exc()
     row["seconds"] = round(time.perf_counter() - t0, 3)
+    # CPU seconds of the worker process (all its threads) for this image: on a shared
+    # machine a steadier measure of the work than the wall time
+    row["cpu_seconds"] = round(time.process_time() - c0, 3)
     return row
 
 
@@ -262,13 +277,18 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
     if rig.sensor is not None and rig.sensor.k is not None:
         var = sensor_noise_variance(radiance, rig.sensor)
 
-    def run(w: Any) -> Any:
-        scene = Scene(rig, w, [geo.depth_surface(cam, depth, w.n_channels)])
-        op = factory(scene)
+    def run(w: Any, key: str | None = None) -> Any:
+        op = _CACHE.get(key)
+        if op is None:
+            scene = Scene(rig, w, [geo.depth_surface(cam, depth, w.n_channels)])
+            op = factory(scene)
+            _CACHE.put(key, op)
         return restore(radiance, op, cfg.method, noise_variance=var, mask=~saturated, **cfg.options)
 
     t_load = time.perf_counter() - t0
-    res = run(water)
+    key = operator_key(cfg.operator_factory, cfg.rig, cfg.water, depth)
+    reused = _CACHE.get(key) is not None
+    res = run(water, key)
     side: dict[str, Any] = {
         "schema": out_files.SIDECAR_SCHEMA,
         "status": "ok",
@@ -295,6 +315,7 @@ def _restore_one(image: str, cfg: BatchConfig, paths: dict[str, Path], t0: float
             "iterations": res.iterations,
             "residual_chi2_per_n": res.residual if np.isfinite(res.residual) else None,
             "converged": res.converged,
+            "operator_reused": reused,
             "info": {k: v for k, v in res.info.items() if is_jsonable(v)},
         },
         "pixels": {
@@ -371,8 +392,11 @@ def run_batch(
         cfg = replace(cfg, threads=max(1, (os.cpu_count() or 1) // workers))
     Path(cfg.out_dir).mkdir(parents=True, exist_ok=True)
     rows: dict[int, dict[str, Any]] = {}
-    for i, row in _iter_rows(images, cfg, workers, scheduler, progress):
-        rows[i] = row
+    try:
+        for i, row in _iter_rows(images, cfg, workers, scheduler, progress):
+            rows[i] = row
+    finally:
+        _CACHE.clear()  # in-process runs: do not hold the last operator past the batch
     return [rows[i] for i in range(len(images))]
 
 
