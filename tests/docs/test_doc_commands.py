@@ -256,7 +256,7 @@ def test_no_placeholder_paths(doc):
     """Every input a command names under calib/ or fixtures/ ships; no placeholders."""
     placeholders = {"views/", "board.toml", "rig.toml", "water.toml", "SESSION_DIR", "PORT"}
     for w in _words(doc):
-        assert w not in placeholders and "dive/*.dng" not in w and "HOST" not in w, (doc, w)
+        assert w not in placeholders and not w.startswith("dive/") and "HOST" not in w, (doc, w)
         if w.startswith(("calib/", "fixtures/")):
             hits = list(ROOT.glob(w)) if "*" in w else [ROOT / w]
             assert hits and all(h.exists() for h in hits), (doc, w)
