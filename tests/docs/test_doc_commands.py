@@ -63,7 +63,8 @@ SETUP = {
 }
 
 FENCE = re.compile(
-    r"^(?:<!--\s*docs-test:\s*(?P<marks>[^>]*?)\s*-->\n)?```(?P<lang>[\w-]*)\n(?P<body>.*?)^```[ \t]*$",
+    r"^(?:<!--\s*docs-test:\s*(?P<marks>[^>]*?)\s*-->\n)?"
+    r"```(?P<lang>[\w-]*)\n(?P<body>.*?)^```[ \t]*$",
     re.S | re.M,
 )
 
@@ -219,9 +220,7 @@ def test_every_page_has_commands_and_marks_are_known():
 
 
 def test_hardware_blocks_are_exactly_the_listed_ones():
-    marked = {
-        (b.doc, b.commands[0]) for doc in DOCS for b in blocks(doc) if "hardware" in b.marks
-    }
+    marked = {(b.doc, b.commands[0]) for doc in DOCS for b in blocks(doc) if "hardware" in b.marks}
     assert marked == set(HARDWARE)
 
 

@@ -45,7 +45,9 @@ def seafloor(nav, texture: np.ndarray) -> Plane:
     u /= np.linalg.norm(u)
     v = np.cross(n, u)
     v = v if v[1] > 0 else -v
-    return Plane(center=centre, u_axis=u, v_axis=v, size=(3.0, 2.0), albedo=texture, name="seafloor")
+    return Plane(
+        center=centre, u_axis=u, v_axis=v, size=(3.0, 2.0), albedo=texture, name="seafloor"
+    )
 
 
 def main() -> None:
