@@ -254,7 +254,10 @@ def _words(doc: str) -> list[str]:
 def test_no_placeholder_paths(doc):
     """Every input a command names under calib/ or fixtures/ ships; no placeholders."""
     placeholders = {"views/", "board.toml", "rig.toml", "water.toml", "SESSION_DIR", "PORT"}
-    for w in _words(doc):
+    words = _words(doc)
+    for i, w in enumerate(words):
+        if i and words[i - 1] == "--out":
+            continue  # an output may have any name
         assert w not in placeholders and not w.startswith("dive/") and "HOST" not in w, (doc, w)
         if w.startswith(("calib/", "fixtures/")):
             hits = list(ROOT.glob(w)) if "*" in w else [ROOT / w]
