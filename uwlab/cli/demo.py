@@ -45,13 +45,22 @@ def add_parser(subparsers: Any) -> None:
     )
     p.add_argument("--steps", type=int, default=None, help="water-fit MCMC steps (default 600)")
     p.add_argument("--method", default="tv", help="restoration method (default tv)")
+    p.add_argument(
+        "--fit-figures",
+        action="store_true",
+        help="also draw the water fit's figures (DIR/water-report/: trace, corner, residuals; "
+        "about as long again as the fit itself)",
+    )
     p.set_defaults(func=run)
 
 
-def chain(out: Path, calib: Path, *, quick: bool, steps: int, method: str) -> list[list[str]]:
+def chain(
+    out: Path, calib: Path, *, quick: bool, steps: int, method: str, figures: bool = True
+) -> list[list[str]]:
     """The commands of the demo (``uwlab`` argv lists), in order.
 
-    The same as docs/tutorials/lab-pipeline.md, with paths inside ``out``.
+    The same as docs/tutorials/lab-pipeline.md, with paths inside ``out``; without
+    ``figures`` the water fit draws no report figures (``--report``).
     """
     plans, ses = out / "plans", out / "sessions"
     cam_board = str(calib / "boards" / "charuco_7x5.toml")
@@ -69,8 +78,8 @@ def chain(out: Path, calib: Path, *, quick: bool, steps: int, method: str) -> li
         ["rig", "set-camera", o("rig.toml"), o("camera.toml"), "--out", o("rig-camera.toml")],
         ["capture", str(plans / "water-fit.toml"), "--out", str(ses / "water-fit"), "--sim"],
         ["calibrate", "water", str(ses / "water-fit"), "--rig", o("rig-camera.toml"),
-         "--board", water_board, "--out", o("water-fit.toml"), "--report", o("water-report"),
-         *fit],
+         "--board", water_board, "--out", o("water-fit.toml"),
+         *(["--report", o("water-report")] if figures else []), *fit],
         ["rig", "set-sensor", o("rig-camera.toml"), o("water-fit.toml"),
          "--out", o("rig-calibrated.toml")],
         ["capture", str(plans / "survey.toml"), "--out", str(ses / "survey"), "--sim"],
@@ -115,10 +124,11 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     prepare(out, calib, quick=args.quick)
     timings: dict[str, float] = {}
-    n = len(chain(out, calib, quick=args.quick, steps=steps, method=args.method))
+    opts = {"quick": args.quick, "steps": steps, "method": args.method, "figures": args.fit_figures}
+    n = len(chain(out, calib, **opts))
     for i in range(n):
         # rebuilt each time: the restore step lists the survey frames captured before it
-        argv = chain(out, calib, quick=args.quick, steps=steps, method=args.method)[i]
+        argv = chain(out, calib, **opts)[i]
         label = " ".join(argv[:2]) if argv[0] in ("calibrate", "rig") else argv[0]
         print(f"[{i + 1}/{n}] uwlab {' '.join(argv)}", file=sys.stderr, flush=True)
         t = time.perf_counter()

@@ -169,7 +169,11 @@ def write_report(out: Path, summary: dict[str, Any]) -> None:
                 for c in wat["channels"]
             ]
         ),  # fmt: skip
-        "<p>Fit figures: <a href='water-report/'>water-report/</a></p>",
+        (
+            "<p>Fit figures: <a href='water-report/'>water-report/</a></p>"
+            if (out / "water-report").is_dir()
+            else "<p>Fit figures: not drawn (run <code>uwlab demo --fit-figures</code>).</p>"
+        ),
         f"<h2>Restored survey ({html.escape(str(res['method']))})</h2>",
         "<p>Left: the frame (display rendering, magenta = saturated); right: the restored "
         "albedo (sRGB).</p>",
