@@ -77,7 +77,7 @@ def _run(line: str, cwd: Path) -> None:
 
 @pytest.mark.slow
 def test_tutorial_runs_and_recovers_the_truth(tmp_path, monkeypatch):
-    """About 20 minutes on a busy 2-core machine (17 rendered frames, a water fit)."""
+    """About 5 CPU minutes (16 rendered frames, a water fit); wall time grows with the load."""
     (tmp_path / "calib").symlink_to(ROOT / "calib")
     monkeypatch.chdir(tmp_path)
     for line in tutorial_commands():
@@ -97,7 +97,7 @@ def test_tutorial_runs_and_recovers_the_truth(tmp_path, monkeypatch):
 
 @pytest.mark.slow
 def test_demo_quick_summary_and_report(tmp_path):
-    """`uwlab demo --quick`: about 15-20 minutes on a busy 2-core machine."""
+    """`uwlab demo --quick`: a few CPU minutes (15 rendered frames, a short fit)."""
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out), "--quick", "--method", "direct"]) == 0
     s = json.loads((out / "summary.json").read_text())
