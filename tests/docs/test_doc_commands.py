@@ -134,7 +134,11 @@ def _strip_setup(line: str) -> str:
 
 def script(block: Block) -> str:
     lines = [_strip_setup(c) for c in block.commands]
-    return "\n".join(["set -eu", *[ln for ln in lines if ln]]) + "\n"
+    body = [ln for ln in lines if ln]
+    # a failing command must not leave the block's background servers running
+    stop = "trap 'kill $(jobs -p) 2>/dev/null || true' EXIT"
+    trap = [stop] if any("&" in x for x in body) else []
+    return "\n".join(["set -eu", *trap, *body]) + "\n"
 
 
 def _env() -> dict[str, str]:
