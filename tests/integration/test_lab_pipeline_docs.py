@@ -111,3 +111,12 @@ def test_demo_quick_summary_and_report(tmp_path):
         assert abs(img["white_median"] - 0.85) < 0.1
     html = (out / "report.html").read_text()
     assert "compare.png" in html and "Water fit" in html
+
+
+def test_demo_draws_the_fit_figures_only_when_asked():
+    def fit_step(figures: bool) -> list[str]:
+        cmds = chain(Path("/x"), calib_dir(), quick=False, steps=600, method="tv", figures=figures)
+        return next(c for c in cmds if c[:2] == ["calibrate", "water"])
+
+    assert "--report" not in fit_step(False)
+    assert fit_step(True)[fit_step(True).index("--report") + 1] == "/x/water-report"
