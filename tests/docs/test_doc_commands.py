@@ -187,6 +187,10 @@ def run_page(doc: str, tmp: Path, *, slow: bool) -> list[str]:
                 assert p.stdout is not None
                 first_line = p.stdout.readline()
                 assert p.poll() is None and first_line, f"{b.label}: server did not start"
+                for f in re.findall(r"--url-file\s+(\S+)", text):  # written after the print
+                    t_url = time.monotonic() + 30.0
+                    while not (work / f).exists() and time.monotonic() < t_url:
+                        time.sleep(0.1)
                 ran.append(b.label)
                 continue
             r = subprocess.run(
