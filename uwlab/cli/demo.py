@@ -41,7 +41,7 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument(
         "--quick",
         action="store_true",
-        help="short water fit (150 steps, 16 walkers), two survey frames",
+        help="short water fit (150 steps), two survey frames",
     )
     p.add_argument("--steps", type=int, default=None, help="water-fit MCMC steps (default 600)")
     p.add_argument("--method", default="tv", help="restoration method (default tv)")
@@ -70,7 +70,8 @@ def chain(
     def o(name: str) -> str:
         return str(out / name)
 
-    fit = ["--steps", str(steps), "--walkers", "16" if quick else "24", "--quiet"]
+    # 24 walkers: emcee's DE moves need at least twice the 10 free parameters (c, w, g, k)
+    fit = ["--steps", str(steps), "--walkers", "24", "--quiet"]
     return [
         ["capture", str(plans / "camera-views.toml"), "--out", str(ses / "camera-views"), "--sim"],
         ["calibrate", "camera", str(ses / "camera-views" / "frames"), "--board", cam_board,
