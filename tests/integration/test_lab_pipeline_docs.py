@@ -77,7 +77,7 @@ def _run(line: str, cwd: Path) -> None:
 
 @pytest.mark.slow
 def test_tutorial_runs_and_recovers_the_truth(tmp_path, monkeypatch):
-    """About 20 minutes on a busy 2-core machine (17 rendered frames, a water fit)."""
+    """About 5 CPU minutes (16 rendered frames, a water fit); wall time grows with the load."""
     (tmp_path / "calib").symlink_to(ROOT / "calib")
     monkeypatch.chdir(tmp_path)
     for line in tutorial_commands():
@@ -97,7 +97,7 @@ def test_tutorial_runs_and_recovers_the_truth(tmp_path, monkeypatch):
 
 @pytest.mark.slow
 def test_demo_quick_summary_and_report(tmp_path):
-    """`uwlab demo --quick`: about 15-20 minutes on a busy 2-core machine."""
+    """`uwlab demo --quick`: a few CPU minutes (15 rendered frames, a short fit)."""
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out), "--quick", "--method", "direct"]) == 0
     s = json.loads((out / "summary.json").read_text())
@@ -111,3 +111,12 @@ def test_demo_quick_summary_and_report(tmp_path):
         assert abs(img["white_median"] - 0.85) < 0.1
     html = (out / "report.html").read_text()
     assert "compare.png" in html and "Water fit" in html
+
+
+def test_demo_draws_the_fit_figures_only_when_asked():
+    def fit_step(figures: bool) -> list[str]:
+        cmds = chain(Path("/x"), calib_dir(), quick=False, steps=600, method="tv", figures=figures)
+        return next(c for c in cmds if c[:2] == ["calibrate", "water"])
+
+    assert "--report" not in fit_step(False)
+    assert fit_step(True)[fit_step(True).index("--report") + 1] == "/x/water-report"
