@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from uwlab.calibrate.registration import Registration, board_plane
 from uwlab.errors import CalibrationError
 from uwlab.model.blur import BlurOperator
-from uwlab.model.geometry import Geometry, LightGeometry, light_geometry
+from uwlab.model.geometry import Geometry, LightGeometry, light_geometry, trace_surfaces
 from uwlab.model.tables import LightTable
 from uwlab.optics.phase import PhaseFunction
 from uwlab.optics.water import Water
@@ -82,15 +82,10 @@ def basis_plane(board: Board, reg: Registration) -> Plane:
 
 
 def frame_geometry(camera: Camera, plane: Plane, lights: LightTable) -> Geometry:
-    """Same tracing as :func:`uwlab.model.geometry.trace`, on the basis plane."""
-    rays = camera.rays().reshape(-1, 3)
-    omega = camera.pixel_solid_angle().reshape(-1)
-    hit = plane.intersect(rays, 2)
-    valid = np.isfinite(hit.t)
-    pts = rays * np.where(valid, hit.t, 0.0)[:, None]
-    lg = light_geometry(pts, hit.normal, lights)
-    lg.g[:, ~valid] = 0.0
-    return Geometry(camera.shape, rays, omega, hit, lights, lg)
+    """:func:`uwlab.model.geometry.trace_surfaces` on the basis plane: the pixel-footprint
+    means of the basis texture, as the model renders a scene's board (the means are linear
+    in the texture, so white and black stay separable)."""
+    return trace_surfaces(camera, [plane], lights, 2)
 
 
 def grid_water(c_nodes: NDArray[np.float64], phase: PhaseFunction) -> Water:
