@@ -61,11 +61,12 @@ def _sensor(total):
     )
 
 
-def _simulate(b, rng=0):
+def _simulate(b, rng=0, orders=None):
     truth = _albedo()
     water = Water(A, b, HenyeyGreenstein(0.9))
     depth = plane_depth(CAM, NAV)
-    scene = Scene(Rig(CAM, LIGHTS), water, [DepthMap(depth, CAM.rays(), albedo=truth)])
+    rig = Rig(CAM, LIGHTS, orders=orders) if orders else Rig(CAM, LIGHTS)
+    scene = Scene(rig, water, [DepthMap(depth, CAM.rays(), albedo=truth)])
     total = render(scene)["total"]
     sensor = _sensor(total)
     dn = radiance_to_dn(total, sensor, rng=rng)
@@ -212,8 +213,13 @@ def test_direct_recovers_a_uniform_plane_exactly():
     assert float(np.mean(diag.albedo[ok])) > 1.2 * a  # turbid: blur ~ direct
 
 
-def test_direct_unit_gain_beats_diagonal_and_unrestored_on_texture():
-    scene, truth, g, sat, sensor, _ = _simulate(TURBID, rng=5)
+@pytest.mark.parametrize(("orders", "vs_raw"), [("single", WIDE), ("multiple", 0.75)])
+def test_direct_unit_gain_beats_diagonal_and_unrestored_on_texture(orders, vs_raw):
+    """Dividing by Gamma 1 beats the diagonal gain and the unrestored image on a texture.
+    Every order spreads the forward peak's light over neighbouring pixels (ADR 0006), which
+    no pointwise division undoes: its margin over the unrestored image is smaller there
+    (measured: single 0.034 vs 0.104, multiple 0.069 vs 0.105; TV 0.005 in both)."""
+    scene, truth, g, sat, sensor, _ = _simulate(TURBID, rng=5, orders=orders)
     op = build_operator(scene)
     var = sensor_noise_variance(g, sensor)
     ok = op.valid
@@ -223,7 +229,7 @@ def test_direct_unit_gain_beats_diagonal_and_unrestored_on_texture():
     raw = fit_gain(np.where(ok[..., None], g, np.nan), truth, ok)
     e_unit = rmse(unit.albedo, truth, ok)
     assert e_unit < WIDE * rmse(diag.albedo, truth, ok)
-    assert e_unit < WIDE * rmse(raw, truth, ok)
+    assert e_unit < vs_raw * rmse(raw, truth, ok)
 
 
 def test_cli_scheduler_on_local_cluster(tmp_path):
