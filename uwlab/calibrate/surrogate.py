@@ -68,8 +68,16 @@ from uwlab.calibrate.fit_parameters import phase_of, x_to_phase
 from uwlab.calibrate.registration import Registration
 from uwlab.errors import CalibrationError
 from uwlab.model import components as comp
-from uwlab.model.geometry import LightGeometry
-from uwlab.model.multiple import ORDERS, PSI_C, EffectiveWater, SimilarWaters, TruncatedPhase
+from uwlab.model.geometry import Geometry, LightGeometry
+from uwlab.model.multiple import (
+    ORDERS,
+    PSI_C,
+    EffectiveWater,
+    PeakSpread,
+    SimilarWaters,
+    TruncatedPhase,
+    peak_kernel,
+)
 from uwlab.model.tables import LightTable
 from uwlab.optics.phase import HenyeyGreenstein, PhaseFunction
 from uwlab.optics.water import Water
@@ -165,6 +173,11 @@ def _interp_cx(
 N_FINE_X = 33
 #: tables of the all-orders surrogate, per observation (last axis of ``ms_tables``)
 MS_BACKSCATTER, MS_ESC, MS_BLUR, MS_SBAR, MS_BLUR_ESC = range(5)
+#: nodes in delta = c - c1 = b f (the peak-scattered share of the view leg, every order)
+N_DELTA = 4
+#: tables of the forward peak's spread (last axis of ``ms_spread``): of A E(c1) / pi
+#: exp(-c D) and of A exp(-c D)
+SP_DIRECT, SP_ATT = range(2)
 
 
 def similarity_factors(
@@ -224,6 +237,8 @@ class Surrogate:
     fine_x: UniformGrid | None = None
     f_of_x: NDArray[np.float64] | None = None
     h_of_x: NDArray[np.float64] | None = None
+    delta: list[UniformGrid] = field(default_factory=list)
+    ms_spread: list[list[NDArray[np.float64]]] = field(default_factory=list)
 
     @property
     def n_channels(self) -> int:
@@ -266,6 +281,9 @@ class Surrogate:
                 raise CalibrationError("the all-orders surrogate needs b to tell what is tabulated")
             c1, c2, _ = self.effective(c, b, x)
             ok &= np.all((c1 > 0) & (c2 > 0), axis=1)
+            dl = c - c1
+            for ch in range(self.n_channels):
+                ok &= dl[:, ch] <= self.delta[ch].hi
             c1 = np.maximum(c1, 1e-300)
             c2 = np.maximum(c2, 1e-300)
         l1, l2 = np.log(c1), np.log(c2)
@@ -312,13 +330,24 @@ class Surrogate:
         for ch in range(nc):
             l1 = np.log(np.maximum(c1[:, ch], 1e-300))
             l2 = np.log(np.maximum(c2[:, ch], 1e-300))
-            att = np.exp(_interp_c(self.log_att[ch], self.c_direct[ch], l1))  # (W, M)
+            # the view leg: exp(-c D) = exp(-c1 D) exp(-dl D) unscattered on the pixel, the
+            # rest (exp(-c1 D) - exp(-c D)) spread by the peak's kernel
+            dl = c[:, ch] - c1[:, ch]
+            i_d, w_d, _ = lagrange4(self.delta[ch].x0, self.delta[ch].dx, self.delta[ch].n, dl)
+            att_t = _at_delta(_interp_c(self.log_att[ch], self.c_direct[ch], l1), i_d, w_d)
             b1c = b1[:, ch : ch + 1]
             delta = (c1[:, ch] - c2[:, ch])[:, None]
             for gi, q in enumerate(self.group_q):
-                logd = _interp_c(self.log_direct[gi][ch], self.c_direct[ch], l1)
+                logd = _at_delta(
+                    _interp_c(self.log_direct[gi][ch], self.c_direct[ch], l1), i_d, w_d
+                )
+                sp = _interp_cx(self.ms_spread[gi][ch], self.c_direct[ch], l1, self.x, ix, wx)
+                spread = np.exp(sp[:, :, 0]) - np.exp(_at_delta(sp, i_d, w_d))  # (W, M, 2)
+                att = np.exp(att_t) + spread[..., SP_ATT]
                 t = _interp_cx(self.ms_tables[gi][ch], self.c_scatter[ch], l2, self.x, ix, wx)
-                direct = np.where(self.has_direct[None, :], np.exp(logd), 0.0)
+                direct = np.where(
+                    self.has_direct[None, :], np.exp(logd) + spread[..., SP_DIRECT], 0.0
+                )
                 scat = (
                     np.exp(t[..., MS_BACKSCATTER])
                     + np.exp(t[..., MS_ESC]) * att
@@ -327,6 +356,19 @@ class Surrogate:
                 )
                 out[:, :, ch] += q[ch] * (direct + b1c * scat)
         return out
+
+
+def _at_delta(
+    table: NDArray[np.float64], i: NDArray[np.intp], w: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Cubic Lagrange over axis 2 (the delta nodes) of ``table`` (W, M, n_delta, ...) with
+    the start indices (W,) and weights (W, 4) of :func:`lagrange4` -> (W, M, ...)."""
+    idx = i[:, None] + np.arange(4)[None, :]  # (W, 4)
+    sel = np.take_along_axis(
+        table, idx.reshape(idx.shape[0], 1, 4, *([1] * (table.ndim - 3))), axis=2
+    )
+    wb = w.reshape(w.shape[0], 1, 4, *([1] * (table.ndim - 3)))
+    return np.asarray(np.sum(sel * wb, axis=2), np.float64)
 
 
 def _lagrange_weights(grid: UniformGrid, sel: Sequence[int], nc: int) -> NDArray[np.float64]:
@@ -472,6 +514,37 @@ def _board_field(
     return src
 
 
+def _peak_sources(
+    geom: Geometry,
+    dg: NDArray[np.float64],
+    cd_all: NDArray[np.float64],
+    n_cd: int,
+    ssel: Sequence[int],
+    gdl: Sequence[UniformGrid],
+    black: NDArray[np.float64],
+    white: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """Per-pixel sources (N, C * n_sp * N_DELTA * 2) of the peak's spread, per channel
+    (albedo A_ch of the basis textures), c1 spread node, delta node and :data:`SP_DIRECT` /
+    :data:`SP_ATT`: A E(c1) / pi exp(-c D) and A exp(-c D), c = c1 + delta; 0 off the
+    surface. ``dg`` (N, C * n_cd) is E(c1) / pi exp(-c1 D) at the c1 nodes ``cd_all``."""
+    d = np.where(geom.valid, geom.range, 0.0)
+    basis = geom.hit.albedo
+    out = []
+    for ch in range(len(gdl)):
+        a = float(black[ch]) * basis[:, 0] + float(white[ch] - black[ch]) * basis[:, 1]
+        a = np.where(geom.valid, a, 0.0)
+        cols = [ch * n_cd + k for k in ssel]
+        x1 = dg[:, cols] * a[:, None]  # (N, n_sp)
+        at1 = np.exp(-d[:, None] * cd_all[None, cols]) * a[:, None]
+        view = np.exp(-d[:, None] * gdl[ch].nodes[None, :])  # (N, N_DELTA)
+        blk = np.stack(
+            [x1[:, :, None] * view[:, None, :], at1[:, :, None] * view[:, None, :]], axis=-1
+        )
+        out.append(blk.reshape(d.size, -1))
+    return np.ascontiguousarray(np.concatenate(out, axis=1))
+
+
 def _scatter_water(c_nodes: NDArray[np.float64], phase: PhaseFunction, orders: str) -> Water:
     """Tabulation water at extinction nodes: single, the water itself; every order, the
     scattered water of :class:`~uwlab.model.multiple.SimilarWaters` (truncated phase
@@ -560,6 +633,19 @@ def build_surrogate(
     gd = [UniformGrid.spanning(np.log(lo), np.log(hi), n_cd) for lo, hi in win1]
     gs = [UniformGrid.spanning(np.log(lo), np.log(hi), n_cs) for lo, hi in win2]
     gx = UniformGrid.spanning(x_window[0], x_window[1], n_x)
+    # every order: delta = c - c1 = b f from 0 to its largest value in the box, and the
+    # peak's spread on a few c1 nodes (smooth in c1, like the blur), interpolated in log
+    gdl = (
+        [
+            UniformGrid.spanning(0.0, hi * whi * float(f_fine.max()) * 1.02 + 1e-9, N_DELTA)
+            for (_, hi), (_, whi) in zip(c_windows, wwin, strict=True)
+        ]
+        if multiple and f_fine is not None
+        else []
+    )
+    n_sp = int(np.clip(np.ceil(max(g.hi - g.lo for g in gd) / BLUR_NODE_SPAN) + 1, 3, min(n_cd, 6)))
+    ssel = [int(v) for v in np.round(np.linspace(0, n_cd - 1, n_sp))]
+    sp_w = _lagrange_weights(gd[0], ssel, 1)  # (n_sp, n_cd)
     cd_all = np.concatenate([np.exp(g.nodes) for g in gd])
     cs_all = np.concatenate([np.exp(g.nodes) for g in gs])
     # the blur (the costliest component, smooth in c) on 3 nodes per channel (every order:
@@ -584,9 +670,14 @@ def build_surrogate(
     m = obs.n_obs
     tiny = 1e-300
     log_tiny = float(np.log(tiny))
-    log_direct = [[np.full((m, n_cd), log_tiny) for _ in range(nc)] for _ in group_q]
+    n_dl = N_DELTA if multiple else 1
+    dshape = (m, n_cd, n_dl) if multiple else (m, n_cd)
+    log_direct = [[np.full(dshape, log_tiny) for _ in range(nc)] for _ in group_q]
+    ms_spread = [
+        [np.full((m, n_cd, n_x, N_DELTA, 2), log_tiny) for _ in range(nc)] for _ in group_q
+    ]
     log_scatter = [[np.full((m, n_cs, n_x), log_tiny) for _ in range(nc)] for _ in group_q]
-    log_att = [np.full((m, n_cd), log_tiny) for _ in range(nc)]
+    log_att = [np.full(dshape, log_tiny) for _ in range(nc)]
     ms_tables = [[np.full((m, n_cs, n_x, 5), log_tiny) for _ in range(nc)] for _ in group_q]
     if multiple:
         for gi in range(len(group_q)):
@@ -667,27 +758,37 @@ def build_surrogate(
             geom_d = frame_geometry(camera, plane, lt_d)
             water_d = grid_water(cd_all, HenyeyGreenstein(0.0))
             dg = comp.direct_gain(geom_d, water_d)  # (N, n_all)  E/pi exp(-cD), albedo 1
+            dd = np.where(geom_d.valid, geom_d.range, 0.0)
             for ch in range(nc):
                 cols = slice(ch * n_cd, (ch + 1) * n_cd)
                 wgt = None if flat is None else flat[:, ch]
-                if palb is None:
-                    dm = block_mean(dg[:, cols], members, wgt) * alb[:, ch : ch + 1]
-                else:
-                    dm = block_mean(dg[:, cols] * palb[:, ch : ch + 1], members, wgt)
-                log_direct[gi][ch][sel] = np.log(np.maximum(dm, tiny))
+                # every order: E(c1) / pi exp(-c1 D) exp(-delta D) at the delta nodes
+                views = [np.exp(-dd * dl)[:, None] for dl in gdl[ch].nodes] if multiple else [1.0]
+                for li, view in enumerate(views):
+                    if palb is None:
+                        dm = block_mean(dg[:, cols] * view, members, wgt) * alb[:, ch : ch + 1]
+                    else:
+                        dm = block_mean(dg[:, cols] * view * palb[:, ch : ch + 1], members, wgt)
+                    lv = np.log(np.maximum(dm, tiny))
+                    if multiple:
+                        log_direct[gi][ch][sel, :, li] = lv
+                    else:
+                        log_direct[gi][ch][sel] = lv
             if multiple and gi == 0:
-                # the return leg of the illumination scatter, exp(-c1 D), on the c1 grid
-                dd = np.where(geom_d.valid, geom_d.range, 0.0)
+                # the return leg of the illumination scatter, exp(-c D) = exp(-c1 D)
+                # exp(-delta D) on the pixel, on the (c1, delta) grid
                 att_d = np.exp(-dd[:, None] * cd_all[None, :])
                 att_d[~geom_d.valid] = 0.0
                 for ch in range(nc):
                     cols = slice(ch * n_cd, (ch + 1) * n_cd)
                     wgt = None if flat is None else flat[:, ch]
-                    if palb is None:
-                        am = block_mean(att_d[:, cols], members, wgt) * alb[:, ch : ch + 1]
-                    else:
-                        am = block_mean(att_d[:, cols] * palb[:, ch : ch + 1], members, wgt)
-                    log_att[ch][sel] = np.log(np.maximum(am, tiny))
+                    for li, dl in enumerate(gdl[ch].nodes):
+                        av = att_d[:, cols] * np.exp(-dd * dl)[:, None]
+                        if palb is None:
+                            am = block_mean(av, members, wgt) * alb[:, ch : ch + 1]
+                        else:
+                            am = block_mean(av * palb[:, ch : ch + 1], members, wgt)
+                        log_att[ch][sel, :, li] = np.log(np.maximum(am, tiny))
             # ---- scatter per unit b (b1) on the (c, x) grid
             geom_s = frame_geometry(camera, plane, lt_s)
             if f.pattern is not None:
@@ -698,8 +799,25 @@ def build_surrogate(
             depth = np.where(geom_s.valid, geom_s.range, 0.0)
             att = np.exp(-depth[:, None] * cs_all[None, :])  # (N, n_all)
             att[~geom_s.valid] = 0.0
+            if multiple:
+                # sources of the peak's spread (the blur's albedo): A E(c1) / pi exp(-c1 D)
+                # exp(-delta D) and A exp(-c1 D) exp(-delta D) on the c1 spread nodes
+                spread_src = _peak_sources(
+                    geom_s, dg, cd_all, n_cd, ssel, gdl, board.albedo_black, board.albedo_white
+                )
+                focal = float(np.sqrt(camera.fx * camera.fy))
             for xi, xv in enumerate(gx.nodes):
                 ph = phase_of(phase, float(x_to_phase(phase, xv)))
+                if multiple:
+                    # the model's own peak kernel and spread (AllOrdersAssembly.blur)
+                    spreader = PeakSpread(peak_kernel(ph, focal, max(geom_s.shape)), geom_s.shape)
+                    spread = spreader.apply(spread_src)  # (N, C * n_sp * N_DELTA * 2)
+                    per_ch = n_sp * N_DELTA * 2
+                    for ch in range(nc):
+                        wgt = None if flat is None else flat[:, ch]
+                        sm = block_mean(spread[:, ch * per_ch : (ch + 1) * per_ch], members, wgt)
+                        lv = np.log(np.maximum(sm, tiny)).reshape(sel.size, n_sp, N_DELTA, 2)
+                        ms_spread[gi][ch][sel, :, xi] = np.einsum("mkdt,kn->mndt", lv, sp_w)
                 water_s = _scatter_water(cs_all, ph, orders)
                 bvec = water_s.scattering
                 bs4 = comp.backscatter_rays(dirs, tmax, water_s, lt_s)  # (Ms * 4, n_all)
@@ -802,6 +920,8 @@ def build_surrogate(
         c_bounds=[(float(np.log(lo)), float(np.log(hi))) for lo, hi in c_windows],
         w_bounds=[(float(lo), float(hi)) for lo, hi in wwin],
         log_att=log_att if multiple else [],
+        delta=gdl,
+        ms_spread=ms_spread if multiple else [],
         ms_tables=ms_tables if multiple else [],
         fine_x=fine,
         f_of_x=f_fine,

@@ -247,28 +247,21 @@ def peak_kernel(
     return np.asarray(ker / ker.sum(), dtype=np.float64)
 
 
-class PeakSpreadBlur(BlurOperator):
-    """The wide-angle blur plus the spread of the light scattered in the forward peak.
+class PeakSpread:
+    """The peak's spread K * x of images (N, n) of ``shape`` (row-major pixels), the image
+    extended beyond its border by ``kernel.shape[0] // 2`` pixels repeating the border;
+    all columns in one real FFT of the extended size (no wrap-around reaches the image).
+    What :class:`PeakSpreadBlur` adds to the wide blur, for any per-pixel sources (the
+    water fit's tables)."""
 
-    forward(F) = wide blur(F) + K * (w F) (per channel, K :func:`peak_kernel`, images
-    extended beyond the border by mirroring); w (N, C) = (exp(-c1 D) - exp(-c D)) / Omega
-    turns the source flux into the radiance that scattered in the peak on the way to the
-    camera (all of it: exp(-c1 D) is the quasi-direct light, exp(-c D) the unscattered).
-    Every other attribute is the wide blur's (the arrays are shared, not copied).
-    """
-
-    def __init__(
-        self, wide: BlurOperator, kernel: NDArray[np.float64], weight: NDArray[np.float64]
-    ):
-        self.__dict__.update(wide.__dict__)
+    def __init__(self, kernel: NDArray[np.float64], shape: tuple[int, int]):
         self.kernel = kernel
-        self.weight = weight
+        self.shape = (int(shape[0]), int(shape[1]))
         self._pad = kernel.shape[0] // 2
         self._kernel_fft: tuple[tuple[int, int], NDArray[np.complex128]] | None = None
 
-    def _spread(self, x: NDArray[np.float64], adjoint: bool) -> NDArray[np.float64]:
-        """K * x on the image extended by ``_pad`` border pixels (or its adjoint), all
-        channels in one real FFT of the extended size (no wrap-around reaches the image)."""
+    def apply(self, x: NDArray[np.float64], adjoint: bool = False) -> NDArray[np.float64]:
+        """K * x (N, n) (or its adjoint)."""
         h, w = self.shape
         r = self._pad
         img = x.reshape(h, w, -1)
@@ -295,6 +288,28 @@ class PeakSpreadBlur(BlurOperator):
         back = np.zeros((w, h, img.shape[2]))
         np.add.at(back, cols, folded.transpose(1, 0, 2))
         return np.ascontiguousarray(back.transpose(1, 0, 2)).reshape(x.shape)
+
+
+class PeakSpreadBlur(BlurOperator):
+    """The wide-angle blur plus the spread of the light scattered in the forward peak.
+
+    forward(F) = wide blur(F) + K * (w F) (per channel, K :func:`peak_kernel`, images
+    extended beyond the border by mirroring); w (N, C) = (exp(-c1 D) - exp(-c D)) / Omega
+    turns the source flux into the radiance that scattered in the peak on the way to the
+    camera (all of it: exp(-c1 D) is the quasi-direct light, exp(-c D) the unscattered).
+    Every other attribute is the wide blur's (the arrays are shared, not copied).
+    """
+
+    def __init__(
+        self, wide: BlurOperator, kernel: NDArray[np.float64], weight: NDArray[np.float64]
+    ):
+        self.__dict__.update(wide.__dict__)
+        self.kernel = kernel
+        self.weight = weight
+        self.peak = PeakSpread(kernel, self.shape)
+
+    def _spread(self, x: NDArray[np.float64], adjoint: bool) -> NDArray[np.float64]:
+        return self.peak.apply(x, adjoint=adjoint)
 
     def forward(
         self,
@@ -501,6 +516,7 @@ __all__ = [
     "ORDERS",
     "PSI_C",
     "EffectiveWater",
+    "PeakSpread",
     "PeakSpreadBlur",
     "SimilarWaters",
     "TruncatedPhase",
