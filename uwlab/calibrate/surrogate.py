@@ -172,7 +172,7 @@ def _interp_cx(
 #: nodes of the fine phase grid of the similarity factors f and h (multiple orders)
 N_FINE_X = 33
 #: tables of the all-orders surrogate, per observation (last axis of ``ms_tables``)
-MS_BACKSCATTER, MS_ESC, MS_BLUR, MS_SBAR, MS_BLUR_ESC = range(5)
+MS_BACKSCATTER, MS_ESC, MS_BLUR, MS_SBAR, MS_BLUR_ESC, MS_ESC_SPREAD = range(6)
 #: nodes in delta = c - c1 = b f (the peak-scattered share of the view leg, every order)
 N_DELTA = 4
 #: tables of the forward peak's spread (last axis of ``ms_spread``): of A E(c1) / pi
@@ -343,7 +343,7 @@ class Surrogate:
                 )
                 sp = _interp_cx(self.ms_spread[gi][ch], self.c_direct[ch], l1, self.x, ix, wx)
                 spread = np.exp(sp[:, :, 0]) - np.exp(_at_delta(sp, i_d, w_d))  # (W, M, 2)
-                att = np.exp(att_t) + spread[..., SP_ATT]
+                att = np.exp(att_t)
                 t = _interp_cx(self.ms_tables[gi][ch], self.c_scatter[ch], l2, self.x, ix, wx)
                 direct = np.where(
                     self.has_direct[None, :], np.exp(logd) + spread[..., SP_DIRECT], 0.0
@@ -351,6 +351,7 @@ class Surrogate:
                 scat = (
                     np.exp(t[..., MS_BACKSCATTER])
                     + np.exp(t[..., MS_ESC]) * att
+                    + np.exp(t[..., MS_ESC_SPREAD]) * spread[..., SP_ATT]
                     + np.exp(t[..., MS_BLUR] - delta * t[..., MS_SBAR])
                     + b1c * np.exp(t[..., MS_BLUR_ESC])
                 )
@@ -514,6 +515,46 @@ def _board_field(
     return src
 
 
+def _spread_mean_esc(
+    spreader: PeakSpread,
+    geom: Geometry,
+    esc_unit: NDArray[np.float64],
+    bx: NDArray[np.float64],
+    by: NDArray[np.float64],
+    reg: Registration,
+    board: Board,
+    gd: Sequence[UniformGrid],
+    gdl: Sequence[UniformGrid],
+    members: Sequence[NDArray[np.intp]],
+    flat: NDArray[np.float64] | None,
+) -> NDArray[np.float64]:
+    """E_sc (Ms, C * k) per unit b1 (``esc_unit`` (P, C * k) on the board grid) averaged as
+    the peak spreads it into each observation: the spread of A W E_sc over that of A W,
+    W = exp(-c1 D) - exp(-c D) at the middle of the c1 and delta windows (E_sc is smooth:
+    the weight's shape matters to second order only)."""
+    field_ = _board_field(esc_unit, bx, by, reg)
+    e = field_(geom.points, geom.hit.normal, geom.light_geom, geom.lights)  # (N, C * k)
+    nc = len(gd)
+    k = e.shape[1] // nc
+    d = np.where(geom.valid, geom.range, 0.0)
+    basis = geom.hit.albedo
+    src = []
+    for ch in range(nc):
+        c1 = float(np.exp(gd[ch].nodes[gd[ch].n // 2]))
+        dl = 0.5 * gdl[ch].hi
+        black = float(board.albedo_black[ch])
+        a = black * basis[:, 0] + (float(board.albedo_white[ch]) - black) * basis[:, 1]
+        aw = np.where(geom.valid, a * (np.exp(-c1 * d) - np.exp(-(c1 + dl) * d)), 0.0)
+        src.append(np.concatenate([aw[:, None] * e[:, ch * k : (ch + 1) * k], aw[:, None]], 1))
+    sp = spreader.apply(np.ascontiguousarray(np.concatenate(src, axis=1)))
+    out = []
+    for ch in range(nc):
+        wgt = None if flat is None else flat[:, ch]
+        sm = block_mean(sp[:, ch * (k + 1) : (ch + 1) * (k + 1)], members, wgt)
+        out.append(sm[:, :k] / np.maximum(sm[:, k:], 1e-300))
+    return np.concatenate(out, axis=1)
+
+
 def _peak_sources(
     geom: Geometry,
     dg: NDArray[np.float64],
@@ -643,7 +684,11 @@ def build_surrogate(
         if multiple and f_fine is not None
         else []
     )
-    n_sp = int(np.clip(np.ceil(max(g.hi - g.lo for g in gd) / BLUR_NODE_SPAN) + 1, 3, min(n_cd, 6)))
+    n_sp = int(
+        np.clip(
+            np.ceil(max(g.hi - g.lo for g in gd) / BLUR_NODE_SPAN) + 1, 3, min(n_cd, MAX_BLUR_NODES)
+        )
+    )
     ssel = [int(v) for v in np.round(np.linspace(0, n_cd - 1, n_sp))]
     sp_w = _lagrange_weights(gd[0], ssel, 1)  # (n_sp, n_cd)
     cd_all = np.concatenate([np.exp(g.nodes) for g in gd])
@@ -678,7 +723,7 @@ def build_surrogate(
     ]
     log_scatter = [[np.full((m, n_cs, n_x), log_tiny) for _ in range(nc)] for _ in group_q]
     log_att = [np.full(dshape, log_tiny) for _ in range(nc)]
-    ms_tables = [[np.full((m, n_cs, n_x, 5), log_tiny) for _ in range(nc)] for _ in group_q]
+    ms_tables = [[np.full((m, n_cs, n_x, 6), log_tiny) for _ in range(nc)] for _ in group_q]
     if multiple:
         for gi in range(len(group_q)):
             for ch in range(nc):
@@ -859,6 +904,12 @@ def build_surrogate(
                     pt_ = _expand_blur(pts_, blur_w)
                     e1 = _expand_blur(e1s, blur_w)
                     et = _expand_blur(ets, blur_w)
+                    esc_sp = _expand_blur(
+                        _spread_mean_esc(
+                            spreader, geom_s, esc_unit, bx, by, reg, board, gd, gdl, members, flat
+                        ),
+                        blur_w,
+                    )  # (Ms, C * n_cs)
                 else:
                     b1s, bts = blur_basis(camera, plane, geom_s, water_b, lt_b)
                 b1 = _expand_blur(b1s, blur_w)
@@ -894,6 +945,9 @@ def build_surrogate(
                             blur > tiny, blur_p / np.maximum(blur, tiny), 0.0
                         )
                         tb[sel, :, xi, MS_BLUR_ESC] = np.log(np.maximum(blur_e / bv, tiny))
+                        tb[sel, :, xi, MS_ESC_SPREAD] = np.log(
+                            np.maximum(esc_sp[:, cols] / np.pi, tiny)
+                        )
                         continue
                     attm = block_mean(att[:, cols], members, wgt)
                     if palb is None:
