@@ -38,6 +38,16 @@ an exact factor. The blur's source is A (E(c1) + E_sc) / pi: E(c1) = E(c2) exp(-
 s) over light paths s is taken as the blur of E(c2) times exp(-(c1 - c2) s_bar), s_bar
 the blurred-source mean light path (exact to first order in c1 - c2, a few 1e-4 here),
 and the E_sc part, one more factor b1, is its own table.
+
+The view leg is split as the model splits it (ADR 0006, step 3): of exp(-c1 D) the
+unscattered exp(-c D) stays on the pixel and the rest is spread by the forward peak's
+kernel (the model's own :func:`~uwlab.model.multiple.peak_kernel` and
+:class:`~uwlab.model.multiple.PeakSpread`, one kernel per phase node). With
+delta = c - c1 = b f, exp(-c D) = exp(-c1 D) exp(-delta D): the direct and the return leg
+of the illumination scatter on the pixel are tabulated in (log c1, delta), their spread in
+(log c1, x, delta) (computed on a few c1 nodes, interpolated in log like the blur; delta
+by cubic Lagrange on :data:`N_DELTA` nodes from 0). The spread E_sc is the observation's
+kernel-weighted mean of E_sc (:data:`MS_ESC_SPREAD`), at the middle of the windows.
 """
 
 from __future__ import annotations
@@ -209,11 +219,15 @@ class Surrogate:
     ``has_direct`` (M,) is False for open water.
 
     Every order (``orders == "multiple"``): ``c_scatter`` are log c2 nodes,
-    ``ms_tables[gi][ch]`` (M, n_cs, n_x, 5) the tables :data:`MS_BACKSCATTER` (log, per
+    ``ms_tables[gi][ch]`` (M, n_cs, n_x, 6) the tables :data:`MS_BACKSCATTER` (log, per
     unit b1), :data:`MS_ESC` (log E_sc / pi per unit b1), :data:`MS_BLUR` (log blur of
-    A E(c2), per unit b1), :data:`MS_SBAR` (its mean light path s_bar [m]) and
-    :data:`MS_BLUR_ESC` (log blur of A E_sc, per unit b1^2); ``log_att[ch]`` (M, n_cd) the
-    log block mean of A exp(-c1 D) on the ``c_direct`` nodes; ``f_of_x``, ``h_of_x`` the
+    A E(c2), per unit b1), :data:`MS_SBAR` (its mean light path s_bar [m]),
+    :data:`MS_BLUR_ESC` (log blur of A E_sc, per unit b1^2) and :data:`MS_ESC_SPREAD` (log
+    of E_sc / pi as the peak's spread weights it); ``log_direct[gi][ch]`` and
+    ``log_att[ch]`` (M, n_cd, N_DELTA) the log block means of A E / pi exp(-c D) and
+    A exp(-c D) on the pixel at the (``c_direct``, ``delta``) nodes (c = c1 + delta);
+    ``ms_spread[gi][ch]`` (M, n_cd, n_x, N_DELTA, 2) the log block means of the peak's
+    spread of the same two (:data:`SP_DIRECT`, :data:`SP_ATT`); ``f_of_x``, ``h_of_x`` the
     similarity factors (:func:`similarity_factors`) on ``fine_x``.
 
     ``c_bounds[ch]`` (log c) and ``w_bounds[ch]`` are the box of c and single-scattering
@@ -562,8 +576,7 @@ def _peak_sources(
     n_cd: int,
     ssel: Sequence[int],
     gdl: Sequence[UniformGrid],
-    black: NDArray[np.float64],
-    white: NDArray[np.float64],
+    board: Board,
 ) -> NDArray[np.float64]:
     """Per-pixel sources (N, C * n_sp * N_DELTA * 2) of the peak's spread, per channel
     (albedo A_ch of the basis textures), c1 spread node, delta node and :data:`SP_DIRECT` /
@@ -573,7 +586,8 @@ def _peak_sources(
     basis = geom.hit.albedo
     out = []
     for ch in range(len(gdl)):
-        a = float(black[ch]) * basis[:, 0] + float(white[ch] - black[ch]) * basis[:, 1]
+        black = float(board.albedo_black[ch])
+        a = black * basis[:, 0] + (float(board.albedo_white[ch]) - black) * basis[:, 1]
         a = np.where(geom.valid, a, 0.0)
         cols = [ch * n_cd + k for k in ssel]
         x1 = dg[:, cols] * a[:, None]  # (N, n_sp)
@@ -847,9 +861,7 @@ def build_surrogate(
             if multiple:
                 # sources of the peak's spread (the blur's albedo): A E(c1) / pi exp(-c1 D)
                 # exp(-delta D) and A exp(-c1 D) exp(-delta D) on the c1 spread nodes
-                spread_src = _peak_sources(
-                    geom_s, dg, cd_all, n_cd, ssel, gdl, board.albedo_black, board.albedo_white
-                )
+                spread_src = _peak_sources(geom_s, dg, cd_all, n_cd, ssel, gdl, board)
                 focal = float(np.sqrt(camera.fx * camera.fy))
             for xi, xv in enumerate(gx.nodes):
                 ph = phase_of(phase, float(x_to_phase(phase, xv)))
