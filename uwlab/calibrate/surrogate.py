@@ -863,12 +863,20 @@ def build_surrogate(
                 # exp(-delta D) and A exp(-c1 D) exp(-delta D) on the c1 spread nodes
                 spread_src = _peak_sources(geom_s, dg, cd_all, n_cd, ssel, gdl, board)
                 focal = float(np.sqrt(camera.fx * camera.fy))
+                # the model's own peak kernel and spread (AllOrdersAssembly.blur), one kernel
+                # per phase node; the sources' transform shared by all of them
+                kernels = [
+                    peak_kernel(
+                        phase_of(phase, float(x_to_phase(phase, xv))), focal, max(geom_s.shape)
+                    )
+                    for xv in gx.nodes
+                ]
+                spreads = PeakSpread(kernels[0], geom_s.shape).apply_each(spread_src, kernels)
             for xi, xv in enumerate(gx.nodes):
                 ph = phase_of(phase, float(x_to_phase(phase, xv)))
                 if multiple:
-                    # the model's own peak kernel and spread (AllOrdersAssembly.blur)
-                    spreader = PeakSpread(peak_kernel(ph, focal, max(geom_s.shape)), geom_s.shape)
-                    spread = spreader.apply(spread_src)  # (N, C * n_sp * N_DELTA * 2)
+                    spreader = PeakSpread(kernels[xi], geom_s.shape)
+                    spread = next(spreads)  # (N, C * n_sp * N_DELTA * 2)
                     per_ch = n_sp * N_DELTA * 2
                     for ch in range(nc):
                         wgt = None if flat is None else flat[:, ch]

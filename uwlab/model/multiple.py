@@ -27,6 +27,7 @@ Everything here is a function of (geometry, water), like :mod:`uwlab.model.compo
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import Any
@@ -259,6 +260,26 @@ class PeakSpread:
         self.shape = (int(shape[0]), int(shape[1]))
         self._pad = kernel.shape[0] // 2
         self._kernel_fft: tuple[tuple[int, int], NDArray[np.complex128]] | None = None
+
+    def apply_each(
+        self, x: NDArray[np.float64], kernels: Sequence[NDArray[np.float64]]
+    ) -> Iterator[NDArray[np.float64]]:
+        """K_i * x (N, n) for each of ``kernels`` (each the shape of ``kernel``), the
+        extended x transformed once."""
+        h, w = self.shape
+        r = self._pad
+        size = (
+            sp_fft.next_fast_len(h + 2 * r, real=True),
+            sp_fft.next_fast_len(w + 2 * r, real=True),
+        )
+        img = x.reshape(h, w, -1)
+        xf = sp_fft.rfft2(img[_mirror_index(h, r)][:, _mirror_index(w, r)], s=size, axes=(0, 1))
+        for k in kernels:
+            if k.shape != self.kernel.shape:
+                raise ValueError(f"kernel shape {k.shape} is not {self.kernel.shape}")
+            kf = sp_fft.rfft2(k, s=size)[..., None]
+            conv = sp_fft.irfft2(xf * kf, s=size, axes=(0, 1))
+            yield np.ascontiguousarray(conv[2 * r : 2 * r + h, 2 * r : 2 * r + w]).reshape(x.shape)
 
     def apply(self, x: NDArray[np.float64], adjoint: bool = False) -> NDArray[np.float64]:
         """K * x (N, n) (or its adjoint)."""
