@@ -257,9 +257,9 @@ def test_open_water_all_orders_backscatter_stage(name):
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
-    reason="the all-orders model (ADR 0006 similarity) keeps the forward peak on the board: "
-    "against reftrace the board is 3-10 % too bright and the water next to it 30-110 % too "
-    "dark (docs/explanation/water-fit.md, 'All-orders reference'); the fit inherits it",
+    reason="with the forward-peak spread in model and surrogate the fit no longer runs away "
+    "(measured: c +0.5 / +2.7 / +3.6 %, b +5.6 / +6.4 / +6.6 %, k -1.2 / -0.8 / -0.6 %, "
+    "g 0.877 vs 0.88), but c_B is still above the 3 % bar",
 )
 def test_recovery_on_all_orders_session():
     """The fit with the all-orders model on hg-9x6 rendered with every order (board frames
