@@ -17,7 +17,8 @@ import pytest
 from uwlab.calibrate.fit_frames import FrameInput, bin_camera, build_observations, prepare_frames
 from uwlab.calibrate.fit_parameters import ParameterSpace, parse_fix, phase_to_x
 from uwlab.calibrate.registration import Pose, board_plane
-from uwlab.calibrate.surrogate import build_surrogate, lagrange4
+from uwlab.calibrate.surrogate import build_surrogate
+from uwlab.calibrate.surrogate_table import lagrange4
 from uwlab.calibrate.water_fit import FitOptions, fit_water
 from uwlab.errors import CalibrationError, InputError
 from uwlab.model import render

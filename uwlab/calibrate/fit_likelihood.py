@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from uwlab.calibrate.fit_frames import FrameData, ObservationSet
 from uwlab.calibrate.fit_parameters import ParameterSpace, phase_to_x
-from uwlab.calibrate.surrogate import Surrogate
+from uwlab.calibrate.surrogate_table import Surrogate
 
 #: Student-t degrees of freedom of the robust likelihood
 STUDENT_NU = 5.0

@@ -31,7 +31,8 @@ from uwlab.calibrate.fit_model import (
     unit_lights,
 )
 from uwlab.calibrate.fit_parameters import PHASE_RANGES, PRIOR_BOUNDS, ParameterSpace, phase_to_x
-from uwlab.calibrate.surrogate import Surrogate, build_surrogate
+from uwlab.calibrate.surrogate import build_surrogate
+from uwlab.calibrate.surrogate_table import Surrogate
 from uwlab.errors import CalibrationError
 from uwlab.model import components as comp
 from uwlab.optics.phase import HenyeyGreenstein

@@ -74,7 +74,7 @@ from uwlab.calibrate.fit_start import (
     locate_map,
     maximize_posterior,
 )
-from uwlab.calibrate.surrogate import Surrogate
+from uwlab.calibrate.surrogate_table import Surrogate
 from uwlab.errors import CalibrationError, InputError
 from uwlab.optics.water import Water
 from uwlab.scene.board import Board

@@ -27,14 +27,12 @@ Everything here is a function of (geometry, water), like :mod:`uwlab.model.compo
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import fft as sp_fft
 
 from uwlab.model import components as comp
 from uwlab.model.assembly import ModelAssembly, OutsideSources, make_blur_operator, outside_hits
@@ -42,6 +40,7 @@ from uwlab.model.blur import BlurOperator
 from uwlab.model.components import Quadrature
 from uwlab.model.geometry import Geometry, intersect_all
 from uwlab.model.outside_scatter import scatter_irradiance_along
+from uwlab.model.peak_spread import PeakSpread
 from uwlab.model.tables import LightTable
 from uwlab.optics.phase import PhaseFunction, psi_from_mu
 from uwlab.optics.water import Water
@@ -248,69 +247,6 @@ def peak_kernel(
     return np.asarray(ker / ker.sum(), dtype=np.float64)
 
 
-class PeakSpread:
-    """The peak's spread K * x of images (N, n) of ``shape`` (row-major pixels), the image
-    extended beyond its border by ``kernel.shape[0] // 2`` pixels repeating the border;
-    all columns in one real FFT of the extended size (no wrap-around reaches the image).
-    What :class:`PeakSpreadBlur` adds to the wide blur, for any per-pixel sources (the
-    water fit's tables)."""
-
-    def __init__(self, kernel: NDArray[np.float64], shape: tuple[int, int]):
-        self.kernel = kernel
-        self.shape = (int(shape[0]), int(shape[1]))
-        self._pad = kernel.shape[0] // 2
-        self._kernel_fft: tuple[tuple[int, int], NDArray[np.complex128]] | None = None
-
-    def apply_each(
-        self, x: NDArray[np.float64], kernels: Sequence[NDArray[np.float64]]
-    ) -> Iterator[NDArray[np.float64]]:
-        """K_i * x (N, n) for each of ``kernels`` (each the shape of ``kernel``), the
-        extended x transformed once."""
-        h, w = self.shape
-        r = self._pad
-        size = (
-            sp_fft.next_fast_len(h + 2 * r, real=True),
-            sp_fft.next_fast_len(w + 2 * r, real=True),
-        )
-        img = x.reshape(h, w, -1)
-        xf = sp_fft.rfft2(img[_mirror_index(h, r)][:, _mirror_index(w, r)], s=size, axes=(0, 1))
-        for k in kernels:
-            if k.shape != self.kernel.shape:
-                raise ValueError(f"kernel shape {k.shape} is not {self.kernel.shape}")
-            kf = sp_fft.rfft2(k, s=size)[..., None]
-            conv = sp_fft.irfft2(xf * kf, s=size, axes=(0, 1))
-            yield np.ascontiguousarray(conv[2 * r : 2 * r + h, 2 * r : 2 * r + w]).reshape(x.shape)
-
-    def apply(self, x: NDArray[np.float64], adjoint: bool = False) -> NDArray[np.float64]:
-        """K * x (N, n) (or its adjoint)."""
-        h, w = self.shape
-        r = self._pad
-        img = x.reshape(h, w, -1)
-        rows = _mirror_index(h, r)
-        cols = _mirror_index(w, r)
-        size = (
-            sp_fft.next_fast_len(h + 2 * r, real=True),
-            sp_fft.next_fast_len(w + 2 * r, real=True),
-        )
-        if self._kernel_fft is None or self._kernel_fft[0] != size:
-            self._kernel_fft = (size, sp_fft.rfft2(self.kernel, s=size)[..., None])
-        kf = self._kernel_fft[1]
-        if not adjoint:
-            ext = img[rows][:, cols]
-            conv = sp_fft.irfft2(sp_fft.rfft2(ext, s=size, axes=(0, 1)) * kf, s=size, axes=(0, 1))
-            return np.ascontiguousarray(conv[2 * r : 2 * r + h, 2 * r : 2 * r + w]).reshape(x.shape)
-        placed = np.zeros((*size, img.shape[2]))
-        placed[2 * r : 2 * r + h, 2 * r : 2 * r + w] = img
-        corr = sp_fft.irfft2(sp_fft.rfft2(placed, axes=(0, 1)) * np.conj(kf), s=size, axes=(0, 1))[
-            : h + 2 * r, : w + 2 * r
-        ]
-        folded = np.zeros((h, w + 2 * r, img.shape[2]))
-        np.add.at(folded, rows, corr)
-        back = np.zeros((w, h, img.shape[2]))
-        np.add.at(back, cols, folded.transpose(1, 0, 2))
-        return np.ascontiguousarray(back.transpose(1, 0, 2)).reshape(x.shape)
-
-
 class PeakSpreadBlur(BlurOperator):
     """The wide-angle blur plus the spread of the light scattered in the forward peak.
 
@@ -348,11 +284,6 @@ class PeakSpreadBlur(BlurOperator):
         if self.enabled:
             out += self.weight * self._spread(np.asarray(Y, dtype=np.float64), adjoint=True)
         return out
-
-
-def _mirror_index(n: int, r: int) -> NDArray[np.intp]:
-    """Indices of a length-n axis extended by r on both sides by repeating the border."""
-    return np.clip(np.arange(-r, n + r), 0, n - 1).astype(np.intp)
 
 
 @dataclass
@@ -496,7 +427,6 @@ __all__ = [
     "ORDERS",
     "PSI_C",
     "EffectiveWater",
-    "PeakSpread",
     "PeakSpreadBlur",
     "SimilarWaters",
     "TruncatedPhase",
