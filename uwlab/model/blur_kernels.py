@@ -56,6 +56,37 @@ def self_weights(omega, lev0, levf, mtab, la0, dla, gx, gw):  # type: ignore[no-
     return out
 
 
+@nb.njit(inline="always", cache=True)
+def _separation_index(r0, r1, r2, rays, j, la0, dla, na):  # type: ignore[no-untyped-def]
+    """Node index and fraction of the receiver ray (r0, r1, r2)'s separation from ray j on
+    the log-angle grid (la0, dla, na nodes), clamped to the grid."""
+    ex = r0 - rays[j, 0]
+    ey = r1 - rays[j, 1]
+    ez = r2 - rays[j, 2]
+    a2 = ex * ex + ey * ey + ez * ez
+    x = (0.5 * math.log(max(a2, 1e-300)) - la0) / dla
+    if x <= 0.0:
+        return 0, 0.0
+    if x >= na - 1.000001:
+        x = na - 1.000001
+    xk = int(x)
+    return xk, x - xk
+
+
+@nb.njit(inline="always", cache=True)
+def _cone_term(kcn, ch, k0, k1, g, f, gs, oy, ox):  # type: ignore[no-untyped-def]
+    """g_i Kc(cell_j - cell_i): the coarse grid's share, between range levels k0 and k1."""
+    return gs * (g * kcn[ch, k0, oy, ox] + f * kcn[ch, k1, oy, ox])
+
+
+@nb.njit(inline="always", cache=True)
+def _scatter_term(stab, rho, ch, k0, k1, g, f, xk, xf, ty, tx):  # type: ignore[no-untyped-def]
+    """S(D_i, alpha_ij) rho at tap (ty, tx), between range levels k0 and k1."""
+    s0 = stab[ch, k0, xk] * (1.0 - xf) + stab[ch, k0, xk + 1] * xf
+    s1 = stab[ch, k1, xk] * (1.0 - xf) + stab[ch, k1, xk + 1] * xf
+    return g * s0 * rho[ch, k0, ty, tx] + f * s1 * rho[ch, k1, ty, tx]
+
+
 @nb.njit(parallel=True, cache=True)
 def near_weights(  # type: ignore[no-untyped-def]
     row0,
@@ -126,27 +157,13 @@ def near_weights(  # type: ignore[no-untyped-def]
                 t = ty * side + tx
                 if j == i:
                     for ch in range(nc):
-                        kc = gs * (g * kcn[ch, k0, oy, ox] + f * kcn[ch, k1, oy, ox])
+                        kc = _cone_term(kcn, ch, k0, k1, g, f, gs, oy, ox)
                         out[ii, t, ch] = (selfw[i, ch] - kc) * amp[i, ch]
                     continue
-                ex = r0 - rays[j, 0]
-                ey = r1 - rays[j, 1]
-                ez = r2 - rays[j, 2]
-                a2 = ex * ex + ey * ey + ez * ez
-                x = (0.5 * math.log(max(a2, 1e-300)) - la0) / dla
-                if x <= 0.0:
-                    xk = 0
-                    xf = 0.0
-                else:
-                    if x >= na - 1.000001:
-                        x = na - 1.000001
-                    xk = int(x)
-                    xf = x - xk
+                xk, xf = _separation_index(r0, r1, r2, rays, j, la0, dla, na)
                 for ch in range(nc):
-                    kc = gs * (g * kcn[ch, k0, oy, ox] + f * kcn[ch, k1, oy, ox])
-                    s0 = stab[ch, k0, xk] * (1.0 - xf) + stab[ch, k0, xk + 1] * xf
-                    s1 = stab[ch, k1, xk] * (1.0 - xf) + stab[ch, k1, xk + 1] * xf
-                    sv = g * s0 * rho[ch, k0, ty, tx] + f * s1 * rho[ch, k1, ty, tx]
+                    kc = _cone_term(kcn, ch, k0, k1, g, f, gs, oy, ox)
+                    sv = _scatter_term(stab, rho, ch, k0, k1, g, f, xk, xf, ty, tx)
                     out[ii, t, ch] = (sv - kc) * amp[i, ch]
     return out
 
@@ -212,28 +229,14 @@ def near_forward(  # type: ignore[no-untyped-def]
                     tx = dx + R
                     if j == i:
                         for ch in range(nc):
-                            kc = gs * (g * kcn[ch, k0, oy, ox] + f * kcn[ch, k1, oy, ox])
+                            kc = _cone_term(kcn, ch, k0, k1, g, f, gs, oy, ox)
                             wgt = np.float32((selfw[i, ch] - kc) * amp[i, ch])
                             out[i, ch] += wgt * X[j, ch]
                         continue
-                    ex = r0 - rays[j, 0]
-                    ey = r1 - rays[j, 1]
-                    ez = r2 - rays[j, 2]
-                    a2 = ex * ex + ey * ey + ez * ez
-                    x = (0.5 * math.log(max(a2, 1e-300)) - la0) / dla
-                    if x <= 0.0:
-                        xk = 0
-                        xf = 0.0
-                    else:
-                        if x >= na - 1.000001:
-                            x = na - 1.000001
-                        xk = int(x)
-                        xf = x - xk
+                    xk, xf = _separation_index(r0, r1, r2, rays, j, la0, dla, na)
                     for ch in range(nc):
-                        kc = gs * (g * kcn[ch, k0, oy, ox] + f * kcn[ch, k1, oy, ox])
-                        s0 = stab[ch, k0, xk] * (1.0 - xf) + stab[ch, k0, xk + 1] * xf
-                        s1 = stab[ch, k1, xk] * (1.0 - xf) + stab[ch, k1, xk + 1] * xf
-                        sv = g * s0 * rho[ch, k0, ty, tx] + f * s1 * rho[ch, k1, ty, tx]
+                        kc = _cone_term(kcn, ch, k0, k1, g, f, gs, oy, ox)
+                        sv = _scatter_term(stab, rho, ch, k0, k1, g, f, xk, xf, ty, tx)
                         wgt = np.float32((sv - kc) * amp[i, ch])
                         out[i, ch] += wgt * X[j, ch]
 
