@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from uwlab.calibrate.fit_frames import FrameData, ObservationSet
+from uwlab.calibrate.fit_kernels import student_t_sum
 from uwlab.calibrate.fit_parameters import ParameterSpace, phase_to_x
 from uwlab.calibrate.surrogate_table import Surrogate
 
@@ -100,15 +101,20 @@ class Likelihood:
         if not np.any(inside):
             return out
         mu = self.expected_dn(th[inside])  # (W, M, C)
-        g = self.gain[None, :, None]
-        var = (g * np.maximum(mu, 0.0)) / self.n_eff[None, :, None] + self.const_var[None, :, None]
-        var = (var + (self.model_error * mu) ** 2) * self.scale2
-        r2 = (self.obs.observed[None] - mu) ** 2 / var
-        nu = self.nu
-        ll = self.t_norm - 0.5 * np.log(var) - 0.5 * (nu + 1) * np.log1p(r2 / nu)
-        if self.use is not None:
-            ll = ll[:, self.use]
-        vals = ll.sum(axis=(1, 2))
+        use = np.ones(mu.shape[1], np.bool_) if self.use is None else self.use
+        # the Student-t sum in one compiled pass per walker (fit_kernels)
+        vals = student_t_sum(
+            np.ascontiguousarray(mu, np.float64),
+            np.ascontiguousarray(self.obs.observed, np.float64),
+            np.ascontiguousarray(self.gain, np.float64),
+            np.ascontiguousarray(self.n_eff, np.float64),
+            np.ascontiguousarray(self.const_var, np.float64),
+            np.ascontiguousarray(use, np.bool_),
+            float(self.model_error),
+            float(self.scale2),
+            float(self.nu),
+            float(self.t_norm),
+        )
         idx = np.flatnonzero(ok)[inside]
         out[idx] = vals
         return out

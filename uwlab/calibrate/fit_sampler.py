@@ -119,15 +119,9 @@ class SamplerRun:
     short_chain: str | None = None  # the message when the chain is too short, else None
 
 
-def laplace_covariance(
-    log_prob: Callable[[NDArray[np.float64]], NDArray[np.float64]],
-    x0: NDArray[np.float64],
-    *,
-    h: float = 1e-4,
-) -> NDArray[np.float64] | None:
-    """Covariance of the Laplace approximation at ``x0``: the inverse of minus the Hessian
-    of ``log_prob`` by central differences of step ``h`` (one vectorised call of
-    1 + 2n + 2n(n - 1) points); None when it is not finite or not positive definite."""
+def _hessian_points(
+    x0: NDArray[np.float64], h: float
+) -> tuple[NDArray[np.float64], list[tuple[int, int]]]:
     n = x0.size
     eye = np.eye(n) * h
     pts = [x0]
@@ -137,13 +131,29 @@ def laplace_covariance(
     for i, j in pairs:
         pts += [x0 + eye[i] + eye[j], x0 + eye[i] - eye[j], x0 - eye[i] + eye[j]]
         pts += [x0 - eye[i] - eye[j]]
-    v = np.asarray(log_prob(np.array(pts)), np.float64)
+    return np.array(pts), pairs
+
+
+def laplace_fit(
+    log_prob: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+    x0: NDArray[np.float64],
+    *,
+    h: float = 1e-4,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None:
+    """Gradient (n,), covariance (the inverse of minus the Hessian, (n, n)) and the log
+    probability at ``x0`` by central differences of step ``h``: one vectorised call of
+    1 + 2n + 2n(n - 1) points; None when not finite or not positive definite."""
+    n = x0.size
+    pts, pairs = _hessian_points(x0, h)
+    v = np.asarray(log_prob(pts), np.float64)
     if not np.all(np.isfinite(v)):
         return None
     f0 = v[0]
     hess = np.empty((n, n))
+    grad = np.empty(n)
     for i in range(n):
         hess[i, i] = (v[1 + 2 * i] - 2 * f0 + v[2 + 2 * i]) / h**2
+        grad[i] = (v[1 + 2 * i] - v[2 + 2 * i]) / (2 * h)
     base = 1 + 2 * n
     for k, (i, j) in enumerate(pairs):
         pp, pm, mp, mm = v[base + 4 * k : base + 4 * k + 4]
@@ -153,7 +163,60 @@ def laplace_covariance(
         np.linalg.cholesky(cov)
     except np.linalg.LinAlgError:
         return None
-    return np.asarray(0.5 * (cov + cov.T), np.float64)
+    return grad, np.asarray(0.5 * (cov + cov.T), np.float64), np.asarray(f0, np.float64)
+
+
+def laplace_covariance(
+    log_prob: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+    x0: NDArray[np.float64],
+    *,
+    h: float = 1e-4,
+) -> NDArray[np.float64] | None:
+    """Covariance of the Laplace approximation at ``x0``: the inverse of minus the Hessian
+    of ``log_prob`` by central differences of step ``h`` (one vectorised call of
+    1 + 2n + 2n(n - 1) points); None when it is not finite or not positive definite."""
+    out = laplace_fit(log_prob, x0, h=h)
+    return None if out is None else out[1]
+
+
+#: Newton steps of :func:`laplace_mode` at most, and the step (in posterior standard
+#: deviations, Mahalanobis) below which it stops
+NEWTON_STEPS = 6
+NEWTON_TOL = 0.05
+
+
+def laplace_mode(
+    log_prob: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+    x0: NDArray[np.float64],
+    *,
+    h: float = 1e-4,
+) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+    """The mode of the posterior and the Laplace covariance there, by Newton steps from
+    ``x0`` (the optimiser's MAP) with the central-difference gradient and Hessian of
+    :func:`laplace_fit`: ``x <- x + cov grad`` while the log probability rises, until the
+    step is under :data:`NEWTON_TOL` standard deviations (at most :data:`NEWTON_STEPS`).
+
+    An optimiser with a finite-difference gradient and a tolerance relative to the log
+    probability (tens of thousands here) can stop several posterior standard deviations
+    short of a posterior this narrow; a proposal centred there is accepted rarely and the
+    chain's autocorrelation time grows tenfold. (x0, None) when the Hessian at x0 is not
+    usable."""
+    x = np.asarray(x0, np.float64).copy()
+    fit = laplace_fit(log_prob, x, h=h)
+    if fit is None:
+        return x, None
+    grad, cov, f0 = fit
+    for _ in range(NEWTON_STEPS):
+        step = cov @ grad
+        size = float(np.sqrt(max(step @ grad, 0.0)))  # Mahalanobis length of the step
+        if size < NEWTON_TOL:
+            break
+        nxt = laplace_fit(log_prob, x + step, h=h)
+        if nxt is None or not nxt[2] > f0:
+            break
+        x = x + step
+        grad, cov, f0 = nxt
+    return x, cov
 
 
 def initial_walkers(

@@ -269,6 +269,7 @@ def locate_map(
     note: Callable[[str], None] | None = None,
     orders: str = "single",
     progress: Callable[[str], None] | None = None,
+    workers: int = 1,
 ) -> MapSearch:
     """Build surrogate tables around the estimate of c and search the MAP on each.
 
@@ -276,7 +277,8 @@ def locate_map(
     contrast estimate ignores the albedo-proportional scatter); the next ones span
     ``c_map / c_window_factor .. c_map * c_window_factor`` and +/- 0.25 in the phase
     coordinate and must hold the MAP well inside. ``seconds`` receives the times
-    (``surrogate_<i>``, ``map_<i>``); ``note`` a line per stage (progress).
+    (``surrogate_<i>``, ``map_<i>``); ``note`` a line per stage (progress); ``workers``
+    processes build each table (:mod:`uwlab.calibrate.surrogate_pool`).
     """
     say = note if note is not None else (lambda _msg: None)
     secs = {} if seconds is None else seconds
@@ -326,6 +328,7 @@ def locate_map(
             orders=orders,
             w_windows=w_wins,
             progress=progress,
+            workers=workers,
         )
         secs[f"surrogate_{attempt}"] = time.perf_counter() - t1
         lik = Likelihood(space, sur, obs, frames, model_error=model_error)

@@ -122,6 +122,8 @@ def build_surrogate(
     orders: str = "single",
     w_windows: Sequence[tuple[float, float]] | None = None,
     progress: Callable[[str], None] | None = None,
+    workers: int = 1,
+    only_frames: Sequence[int] | None = None,
 ) -> Surrogate:
     """Tabulate the model for every observation.
 
@@ -152,8 +154,33 @@ def build_surrogate(
         c2 depend on it); default (0.05, 0.95).
     progress : callable (message), optional
         Called once per frame.
+    workers : int
+        Processes that build the frames' tables side by side (:mod:`uwlab.calibrate.
+        surrogate_pool`; the frames' observations are independent): 1 builds them here,
+        one after the other.
+    only_frames : sequence of int, optional
+        Tabulate the observations of these frames only (the others' rows stay empty);
+        used by the parallel build.
     """
     t0 = time.perf_counter()
+    if workers > 1 and only_frames is None and len(frames) > 1:
+        from uwlab.calibrate.surrogate_pool import build_in_parallel
+
+        kwargs = dict(
+            phase=phase,
+            c_windows=c_windows,
+            x_window=x_window,
+            n_c_direct=n_c_direct,
+            n_c_scatter=n_c_scatter,
+            n_x=n_x,
+            isc_spacing_m=isc_spacing_m,
+            board_shadow=board_shadow,
+            orders=orders,
+            w_windows=w_windows,
+        )
+        sur = build_in_parallel(frames, obs, board, camera, kwargs, workers, progress)
+        sur.build_seconds = time.perf_counter() - t0
+        return sur
     if orders not in ORDERS:
         raise CalibrationError(f"`orders` must be one of {', '.join(ORDERS)}, got {orders!r}")
     multiple = orders == "multiple"
@@ -232,7 +259,7 @@ def build_surrogate(
                 ms_tables[gi][ch][..., MS_SBAR] = 0.0
     for fi, f in enumerate(frames):
         sel = np.flatnonzero(obs.frame == fi)
-        if sel.size == 0:
+        if sel.size == 0 or (only_frames is not None and fi not in only_frames):
             continue
         if progress is not None:
             progress(f"surrogate: frame {fi + 1}/{len(frames)} ({f.name})")

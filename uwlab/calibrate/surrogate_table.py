@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from uwlab.calibrate.fit_kernels import lagrange_c, lagrange_cx
 from uwlab.calibrate.fit_parameters import phase_of, x_to_phase
 from uwlab.errors import CalibrationError
 from uwlab.model.multiple import (
@@ -69,13 +70,9 @@ def _interp_c(
     i_d, w_d, _ = lagrange4(grid.x0, grid.dx, grid.n, lc)
     m = table.shape[0]
     rest = table.shape[2:]
-    out = np.empty((lc.size, m, *rest))
-    flat = table.reshape(m, grid.n, -1)
-    for i in np.unique(i_d):
-        wsel = i_d == i
-        blk = flat[:, i : i + 4]  # (M, 4, K)
-        out[wsel] = np.tensordot(w_d[wsel], blk, axes=([1], [1])).reshape(-1, m, *rest)
-    return out
+    flat = np.ascontiguousarray(table, np.float64).reshape(m, grid.n, -1)
+    out = lagrange_c(flat, i_d.astype(np.int64), np.ascontiguousarray(w_d, np.float64))
+    return out.reshape(lc.size, m, *rest)
 
 
 def _interp_cx(
@@ -91,16 +88,10 @@ def _interp_cx(
     nw = lc.size
     m = table.shape[0]
     rest = table.shape[3:]
-    flat = table.reshape(m, grid.n, xgrid.n, -1)
-    w2 = (w_s[:, :, None] * wx[:, None, :]).reshape(nw, 16)
-    out = np.empty((nw, m, *rest))
-    pairs = i_s * xgrid.n + ix
-    for pr in np.unique(pairs):
-        wsel = pairs == pr
-        i, j = divmod(int(pr), xgrid.n)
-        blk = flat[:, i : i + 4, j : j + 4].reshape(m, 16, -1)
-        out[wsel] = np.tensordot(w2[wsel], blk, axes=([1], [1])).reshape(-1, m, *rest)
-    return out
+    flat = np.ascontiguousarray(table, np.float64).reshape(m, grid.n, xgrid.n, -1)
+    w2 = np.ascontiguousarray((w_s[:, :, None] * wx[:, None, :]).reshape(nw, 16), np.float64)
+    out = lagrange_cx(flat, i_s.astype(np.int64), np.asarray(ix, np.int64), w2)
+    return out.reshape(nw, m, *rest)
 
 
 #: nodes of the fine phase grid of the similarity factors f and h (multiple orders)

@@ -26,6 +26,7 @@ The public names of the steps are importable from here too (as before the split)
 
 from __future__ import annotations
 
+import os
 import time
 import warnings
 from collections.abc import Callable, Mapping, Sequence
@@ -66,6 +67,7 @@ from uwlab.calibrate.fit_sampler import (
     MIN_TAU_MULTIPLE,
     ShortChainWarning,
     laplace_covariance,
+    laplace_mode,
     run_sampler,
 )
 from uwlab.calibrate.fit_start import (
@@ -74,6 +76,7 @@ from uwlab.calibrate.fit_start import (
     locate_map,
     maximize_posterior,
 )
+from uwlab.calibrate.surrogate_pool import start_pool
 from uwlab.calibrate.surrogate_table import Surrogate
 from uwlab.errors import CalibrationError, InputError
 from uwlab.optics.water import Water
@@ -158,6 +161,10 @@ class FitOptions:
     c_window_factor, n_x, n_c_scatter
         Layout of the refined surrogate tables: c window ``c_map / f .. c_map * f``,
         nodes in the phase coordinate and in log c of the scatter table.
+    workers : int, optional
+        Processes that build the surrogate tables side by side, one frame per task
+        (:mod:`uwlab.calibrate.surrogate_pool`); default :func:`default_workers` (the
+        cores this process may use, at most 4); 1: in this process.
     """
 
     channels: Sequence[str] | None = None
@@ -185,6 +192,21 @@ class FitOptions:
     #: the model's scattering orders, as the rig's or scene's ``[model] orders``: "multiple"
     #: (every order, :mod:`uwlab.model.multiple`, the default) or "single" (the paper's)
     orders: str = "multiple"
+    workers: int | None = None
+
+
+#: most worker processes :func:`default_workers` gives
+MAX_WORKERS = 4
+
+
+def default_workers() -> int:
+    """Worker processes of the table builds: the cores this process may use (at most
+    :data:`MAX_WORKERS`)."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not on Linux
+        n = os.cpu_count() or 1
+    return max(1, min(n, MAX_WORKERS))
 
 
 @dataclass
@@ -261,6 +283,8 @@ def _channels(frames: Sequence[FrameData], board: Board, opt: FitOptions) -> tup
         raise InputError(f"`walkers` must be >= 2, got {opt.walkers}")
     if opt.steps < 10:
         raise InputError(f"`steps` must be >= 10, got {opt.steps}")
+    if opt.workers is not None and opt.workers < 1:
+        raise InputError(f"`workers` must be >= 1, got {opt.workers}")
     nch = frames[0].image.shape[-1]
     chans = (
         tuple(opt.channels)
@@ -345,6 +369,11 @@ def fit_water(
     secs["observations"] = time.perf_counter() - t0
     fixed_d = fixed_values(opt.fixed, chans, opt.free_light_scale)
     say = note if note is not None else (lambda _msg: None)
+    workers = min(
+        opt.workers if opt.workers is not None else default_workers(), max(1, len(frames))
+    )
+    # the table builders start while the first estimate runs
+    start_pool(workers)
     say(f"first estimate of c from the board contrast ({obs.n_obs} observations)")
     t1 = time.perf_counter()
     start = first_estimate(frames, obs, board, camera, opt.k_ref)
@@ -370,6 +399,7 @@ def fit_water(
         note=note,
         orders=opt.orders,
         progress=note,  # a line per frame while a table is built
+        workers=workers,
     )
     warn_list = list(start.warnings) + found.warnings
     if opt.hold_back > 0:
@@ -386,7 +416,10 @@ def fit_water(
         lik.model_error = estimate_model_error(lik, x_map)
         secs["map_final"] = time.perf_counter() - t1
     t1 = time.perf_counter()
-    cov = laplace_covariance(found.likelihood.log_prob, x_map) if opt.laplace_start else None
+    cov = None
+    if opt.laplace_start:
+        # Newton steps from the optimiser's MAP to the mode, and the Laplace covariance
+        x_map, cov = laplace_mode(found.likelihood.log_prob, x_map)
     secs["laplace"] = time.perf_counter() - t1
     say(
         f"model error {found.likelihood.model_error:.2%} (from the residuals); sampling "
