@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import resource
 import time
 import warnings
 from pathlib import Path
@@ -25,7 +26,8 @@ import numpy as np
 from uwlab.calibrate.fit_frames import prepare_frames
 from uwlab.calibrate.fit_sim import centred_tvec, pose_from_rt, simulate_frames
 from uwlab.calibrate.registration import board_plane
-from uwlab.calibrate.water_fit import FitOptions, fit_water
+from uwlab.calibrate.surrogate_pool import close_pool
+from uwlab.calibrate.water_fit import FitOptions, default_workers, fit_water
 from uwlab.model import render
 from uwlab.scene import load_board, load_rig, load_water
 from uwlab.scene.scene import Scene
@@ -40,6 +42,11 @@ POSES = [
     (1.5, (0.0, 0.0, 0.1)),
 ]
 EXPOSURES = [0.002, 0.003, 0.003, 0.004, 0.005, 0.006]
+
+
+def _children_cpu() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return float(r.ru_utime + r.ru_stime)
 
 
 def main() -> None:
@@ -102,6 +109,7 @@ def main() -> None:
             fit_old = fit_water(frames, board, cam, old)
             t_old = t_prep + time.perf_counter() - t0
         t0, c0 = time.perf_counter(), time.process_time()
+        ch0 = _children_cpu()
         # the session is a uwlab render, which has no visibility term: no board shadow
         opts = FitOptions(
             steps=args.steps,
@@ -113,6 +121,9 @@ def main() -> None:
         )
         fit = fit_water(frames, board, cam, opts)
         t_fit, cpu_fit = time.perf_counter() - t0, time.process_time() - c0
+        # the table builders' CPU time (worker processes, counted once they have ended)
+        close_pool()
+        cpu_workers = _children_cpu() - ch0
     # baseline 2: one vectorised likelihood call of all walkers
     lik = fit.likelihood
     n_fit_calls = lik.n_calls
@@ -130,10 +141,11 @@ def main() -> None:
         f"steps {fit.n_steps} of at most {args.steps} (burn-in {fit.burn_in})"
     )
     print(f"simulation of the session (not timed as fit): {t_sim:.1f} s")
-    cpu_total = cpu_prep + cpu_fit
+    cpu_total = cpu_prep + cpu_fit + cpu_workers
     print(
         f"full water fit: {total:.1f} s wall, {cpu_total:.1f} CPU-s "
-        "(target <= 60 s wall on the 2-core machine)"
+        f"({cpu_workers:.1f} of them in {opts.workers or default_workers()} table-building "
+        "processes; target <= 60 s wall on the 2-core machine)"
     )
     print(f"  registration     {t_prep:7.1f} s")
     for k, v in fit.seconds.items():

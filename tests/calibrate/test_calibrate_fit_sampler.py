@@ -9,7 +9,13 @@ import numpy as np
 import pytest
 
 import uwlab.calibrate.water_fit
-from uwlab.calibrate.fit_sampler import convergence, laplace_covariance, laplace_move, run_sampler
+from uwlab.calibrate.fit_sampler import (
+    convergence,
+    laplace_covariance,
+    laplace_mode,
+    laplace_move,
+    run_sampler,
+)
 from uwlab.errors import InputError
 
 #: a 2-D Gaussian log density (vectorised over walkers)
@@ -82,6 +88,27 @@ def test_laplace_covariance_is_the_inverse_hessian():
     np.testing.assert_allclose(cov, COV6, rtol=1e-6, atol=1e-9)
     # not a maximum: no Laplace approximation
     assert laplace_covariance(lambda t: -log_prob6(t), np.zeros(6), h=1e-3) is None
+
+
+def test_laplace_mode_reaches_the_mode_of_a_narrow_posterior_far_from_zero():
+    """The case an optimiser with a tolerance relative to |log p| stops short of: a narrow
+    posterior (sd 1e-3 of COV6's) at log p ~ -3e4, started 4 sd off; Newton steps land on
+    the mode and return the covariance there."""
+    scale = 1e-3
+    mode = np.array([0.3, -0.2, 0.1, 0.5, -0.4, 0.05])
+
+    def lp(theta: np.ndarray) -> np.ndarray:
+        return log_prob6((np.atleast_2d(theta) - mode) / scale) - 29326.0
+
+    sd = np.sqrt(np.diag(COV6)) * scale
+    x, cov = laplace_mode(lp, mode + 4 * sd * np.array([1, -1, 1, 1, -1, 1]), h=1e-5)
+    assert cov is not None
+    np.testing.assert_allclose((x - mode) / sd, 0.0, atol=0.01)
+    np.testing.assert_allclose(cov, COV6 * scale**2, rtol=1e-3)
+    # not a maximum: the start back, no covariance
+    x0 = np.full(6, 0.1)
+    x, cov = laplace_mode(lambda t: -log_prob6(t), x0, h=1e-3)
+    assert cov is None and np.array_equal(x, x0)
 
 
 def test_laplace_moves_sample_the_target_and_stop_once_converged():

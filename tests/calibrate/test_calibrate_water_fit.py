@@ -158,8 +158,17 @@ def test_surrogate_matches_direct_renders(session, orders):
     test_water_fit_reftrace.py)."""
     rig, _, board, data = session
     rig = dataclasses.replace(rig, orders=orders)
+    # every order: two frames tabulated side by side by two worker processes
+    # (surrogate_pool), compared on the second
+    n_frames = 2 if orders == "multiple" else 1
+    fi = n_frames - 1
     frames, _, cam = prepare_frames(
-        noisy_frames(session, 3, n=1), board, rig.camera, rig.sensor, bin_factor=1, footprint=False
+        noisy_frames(session, 3, n=n_frames),
+        board,
+        rig.camera,
+        rig.sensor,
+        bin_factor=1,
+        footprint=False,
     )
     obs = build_observations(frames, block=6, board=board)
     # the layout of the fit's second (sampling) table: c0 /1.3 .. x1.3, x0 +/- 0.25
@@ -177,6 +186,7 @@ def test_surrogate_matches_direct_renders(session, orders):
         x_window=(xc - 0.25, xc + 0.25),
         orders=orders,
         w_windows=w_windows,
+        workers=n_frames,
     )
     gen = np.random.default_rng(7)
     errs = []
@@ -185,23 +195,24 @@ def test_surrogate_matches_direct_renders(session, orders):
         w = gen.uniform(0.2, 0.8, 3)
         g = float(gen.uniform(0.78, 0.9))
         water = Water(c * (1 - w), c * w, HenyeyGreenstein(g))
-        plane = board_plane(board, frames[0].registration.R, frames[0].registration.t)
+        plane = board_plane(board, frames[fi].registration.R, frames[fi].registration.t)
         out = render(Scene(rig, water, [plane]))
         assert ("multiple" in out) == (orders == "multiple")
         ref = out["total"].reshape(-1, 3).astype(np.float64)
-        ref_obs = np.array([ref[m].mean(axis=0) for m in obs.members])
-        got = sur.radiance(c[None], (c * w)[None], np.array([phase_to_x("hg", g)]))[0]
+        of_frame = obs.frame == fi
+        ref_obs = np.array(
+            [ref[m].mean(axis=0) for m, k in zip(obs.members, of_frame, strict=True) if k]
+        )
+        got = sur.radiance(c[None], (c * w)[None], np.array([phase_to_x("hg", g)]))[0][of_frame]
         rel = np.abs(got - ref_obs) / np.maximum(ref_obs, 1e-12)
-        errs.append(rel[(ref_obs > 1e-3 * ref_obs.max()) & (obs.kind == 1)[:, None]])
+        errs.append(rel[(ref_obs > 1e-3 * ref_obs.max()) & (obs.kind[of_frame] == 1)[:, None]])
     e = np.concatenate(errs)
-    kinds = np.concatenate([np.repeat(obs.kind, 3)] * 2)
     print(
         f"surrogate vs render: max {e.max():.2e}, p95 {np.percentile(e, 95):.2e}, "
         f"median {np.median(e):.2e}"
     )
     assert e.max() < SURROGATE_REL_TOL, e.max()
     assert np.percentile(e, 95) < SURROGATE_P95_TOL
-    del kinds
 
 
 def test_lagrange4_is_exact_for_cubics():
@@ -214,6 +225,64 @@ def test_lagrange4_is_exact_for_cubics():
     np.testing.assert_allclose(vals, f(xs), rtol=1e-12, atol=1e-12)
     assert inside.all()
     assert not lagrange4(x0, dx, n, np.array([nodes[-1] + 0.01]))[2][0]
+
+
+def test_surrogate_interpolation_is_exact_for_bicubics():
+    """The compiled Lagrange gathers (fit_kernels) reproduce polynomials of degree 3 in
+    log c and in x from their nodes, walker by walker (each in its own cell)."""
+    from uwlab.calibrate.surrogate_table import UniformGrid, _interp_c, _interp_cx
+
+    gc = UniformGrid.spanning(-1.5, -0.2, 9)
+    gx = UniformGrid.spanning(1.0, 1.8, 7)
+    m = 5
+    amp = np.arange(1, m + 1, dtype=np.float64)[:, None, None]
+
+    def f(lc, x):
+        return amp * (0.3 * lc**3 - lc**2 * x + 2 * x**3 - 0.5 * x + 1.0)
+
+    cc, xx = np.meshgrid(gc.nodes, gx.nodes, indexing="ij")
+    table = f(cc[None], xx[None])  # (M, n_c, n_x)
+    gen = np.random.default_rng(3)
+    lc = gen.uniform(gc.lo, gc.hi, 40)
+    x = gen.uniform(gx.lo, gx.hi, 40)
+    ix, wx, _ = lagrange4(gx.x0, gx.dx, gx.n, x)
+    got = _interp_cx(table, gc, lc, gx, ix, wx)  # (W, M)
+    want = f(lc[None, :, None], x[None, :, None])[:, :, 0].T
+    np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-11)
+    # in log c alone, with a trailing axis of 2
+    t1 = np.stack([table[:, :, 2], 2 * table[:, :, 2]], axis=-1)  # (M, n_c, 2)
+    got1 = _interp_c(t1, gc, lc)  # (W, M, 2)
+    want1 = f(lc[None, :, None], gx.nodes[2])[:, :, 0].T
+    np.testing.assert_allclose(got1[..., 0], want1, rtol=1e-11, atol=1e-11)
+    np.testing.assert_allclose(got1[..., 1], 2 * want1, rtol=1e-11, atol=1e-11)
+
+
+def test_student_t_sum_is_the_t_log_density():
+    """The compiled likelihood sum against scipy's Student-t log density with the
+    likelihood's variance (sensor noise + model error, Fisher-matched scale), over the
+    used observations only."""
+    from scipy.stats import t as student_t
+
+    from uwlab.calibrate.fit_kernels import student_t_sum
+
+    gen = np.random.default_rng(5)
+    w, m, c = 3, 50, 3
+    mu = gen.uniform(-5, 400, (w, m, c))
+    obs = mu[0] + gen.normal(0, 8, (m, c))
+    gain = gen.uniform(0.5, 3, m)
+    n_eff = gen.integers(1, 40, m).astype(np.float64)
+    const_var = gen.uniform(1, 10, m)
+    use = gen.uniform(size=m) > 0.2
+    nu, eps = 5.0, 0.02
+    scale2 = (nu + 1) / (nu + 3)
+    from scipy.special import gammaln
+
+    t_norm = float(gammaln((nu + 1) / 2) - gammaln(nu / 2) - 0.5 * np.log(nu * np.pi))
+    got = student_t_sum(mu, obs, gain, n_eff, const_var, use, eps, scale2, nu, t_norm)
+    var = gain[:, None] * np.maximum(mu, 0) / n_eff[:, None] + const_var[:, None]
+    var = (var + (eps * mu) ** 2) * scale2
+    want = student_t.logpdf(obs[None], df=nu, loc=mu, scale=np.sqrt(var))[:, use].sum(axis=(1, 2))
+    np.testing.assert_allclose(got, want, rtol=1e-12)
 
 
 def test_bin_camera_pixel_centres():

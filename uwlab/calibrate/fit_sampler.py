@@ -16,6 +16,7 @@ integrated autocorrelation time per parameter; a chain shorter than
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -208,7 +209,7 @@ def laplace_mode(
     grad, cov, f0 = fit
     for _ in range(NEWTON_STEPS):
         step = cov @ grad
-        size = float(np.sqrt(max(step @ grad, 0.0)))  # Mahalanobis length of the step
+        size = math.sqrt(max(float(step @ grad), 0.0))  # Mahalanobis length of the step
         if size < NEWTON_TOL:
             break
         nxt = laplace_fit(log_prob, x + step, h=h)

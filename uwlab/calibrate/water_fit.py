@@ -66,7 +66,6 @@ from uwlab.calibrate.fit_parameters import (
 from uwlab.calibrate.fit_sampler import (
     MIN_TAU_MULTIPLE,
     ShortChainWarning,
-    laplace_covariance,
     laplace_mode,
     run_sampler,
 )
