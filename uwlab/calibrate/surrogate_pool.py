@@ -19,6 +19,7 @@ import multiprocessing
 import signal
 import sys
 import types
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from typing import Any
@@ -127,13 +128,17 @@ def _frame_task(
     camera: Camera,
     kwargs: Mapping[str, Any],
     fi: int,
-) -> tuple[NDArray[np.intp], dict[str, Any]]:
-    """The table rows of frame ``fi``."""
+) -> tuple[NDArray[np.intp], dict[str, Any], list[tuple[str, Any, str, int]]]:
+    """The table rows of frame ``fi``, and the warnings the build raised (re-issued in
+    the parent, where the caller's filters apply: nothing reaches the worker's stderr)."""
     from uwlab.calibrate.surrogate import build_surrogate
 
-    sur = build_surrogate(frames, obs, board, camera, **kwargs, only_frames=[fi])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sur = build_surrogate(frames, obs, board, camera, **kwargs, only_frames=[fi])
     rows = np.flatnonzero(obs.frame == fi)
-    return rows, _rows(sur, rows)
+    found = [(str(w.message), w.category, w.filename, w.lineno) for w in caught]
+    return rows, _rows(sur, rows), found
 
 
 def build_in_parallel(
@@ -162,8 +167,10 @@ def build_in_parallel(
         # the grids and the empty tables (no frame tabulated), while the workers build
         whole = build_surrogate(frames, obs, board, camera, **kwargs, only_frames=[])
         for k, fut in enumerate(as_completed(futs)):
-            rows, part = fut.result()
+            rows, part, found = fut.result()
             _put_rows(whole, rows, part)
+            for msg, cat, fname, line in found:
+                warnings.warn_explicit(msg, cat, fname, line)
             if progress is not None:
                 fi = futs[fut]
                 progress(

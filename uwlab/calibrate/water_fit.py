@@ -131,7 +131,8 @@ class FitOptions:
         ``steps`` is the most: the chain ends once it is :data:`MIN_TAU_MULTIPLE`
         autocorrelation times long after burn-in (checked every 100 steps from 400 on).
     laplace_start : bool
-        Start the walkers from the Laplace approximation at the MAP (the inverse Hessian
+        Start the walkers from the Laplace approximation at the mode (Newton steps from
+        the MAP, :func:`~uwlab.calibrate.fit_sampler.laplace_mode`; the inverse Hessian
         of the log posterior) instead of a small ball: the chain starts near equilibrium.
     moves, backend : optional
         Passed to ``emcee.EnsembleSampler`` (default: DEMove 0.8, DESnookerMove 0.2, and
