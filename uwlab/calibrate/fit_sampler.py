@@ -3,7 +3,8 @@
 The walkers start around the posterior's mode: drawn from the Laplace approximation of
 the posterior there (:func:`laplace_mode`: Newton steps from the optimiser's MAP to the
 mode, and :func:`laplace_covariance`, a Gaussian whose covariance is the inverse Hessian
-of the log posterior) when it is given, else in a small ball; the sampler is vectorised over walkers, seeded (the initial walkers from
+of the log posterior) when it is given, else in a small ball; the sampler is vectorised
+over walkers, seeded (the initial walkers from
 ``numpy.random.default_rng(seed)``, emcee's moves from a ``RandomState(seed)``) and by
 default mixes differential-evolution moves (:func:`default_moves`). ``moves=`` and
 ``backend=`` are passed through to
