@@ -12,7 +12,8 @@ multiple) and prints, on 8 x 8 block means over all channels:
   median signed), and the multiple term alone against the reference's higher orders;
 * per component, uwlab's single-scattering components against the matching tags;
 * the multiple model with every order of the forward peak's spread
-  (``uwlab.model.multiple.PEAK_ORDERS``, off by default) against all orders.
+  (``uwlab.model.multiple.PEAK_ORDERS``, the default since session 5; the "multiple
+  model" columns are the model with one peak scattering) against all orders.
 
 and draws ``validity.png``: top row (figure 7) the share of each order against optical
 depth for the paper's set-up (the validation scenes: plane at 1.5 m, fronto-parallel or
@@ -67,12 +68,14 @@ def evaluate(name: str) -> dict[str, object]:
     ref_all = tags.sum(axis=2)
     noise = np.abs(blocks[0].sum(axis=2) - blocks[1].sum(axis=2)) / 2 / ref_all
     scene = load_scene(FIX / name / "scene.toml")
-    r = {k: block_means(v) for k, v in render(scene, orders="multiple").items()}
-    mm.PEAK_ORDERS = True
+    default = mm.PEAK_ORDERS
     try:
+        mm.PEAK_ORDERS = False  # the "multiple model" columns: one peak scattering
+        r = {k: block_means(v) for k, v in render(scene, orders="multiple").items()}
+        mm.PEAK_ORDERS = True
         every_peak = block_means(render(scene, orders="multiple")["total"])
     finally:
-        mm.PEAK_ORDERS = False
+        mm.PEAK_ORDERS = default
     single = r["total"] - r["multiple"]
     ref_multi = tags[:, :, 5] + tags[:, :, 6] + tags[:, :, 7]
     tau = float(name.rsplit("tau", 1)[1])

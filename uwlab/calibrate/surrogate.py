@@ -56,6 +56,7 @@ import time
 from collections.abc import Callable, Sequence
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy.interpolate import RectBivariateSpline
 
 from uwlab.calibrate.fit_footprint import shadow_interval
@@ -73,10 +74,15 @@ from uwlab.calibrate.surrogate_parts import (
     BLUR_NODE_SPAN,
     MAX_BLUR_NODES,
     BlurLayout,
+    QuasiDirect,
     blur_logs,
     board_grid_points,
     effective_windows,
+    lamp_spread_profiles,
     nodes_for,
+    orders_for,
+    peak_order_kernels,
+    peak_order_sources,
     peak_sources,
     scatter_water,
     sigma_points,
@@ -95,10 +101,9 @@ from uwlab.calibrate.surrogate_table import (
 )
 from uwlab.errors import CalibrationError
 from uwlab.model import components as comp
-from uwlab.model.multiple import (
-    ORDERS,
-    peak_kernel,
-)
+from uwlab.model import multiple as mm
+from uwlab.model.multiple import ORDERS
+from uwlab.model.peak_orders import spread_orders
 from uwlab.model.peak_spread import PeakSpread
 from uwlab.optics.phase import HenyeyGreenstein
 from uwlab.scene.board import Board
@@ -121,6 +126,7 @@ def build_surrogate(
     board_shadow: bool = True,
     orders: str = "single",
     w_windows: Sequence[tuple[float, float]] | None = None,
+    peak_orders: bool | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> Surrogate:
     """Tabulate the model for every observation.
@@ -150,6 +156,11 @@ def build_surrogate(
     w_windows : per channel (w_lo, w_hi), optional
         Every order: the range of single-scattering albedo the tables must hold (c1 and
         c2 depend on it); default (0.05, 0.95).
+    peak_orders : bool, optional
+        Every order: every order of the forward peak's spread (Poisson in b f D, on the
+        lamp leg and on the return path), as the model's
+        :attr:`~uwlab.model.multiple.AllOrdersAssembly.peak_orders`; default the model's
+        :data:`~uwlab.model.multiple.PEAK_ORDERS`.
     progress : callable (message), optional
         Called once per frame.
     """
@@ -157,6 +168,7 @@ def build_surrogate(
     if orders not in ORDERS:
         raise CalibrationError(f"`orders` must be one of {', '.join(ORDERS)}, got {orders!r}")
     multiple = orders == "multiple"
+    every_peak = multiple and bool(mm.PEAK_ORDERS if peak_orders is None else peak_orders)
     nc = len(c_windows)
     wwin = [(0.05, 0.95)] * nc if w_windows is None else list(w_windows)
     wwin = [(float(max(lo, 0.0)), float(min(hi, 0.999))) for lo, hi in wwin]
@@ -218,13 +230,14 @@ def build_surrogate(
     tiny = 1e-300
     log_tiny = float(np.log(tiny))
     n_dl = N_DELTA if multiple else 1
-    dshape = (m, n_cd, n_dl) if multiple else (m, n_cd)
+    # every order of the peak: the lamp leg's spread makes the direct depend on the phase
+    dshape = (m, n_cd, n_x, n_dl) if every_peak else (m, n_cd, n_dl) if multiple else (m, n_cd)
     log_direct = [[np.full(dshape, log_tiny) for _ in range(nc)] for _ in group_q]
     ms_spread = [
         [np.full((m, n_cd, n_x, N_DELTA, 2), log_tiny) for _ in range(nc)] for _ in group_q
     ]
     log_scatter = [[np.full((m, n_cs, n_x), log_tiny) for _ in range(nc)] for _ in group_q]
-    log_att = [np.full(dshape, log_tiny) for _ in range(nc)]
+    log_att = [np.full((m, n_cd, n_dl), log_tiny) for _ in range(nc)]
     ms_tables = [[np.full((m, n_cs, n_x, 6), log_tiny) for _ in range(nc)] for _ in group_q]
     if multiple:
         for gi in range(len(group_q)):
@@ -306,7 +319,33 @@ def build_surrogate(
             water_d = grid_water(cd_all, HenyeyGreenstein(0.0))
             dg = comp.direct_gain(geom_d, water_d)  # (N, n_all)  E/pi exp(-cD), albedo 1
             dd = np.where(geom_d.valid, geom_d.range, 0.0)
-            for ch in range(nc):
+            if every_peak:
+                # E_qd / pi exp(-c1 D) exp(-delta D) at the (c1, x, delta) nodes; the gains
+                # at the peak's spread nodes (ssel) are the sources of its spread below
+                s_valid = geom_d.light_geom.s[:, geom_d.valid]
+                n_lamp = orders_for(max(g.hi for g in gdl), s_valid)
+                n_ret = orders_for(max(g.hi for g in gdl), dd[geom_d.valid])
+                qd = QuasiDirect(geom_d, lt_d, cd_all, nc)
+                profiles = lamp_spread_profiles(lt_d, phase, gx.nodes, n_lamp)
+                sp_cols = np.concatenate([ch * n_cd + np.asarray(ssel) for ch in range(nc)])
+                qd_sel: list[list[NDArray[np.float64]]] = []
+                for xi in range(gx.n):
+                    lks = qd.orders((xi, n_lamp), profiles[xi])
+                    qd_sel.append([])
+                    for li in range(N_DELTA):
+                        betas = np.array([gdl[ch].nodes[li] for ch in range(nc)])
+                        gq = qd.gain(lks, betas)
+                        qd_sel[xi].append(gq[:, sp_cols])
+                        for ch in range(nc):
+                            cols = slice(ch * n_cd, (ch + 1) * n_cd)
+                            wgt = None if flat is None else flat[:, ch]
+                            v = gq[:, cols] * np.exp(-dd * gdl[ch].nodes[li])[:, None]
+                            if palb is None:
+                                dm = block_mean(v, members, wgt) * alb[:, ch : ch + 1]
+                            else:
+                                dm = block_mean(v * palb[:, ch : ch + 1], members, wgt)
+                            log_direct[gi][ch][sel, :, xi, li] = np.log(np.maximum(dm, tiny))
+            for ch in range(0 if every_peak else nc):
                 cols = slice(ch * n_cd, (ch + 1) * n_cd)
                 wgt = None if flat is None else flat[:, ch]
                 # every order: E(c1) / pi exp(-c1 D) exp(-delta D) at the delta nodes
@@ -346,19 +385,41 @@ def build_surrogate(
             att = np.exp(-depth[:, None] * cs_all[None, :])  # (N, n_all)
             att[~geom_s.valid] = 0.0
             if multiple:
-                # sources of the peak's spread (the blur's albedo): A E(c1) / pi exp(-c1 D)
-                # exp(-delta D) and A exp(-c1 D) exp(-delta D) on the c1 spread nodes
-                spread_src = peak_sources(geom_s, dg, cd_all, n_cd, ssel, gdl, board)
                 focal = float(np.sqrt(camera.fx * camera.fy))
-                # the model's own peak kernel and spread (AllOrdersAssembly.blur), one kernel
-                # per phase node; the sources' transform shared by all of them
-                kernels = [
-                    peak_kernel(
-                        phase_of(phase, float(x_to_phase(phase, xv))), focal, max(geom_s.shape)
-                    )
-                    for xv in gx.nodes
-                ]
-                spreads = PeakSpread(kernels[0], geom_s.shape).apply_each(spread_src, kernels)
+                # the model's own peak kernels (AllOrdersAssembly.blur): per phase node one
+                # kernel, or with every order of the peak K^{*1..n_ret}
+                kernels = peak_order_kernels(
+                    phase, gx.nodes, focal, max(geom_s.shape), n_ret if every_peak else 1
+                )
+            if every_peak:
+                # sum_n K^{*n} * (A E_qd / pi exp(-c1 D) Poisson(n; delta D)) / delta (and
+                # of A exp(-c1 D)) on the c1 spread nodes, per phase node (E_qd depends on
+                # it), in log: the table is smooth in delta down to 0
+                for ch in range(nc):
+                    wgt = None if flat is None else flat[:, ch]
+                    cd_sel = cd_all[ch * n_cd + np.asarray(ssel)]
+                    csl = slice(ch * n_sp, (ch + 1) * n_sp)
+                    for xi in range(gx.n):
+                        srcs = peak_order_sources(
+                            geom_s,
+                            [g[:, csl] for g in qd_sel[xi]],
+                            cd_sel,
+                            gdl[ch].nodes,
+                            board,
+                            ch,
+                            n_ret,
+                        )
+                        sp_x = spread_orders(srcs, [kernels[xi]], geom_s.shape)[0]
+                        sm = block_mean(sp_x, members, wgt)
+                        lv = np.log(np.maximum(sm, tiny)).reshape(sel.size, n_sp, N_DELTA, 2)
+                        ms_spread[gi][ch][sel, :, xi] = np.einsum("mkdt,kn->mndt", lv, sp_w)
+            elif multiple:
+                # sources of the peak's spread (the blur's albedo): A E(c1) / pi exp(-c1 D)
+                # exp(-delta D) and A exp(-c1 D) exp(-delta D) on the c1 spread nodes; the
+                # sources' transform shared by every phase node's kernel
+                spread_src = peak_sources(geom_s, dg, cd_all, n_cd, ssel, gdl, board)
+                k1 = [ks[0] for ks in kernels]
+                spreads = PeakSpread(k1[0], geom_s.shape).apply_each(spread_src, k1)
             # the blur on the layout's nodes (pixels of the observations only), in log
             used = np.unique(np.concatenate(members))
             members_u = [np.searchsorted(used, mm) for mm in members]
@@ -378,7 +439,7 @@ def build_surrogate(
             )
             for xi, xv in enumerate(gx.nodes):
                 ph = phase_of(phase, float(x_to_phase(phase, xv)))
-                if multiple:
+                if multiple and not every_peak:
                     spread = next(spreads)  # (N, C * n_sp * N_DELTA * 2)
                     per_ch = n_sp * N_DELTA * 2
                     for ch in range(nc):
@@ -481,4 +542,5 @@ def build_surrogate(
         fine_x=fine,
         f_of_x=f_fine,
         h_of_x=h_fine,
+        peak_orders=every_peak,
     )

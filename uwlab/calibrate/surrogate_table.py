@@ -154,6 +154,12 @@ class Surrogate:
     spread of the same two (:data:`SP_DIRECT`, :data:`SP_ATT`); ``f_of_x``, ``h_of_x`` the
     similarity factors (:func:`similarity_factors`) on ``fine_x``.
 
+    With ``peak_orders`` (every order of the forward peak's spread, the model's
+    :data:`~uwlab.model.multiple.PEAK_ORDERS`): ``log_direct[gi][ch]`` is (M, n_cd, n_x,
+    N_DELTA), A E_qd / pi exp(-c D) (the lamp leg's spread makes it depend on the phase),
+    and ``ms_spread`` holds the log of the spread sum_n K^{*n} * (. Poisson(n; delta D))
+    over delta (its limit at delta = 0), the spread being delta times its interpolant.
+
     ``c_bounds[ch]`` (log c) and ``w_bounds[ch]`` are the box of c and single-scattering
     albedo the tables were laid out for (every order: c1 and c2 depend on w).
     """
@@ -177,6 +183,7 @@ class Surrogate:
     h_of_x: NDArray[np.float64] | None = None
     delta: list[UniformGrid] = field(default_factory=list)
     ms_spread: list[list[NDArray[np.float64]]] = field(default_factory=list)
+    peak_orders: bool = False
 
     @property
     def n_channels(self) -> int:
@@ -276,11 +283,19 @@ class Surrogate:
             b1c = b1[:, ch : ch + 1]
             delta = (c1[:, ch] - c2[:, ch])[:, None]
             for gi, q in enumerate(self.group_q):
-                logd = _at_delta(
-                    _interp_c(self.log_direct[gi][ch], self.c_direct[ch], l1), i_d, w_d
-                )
                 sp = _interp_cx(self.ms_spread[gi][ch], self.c_direct[ch], l1, self.x, ix, wx)
-                spread = np.exp(sp[:, :, 0]) - np.exp(_at_delta(sp, i_d, w_d))  # (W, M, 2)
+                if self.peak_orders:
+                    logd = _at_delta(
+                        _interp_cx(self.log_direct[gi][ch], self.c_direct[ch], l1, self.x, ix, wx),
+                        i_d,
+                        w_d,
+                    )
+                    spread = dl[:, None, None] * np.exp(_at_delta(sp, i_d, w_d))  # (W, M, 2)
+                else:
+                    logd = _at_delta(
+                        _interp_c(self.log_direct[gi][ch], self.c_direct[ch], l1), i_d, w_d
+                    )
+                    spread = np.exp(sp[:, :, 0]) - np.exp(_at_delta(sp, i_d, w_d))
                 att = np.exp(att_t)
                 t = _interp_cx(self.ms_tables[gi][ch], self.c_scatter[ch], l2, self.x, ix, wx)
                 # the peak spreads the board's light into the water beside it as well

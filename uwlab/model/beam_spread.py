@@ -84,6 +84,37 @@ def spread_profiles(
     return out
 
 
+def order_geometries(
+    points: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    lights: LightTable,
+    spread: NDArray[np.float64],
+) -> list[LightGeometry]:
+    """:func:`light_geometry` of ``points`` with the lamps' profiles replaced by each of
+    ``spread`` (n, K, N_THETA): the geometry G(P_n) of the light that scattered n times
+    in the forward peak (:func:`spread_profiles`)."""
+    return [light_geometry(points, normals, replace(lights, profile=sp)) for sp in spread]
+
+
+def peak_mix(
+    lg: LightGeometry, lks: list[LightGeometry], beta: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Per lamp (K, N, C): G(P) exp(-beta s) + sum_n G(P_n) Poisson(n; beta s), the
+    quasi-direct irradiance per unit intensity over exp(-c1 s) (beta = c - c1 >= 0 (C,),
+    ``lg`` and ``lks`` the geometry of the lamps' profile and of its spread ones): the part
+    of :func:`quasi_direct_irradiance` that does not depend on c1."""
+    b = np.maximum(np.asarray(beta, np.float64), 0.0)
+    out = np.empty((lg.s.shape[0], lg.s.shape[1], b.size))
+    for i in range(lg.s.shape[0]):
+        s = lg.s[i][:, None]
+        out[i] = lg.g[i][:, None] * np.exp(-s * b[None, :])
+        if lks and np.any(b > 0):
+            wn = order_weights(s * b[None, :], len(lks))
+            for lk, w in zip(lks, wn, strict=True):
+                out[i] += lk.g[i][:, None] * w
+    return out
+
+
 def quasi_direct_irradiance(
     points: NDArray[np.float64],
     normals: NDArray[np.float64],
@@ -102,7 +133,7 @@ def quasi_direct_irradiance(
 
     ``geometry`` is :func:`light_geometry` of ``points`` with ``lights`` if at hand."""
     lg = light_geometry(points, normals, lights) if geometry is None else geometry
-    lks = [light_geometry(points, normals, replace(lights, profile=sp)) for sp in spread]
+    lks = order_geometries(points, normals, lights, spread)
     beta = np.maximum(c - c1, 0.0)
     out = np.zeros((points.shape[0], c.size))
     for i in range(lights.n_lights):

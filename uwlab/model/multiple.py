@@ -70,9 +70,9 @@ BIN_MIN_PIXELS = 250_000
 
 ORDERS = ("single", "multiple")
 
-#: default of :attr:`AllOrdersAssembly.peak_orders` (every order of the peak's spread): off
-#: until the water fit's surrogate tabulates the same terms (ADR 0006 step 4)
-PEAK_ORDERS = False
+#: default of :attr:`AllOrdersAssembly.peak_orders` (every order of the peak's spread, ADR
+#: 0006 step 4); the water fit's surrogate tabulates the same terms
+PEAK_ORDERS = True
 
 
 def multiple_direct_gain(geom: Geometry, water: Water) -> NDArray[np.float64]:

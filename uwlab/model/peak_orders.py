@@ -79,6 +79,62 @@ def order_kernels(kernel: NDArray[np.float64], n: int, limit: int) -> list[NDArr
     return out
 
 
+def weights_per_delta(delta: float, d: NDArray[np.float64], n: int) -> NDArray[np.float64]:
+    """(n, *d.shape) Poisson weights of orders 1..n for the means delta d over delta
+    (:func:`order_weights` / delta): smooth in delta down to 0, where the first order's is
+    d and the others' 0. Tables in delta of light spread by the peak divide it out."""
+    d = np.asarray(d, np.float64)
+    if delta <= 0.0:
+        out = np.zeros((n, *d.shape))
+        out[0] = d
+        return out
+    return order_weights(delta * d, n) / delta
+
+
+def spread_orders(
+    sources: list[NDArray[np.float64]],
+    kernels: list[list[NDArray[np.float64]]],
+    shape: tuple[int, int],
+) -> list[NDArray[np.float64]]:
+    """sum_n K_n * sources[n] (N, k) for each kernel set ``kernels[j]`` (the orders' K^{*n},
+    :func:`order_kernels`), as :class:`PeakOrdersBlur` spreads them (each image extended
+    beyond its border by repeating it; the extension is the same for every order, so one
+    FFT size, that of the largest kernel, serves all and the orders are summed in the
+    frequency domain: one inverse transform per kernel set)."""
+    h, w = int(shape[0]), int(shape[1])
+    r = max(k.shape[0] // 2 for ks in kernels for k in ks)
+    size = (
+        sp_fft.next_fast_len(h + 2 * r, real=True),
+        sp_fft.next_fast_len(w + 2 * r, real=True),
+    )
+    rows, cols = _clip_index(h, r), _clip_index(w, r)
+    spectra = [
+        sp_fft.rfft2(
+            np.asarray(x, np.float64).reshape(h, w, -1)[rows][:, cols], s=size, axes=(0, 1)
+        )
+        for x in sources
+    ]
+    out = []
+    for ks in kernels:
+        if len(ks) != len(sources):
+            raise ValueError(f"{len(ks)} kernels for {len(sources)} orders of sources")
+        acc = np.zeros_like(spectra[0])
+        for k, xf in zip(ks, spectra, strict=True):
+            rk = k.shape[0] // 2
+            big = np.zeros((2 * r + 1, 2 * r + 1))
+            big[r - rk : r + rk + 1, r - rk : r + rk + 1] = k
+            acc += sp_fft.rfft2(big, s=size)[..., None] * xf
+        conv = sp_fft.irfft2(acc, s=size, axes=(0, 1))
+        out.append(
+            np.ascontiguousarray(conv[2 * r : 2 * r + h, 2 * r : 2 * r + w]).reshape(h * w, -1)
+        )
+    return out
+
+
+def _clip_index(n: int, r: int) -> NDArray[np.intp]:
+    return np.clip(np.arange(-r, n + r), 0, n - 1).astype(np.intp)
+
+
 class PeakOrdersBlur(BlurOperator):
     """The wide-angle blur plus the spread of the light scattered in the forward peak,
     every order of the peak: forward(F) = wide blur(F) + sum_n K^{*n} * (w_n F).
