@@ -23,6 +23,8 @@ from uwlab.scene.camera import Camera
 
 #: sub-samples per pixel side of :func:`footprint_pattern`
 FOOTPRINT_SUBSAMPLES = 6
+#: sub-samples per side of the pixels an edge may cross (:func:`footprint_pattern`)
+FOOTPRINT_REFINE = 32
 
 
 def footprint_pattern(
@@ -32,6 +34,7 @@ def footprint_pattern(
     t: NDArray[np.float64],
     *,
     n: int = FOOTPRINT_SUBSAMPLES,
+    refine: int = FOOTPRINT_REFINE,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Box-filtered board pattern of every pixel.
 
@@ -43,6 +46,12 @@ def footprint_pattern(
         Board -> camera pose (``X_cam = R X_board + t``).
     n : int
         Sub-samples per pixel side (n x n rays per pixel, uniform over the pixel square).
+    refine : int
+        Sub-samples per side where an albedo edge or the board's edge may cross the pixel
+        (its own n x n samples differ, or a neighbour's pattern or cover differs from its
+        own); 0: none. With n samples the white fraction comes in steps of 1 / n^2 and an
+        edge's place to 1 / (2 n) of a pixel: at n = 6 a black pixel beside a white edge
+        may hold up to 8 % white unseen, +170 % of a 0.04 black albedo.
 
     Returns
     -------
@@ -52,18 +61,44 @@ def footprint_pattern(
         Fraction of the footprint on the board (1: the pixel sees only board).
     """
     h, w = camera.shape
+    pattern, cover = _sample(board, camera, R, t, np.arange(h * w), n)
+    if refine > n:
+        pimg = np.nan_to_num(pattern, nan=-1.0).reshape(h, w)
+        cimg = cover.reshape(h, w)
+        edge = ((pimg > 0) & (pimg < 1)) | ((cimg > 0) & (cimg < 1))
+        for img in (pimg, cimg):
+            pad = np.pad(img, 1, mode="edge")
+            for dy in (-1, 0, 1):
+                for dx in (-1, 0, 1):
+                    edge |= pad[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w] != img
+        idx = np.flatnonzero(edge)
+        if idx.size:
+            pattern[idx], cover[idx] = _sample(board, camera, R, t, idx, refine)
+    return pattern, cover
+
+
+def _sample(
+    board: Board,
+    camera: Camera,
+    R: NDArray[np.float64],
+    t: NDArray[np.float64],
+    pixels: NDArray[np.intp],
+    n: int,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """White fraction and cover of ``pixels`` (flat indices) from n x n rays each."""
+    w = camera.shape[1]
     o = (np.arange(n) + 0.5) / n - 0.5
     du, dv = (a.reshape(-1) for a in np.meshgrid(o, o))
     nb = np.asarray(R, np.float64)[:, 2]
     t = np.asarray(t, np.float64)
     off = float(nb @ t)
-    pattern = np.full(h * w, np.nan)
-    cover = np.zeros(h * w)
-    vv, uu = np.divmod(np.arange(h * w), w)
+    pattern = np.full(pixels.size, np.nan)
+    cover = np.zeros(pixels.size)
+    vv, uu = np.divmod(np.asarray(pixels, np.intp), w)
     bw, bh = board.size_m
     step = max(1, 250_000 // (n * n))
-    for s0 in range(0, h * w, step):
-        sl = slice(s0, min(h * w, s0 + step))
+    for s0 in range(0, pixels.size, step):
+        sl = slice(s0, min(pixels.size, s0 + step))
         d = camera.rays_at(uu[sl, None] + du[None], vv[sl, None] + dv[None])
         with np.errstate(divide="ignore", invalid="ignore"):
             rng = off / (d @ nb)

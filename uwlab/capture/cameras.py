@@ -176,7 +176,10 @@ class SimulatedCamera(Camera):
         surfaces: list[Surface] = []
         if self.pose is not None and self.board is not None:
             z = max(float(self.pose.tvec[2]), 0.05)
-            tpm = float(min(2.0 * self.rig.camera.fx / z, 4000.0))
+            # 8 texels per pixel width at the board's distance: the renderer's footprint
+            # mean of the bilinear texture blurs each edge by about a texel (at 2 per pixel,
+            # black pixels beside a white edge came out up to 2.4x their albedo)
+            tpm = float(min(8.0 * self.rig.camera.fx / z, 4000.0))
             surfaces.append(board_plane(self.board, self.pose, texels_per_m=tpm))
         rig = Rig(
             camera=self.rig.camera, lights=lights, sensor=self.rig.sensor, orders=self.rig.orders
