@@ -123,6 +123,7 @@ def test_every_peak_order_is_closer_to_every_order_of_the_path_tracer(monkeypatc
         b = t.reshape(6, 8, 8, 8, -1).mean(axis=(1, 3))
         return np.abs(b / ref - 1)
 
+    monkeypatch.setattr(mm, "PEAK_ORDERS", False)
     one = errors()
     monkeypatch.setattr(mm, "PEAK_ORDERS", True)
     every = errors()
