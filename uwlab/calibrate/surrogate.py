@@ -109,6 +109,10 @@ from uwlab.optics.phase import HenyeyGreenstein
 from uwlab.scene.board import Board
 from uwlab.scene.camera import Camera
 
+#: every order of the peak: the sources of the peak's spread take E_qd at the middle phase
+#: node (one transform of the sources for every node's kernels) instead of at each node
+SPREAD_SOURCE_MIDDLE = True
+
 
 def build_surrogate(
     frames: Sequence[FrameData],
@@ -243,6 +247,8 @@ def build_surrogate(
         for gi in range(len(group_q)):
             for ch in range(nc):
                 ms_tables[gi][ch][..., MS_SBAR] = 0.0
+    peak_cache: dict[tuple[int, int], tuple[NDArray[np.float64], list[NDArray[np.float64]]]] = {}
+    kernel_cache: dict[tuple[float, int, int], list[list[NDArray[np.float64]]]] = {}
     for fi, f in enumerate(frames):
         sel = np.flatnonzero(obs.frame == fi)
         if sel.size == 0:
@@ -326,7 +332,15 @@ def build_surrogate(
                 n_lamp = orders_for(max(g.hi for g in gdl), s_valid)
                 n_ret = orders_for(max(g.hi for g in gdl), dd[geom_d.valid])
                 qd = QuasiDirect(geom_d, lt_d, cd_all, nc)
-                profiles = lamp_spread_profiles(lt_d, phase, gx.nodes, n_lamp)
+                # the lamps' spread profiles depend on the rig's profiles and the phase
+                # nodes only: once per light group and order count for all frames
+                pkey = (gi, n_lamp)
+                if pkey not in peak_cache or not np.array_equal(peak_cache[pkey][0], lt_d.profile):
+                    peak_cache[pkey] = (
+                        lt_d.profile,
+                        lamp_spread_profiles(lt_d, phase, gx.nodes, n_lamp),
+                    )
+                profiles = peak_cache[pkey][1]
                 sp_cols = np.concatenate([ch * n_cd + np.asarray(ssel) for ch in range(nc)])
                 qd_sel: list[list[NDArray[np.float64]]] = []
                 for xi in range(gx.n):
@@ -388,9 +402,10 @@ def build_surrogate(
                 focal = float(np.sqrt(camera.fx * camera.fy))
                 # the model's own peak kernels (AllOrdersAssembly.blur): per phase node one
                 # kernel, or with every order of the peak K^{*1..n_ret}
-                kernels = peak_order_kernels(
-                    phase, gx.nodes, focal, max(geom_s.shape), n_ret if every_peak else 1
-                )
+                kkey = (focal, max(geom_s.shape), n_ret if every_peak else 1)
+                if kkey not in kernel_cache:
+                    kernel_cache[kkey] = peak_order_kernels(phase, gx.nodes, *kkey)
+                kernels = kernel_cache[kkey]
             if every_peak:
                 # sum_n K^{*n} * (A E_qd / pi exp(-c1 D) Poisson(n; delta D)) / delta (and
                 # of A exp(-c1 D)) on the c1 spread nodes, per phase node (E_qd depends on
@@ -399,17 +414,31 @@ def build_surrogate(
                     wgt = None if flat is None else flat[:, ch]
                     cd_sel = cd_all[ch * n_cd + np.asarray(ssel)]
                     csl = slice(ch * n_sp, (ch + 1) * n_sp)
-                    for xi in range(gx.n):
+                    if SPREAD_SOURCE_MIDDLE:
                         srcs = peak_order_sources(
                             geom_s,
-                            [g[:, csl] for g in qd_sel[xi]],
+                            [g[:, csl] for g in qd_sel[gx.n // 2]],
                             cd_sel,
                             gdl[ch].nodes,
                             board,
                             ch,
                             n_ret,
                         )
-                        sp_x = spread_orders(srcs, [kernels[xi]], geom_s.shape)[0]
+                        sp_all = spread_orders(srcs, kernels, geom_s.shape)
+                    for xi in range(gx.n):
+                        if SPREAD_SOURCE_MIDDLE:
+                            sp_x = sp_all[xi]
+                        else:
+                            srcs = peak_order_sources(
+                                geom_s,
+                                [g[:, csl] for g in qd_sel[xi]],
+                                cd_sel,
+                                gdl[ch].nodes,
+                                board,
+                                ch,
+                                n_ret,
+                            )
+                            sp_x = spread_orders(srcs, [kernels[xi]], geom_s.shape)[0]
                         sm = block_mean(sp_x, members, wgt)
                         lv = np.log(np.maximum(sm, tiny)).reshape(sel.size, n_sp, N_DELTA, 2)
                         ms_spread[gi][ch][sel, :, xi] = np.einsum("mkdt,kn->mndt", lv, sp_w)
