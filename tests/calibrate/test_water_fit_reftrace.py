@@ -155,9 +155,10 @@ RECOVERY_CASES = [
         id="hg-9x6-all-orders",
         marks=pytest.mark.xfail(
             strict=True,
-            reason="with the surrogate's water-spread fix, measured: c +0.8 / +2.6 / +3.4 %, "
-            "b +3.7 / +4.3 / +4.7 %, k -0.4 / -0.1 / -0.0 %, g 0.8801: c_B over 3 % (the "
-            "model's all-orders backscatter is 2-7 % short; water-fit.md)",
+            reason="with the surrogate's water-spread fix, measured (one peak scattering, "
+            "session 4): c +0.8 / +2.6 / +3.4 %, b +3.7 / +4.3 / +4.7 %, k -0.4 / -0.1 / "
+            "-0.0 %, g 0.8801: c_B over 3 % (the model's all-orders backscatter is 2-7 % "
+            "short; water-fit.md); not re-run with every order of the peak",
         ),
     ),
     pytest.param(
@@ -169,8 +170,10 @@ RECOVERY_CASES = [
         id="ff-7x5-all-orders",
         marks=pytest.mark.xfail(
             strict=True,
-            reason="only d0.5 and the open water are rendered with every order (the fit "
-            "needs 3 frames); d0.8, d1.1, d1.5: make_sessions.py collect-orders",
+            reason="not fitted to the end (session 5, machine load 15-20); at the truth the "
+            "model's board is 0.7-1.2 % too bright at 0.5-1.1 m and its water beside the "
+            "board 2.2-3.9 % too dark, open water 1.9-2.9 %: the bias that takes c_B over "
+            "3 % on hg-9x6 (water-fit.md); d1.5 is not detected with every order",
         ),
     ),
 ]
