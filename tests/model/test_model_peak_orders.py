@@ -130,3 +130,33 @@ def test_every_peak_order_is_closer_to_every_order_of_the_path_tracer(monkeypatc
     assert np.median(every) <= 0.03 and np.percentile(every, 90) <= 0.08
     assert np.percentile(every, 90) < np.percentile(one, 90) - 0.01
     assert np.median(every) < np.median(one)
+
+
+def test_spread_orders_is_the_sum_of_each_orders_own_spread():
+    """One FFT size for every order (the water fit's tables) = each order spread on its own
+    (PeakOrdersBlur's way), also where the sources reach the image border."""
+    from uwlab.model.peak_orders import spread_orders
+    from uwlab.model.peak_spread import PeakSpread
+
+    shape = (30, 40)
+    ks = order_kernels(peak_kernel(HenyeyGreenstein(0.9), 20.0, 25), 3, 25)
+    gen = np.random.default_rng(1)
+    srcs = [gen.uniform(0.0, 1.0, (shape[0] * shape[1], 2)) for _ in ks]
+    for s in srcs:
+        s.reshape(*shape, 2)[:, :10] = 0.0  # zero beside a bright region at the border
+    got = spread_orders(srcs, [ks], shape)[0]
+    ref = sum(PeakSpread(k, shape).apply(s) for k, s in zip(ks, srcs, strict=True))
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-5 * float(np.max(ref)))
+
+
+def test_weights_per_delta_are_poisson_over_delta_and_smooth_at_zero():
+    from uwlab.model.peak_orders import weights_per_delta
+
+    d = np.array([0.5, 1.0, 2.0])
+    w = weights_per_delta(0.3, d, 4)
+    np.testing.assert_allclose(w * 0.3, order_weights(0.3 * d, 4), rtol=1e-12)
+    # the limit at delta = 0: the first order's weight is D, the others vanish
+    np.testing.assert_allclose(
+        weights_per_delta(1e-7, d, 4), weights_per_delta(0.0, d, 4), atol=1e-6
+    )
+    assert np.all(weights_per_delta(0.0, d, 4)[1:] == 0.0)

@@ -48,6 +48,13 @@ of the illumination scatter on the pixel are tabulated in (log c1, delta), their
 (log c1, x, delta) (computed on a few c1 nodes, interpolated in log like the blur; delta
 by cubic Lagrange on :data:`N_DELTA` nodes from 0). The spread E_sc is the observation's
 kernel-weighted mean of E_sc (:data:`MS_ESC_SPREAD`), at the middle of the windows.
+
+Every order of the forward peak (the model's default, :data:`uwlab.model.multiple.PEAK_ORDERS`;
+ADR 0006 step 4): on the lamp leg the quasi-direct irradiance E(c1) becomes E_qd =
+sum_k I_k exp(-c1 s_k) Q_k(phase, delta) (the peak-scattered light follows the lamps'
+profiles spread n times; Q_k does not depend on c1), so the direct table gains the phase
+axis; on the return path the spread is sum_n K^{*n} * (. Poisson(n; delta D)), tabulated
+over delta (smooth down to delta = 0) and multiplied by delta when evaluated.
 """
 
 from __future__ import annotations
