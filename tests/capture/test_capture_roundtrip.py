@@ -42,7 +42,7 @@ def rebuild_scene(session: Path, side: dict) -> Scene:
         t = np.array(side["target"]["tvec"])
         w, h = board.size_m
         tpm = min(
-            2.0 * rig.camera.fx / max(t[2], 0.05), 4000.0
+            8.0 * rig.camera.fx / max(t[2], 0.05), 4000.0
         )  # texture density of the sim camera
         surfaces.append(
             Plane(
