@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 
 from uwlab.calibrate.fit_frames import FrameInput, prepare_frames
 from uwlab.calibrate.fit_sim import centred_tvec, pose_from_rt
-from uwlab.calibrate.registration import board_plane
+from uwlab.calibrate.registration import Pose, board_plane
 from uwlab.calibrate.water_fit import FitOptions, WaterFit, fit_water
 from uwlab.model import render
 from uwlab.optics.phase import HenyeyGreenstein
@@ -61,6 +61,13 @@ SBC_POSES: tuple[tuple[float, tuple[float, float, float]], ...] = (
 )
 #: exposures [s] of the SBC frames (one per pose)
 SBC_EXPOSURES = (0.002, 0.003, 0.005)
+#: exposure [s] of the session's open-water frame (no board: backscatter only)
+SBC_OPEN_WATER_EXPOSURE = 0.02
+#: registration margin [px] of the SBC fits: a pixel whose centre is farther than
+#: sqrt(2)/2 px from every albedo edge lies wholly in one class, so render's box filter
+#: gives it the class's albedo (the registration's default 1.5 px keeps no white pixel
+#: at the small SBC widths)
+SBC_MARGIN_PX = 0.75
 
 
 @dataclass
@@ -125,19 +132,27 @@ def simulate_session(
     rng: np.random.Generator,
     poses: Sequence[tuple[float, tuple[float, float, float]]] = SBC_POSES,
     exposures_s: Sequence[float] = SBC_EXPOSURES,
+    open_water_exposure_s: float | None = SBC_OPEN_WATER_EXPOSURE,
 ) -> list[FrameInput]:
-    """Board frames of the water and k of ``truth`` (known poses), with the model error and
-    the sensor noise."""
+    """Board frames of the water and k of ``truth`` (known poses) and, unless
+    ``open_water_exposure_s`` is None, one open-water frame (no board), with the model
+    error and the sensor noise."""
     assert rig.sensor is not None
     c = np.array([truth[f"c_{ch}"] for ch in channels])
     w = np.array([truth[f"w_{ch}"] for ch in channels])
     water = Water(c * (1 - w), c * w, HenyeyGreenstein(truth["g"]), tuple(channels))
     k = np.array([truth[f"k_{ch}"] for ch in channels])
     sensor = dataclasses.replace(rig.sensor, k=k)
+    shots: list[tuple[Pose | None, float]] = [
+        (pose_from_rt(rv, [float(v) for v in centred_tvec(board, dist, rv)]), t)
+        for (dist, rv), t in zip(poses, exposures_s, strict=True)
+    ]
+    if open_water_exposure_s is not None:
+        shots.append((None, float(open_water_exposure_s)))
     frames = []
-    for i, ((dist, rv), t) in enumerate(zip(poses, exposures_s, strict=True)):
-        pose = pose_from_rt(rv, [float(v) for v in centred_tvec(board, dist, rv)])
-        scene = Scene(rig, water, [board_plane(board, pose.R, pose.t)])
+    for i, (pose, t) in enumerate(shots):
+        planes = [] if pose is None else [board_plane(board, pose.R, pose.t)]
+        scene = Scene(rig, water, planes)
         rad = np.asarray(render(scene, orders="single")["total"], np.float64)
         rad = rad * (1.0 + model_error * rng.standard_normal(rad.shape))
         dn = radiance_to_dn(
@@ -145,7 +160,12 @@ def simulate_session(
             dataclasses.replace(sensor, exposure_s=t),
             rng=rng,
         )
-        frames.append(FrameInput(f"sbc{i}", dn, t, sensor.gain_e, list(rig.lights), pose=pose))
+        name = "sbc-open-water" if pose is None else f"sbc{i}"
+        frames.append(
+            FrameInput(
+                name, dn, t, sensor.gain_e, list(rig.lights), pose=pose, open_water=pose is None
+            )
+        )
     return frames
 
 
@@ -174,6 +194,7 @@ def run_trial(
     seed: int,
     model_error: float = 0.01,
     options: FitOptions | None = None,
+    margin_px: float = SBC_MARGIN_PX,
 ) -> SbcTrial:
     """Draw a truth, simulate its session, fit it and score the posterior."""
     assert rig.sensor is not None and rig.sensor.k is not None
@@ -186,7 +207,9 @@ def run_trial(
     # uwlab's renders point-sample the board texture at pixel centres and have no
     # visibility term: fit them with the pixel-centre classes and without the board's
     # shadow on open-water sight lines (as the recovery tests do)
-    frames, _, cam = prepare_frames(frames_in, board, rig.camera, rig.sensor, footprint=False)
+    frames, _, cam = prepare_frames(
+        frames_in, board, rig.camera, rig.sensor, footprint=False, margin_px=margin_px
+    )
     opt = (
         options
         if options is not None
