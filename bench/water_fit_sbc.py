@@ -2,14 +2,17 @@
 
     python bench/water_fit_sbc.py [--trials 50] [--width 96] [--model-error 0.01]
         [--plot docs/explanation/water-fit-sbc.png] [--json /tmp/sbc.json]
+    python bench/water_fit_sbc.py --from-json a.json b.json [--plot ...]
 
 Each trial draws a water and k inside the fit's prior (uwlab.calibrate.fit_sbc.TRUTH_BOX),
-renders 3 board frames with uwlab's model (fixtures/calib_sessions rig resampled to
-``--width``), multiplies each pixel by 1 + model_error N(0, 1), adds the sensor noise
-and runs the fit with its defaults. Prints per parameter the coverage of the 68 % and
-95 % intervals (target 68 +- 7 %, 95 +- 4 % at 50 trials) and writes the rank
-histograms and coverage to ``--plot``. The number printed against a baseline is the
-coverage of the nominal level (ratio 1 is calibrated).
+renders 3 board frames and one open-water frame with uwlab's model (fixtures/calib_sessions
+rig resampled to ``--width``), multiplies each pixel by 1 + model_error N(0, 1), adds the
+sensor noise and runs the fit with its defaults. Prints per parameter the coverage of the
+68 % and 95 % intervals with its binomial sd (target 68 +- 7 %, 95 +- 4 % at 50 trials)
+and the rank counts per quintile, and writes the rank histograms and coverage to
+``--plot``. The number printed against a baseline is the coverage of the nominal level
+(ratio 1 is calibrated). Two processes: ``--seed0 1000 --trials 25 --json a.json`` and
+``--seed0 1025 --trials 25 --json b.json``, then ``--from-json a.json b.json``.
 """
 
 from __future__ import annotations
@@ -52,7 +55,8 @@ def plot(trials: list[SbcTrial], path: Path, width: int, model_error: float) -> 
     ax.set_xticks(range(len(names)), names)
     ax.set_ylabel("trials per rank decile")
     ax.set_title(
-        f"SBC of the water fit: {n} simulated sessions (3 frames at {width} px width, "
+        f"SBC of the water fit: {n} simulated sessions (3 board + 1 open-water frame at "
+        f"{width} px width, "
         f"model error {model_error:.0%}); ranks of the truth (uniform if calibrated, "
         "grey: +-2 sd)",
         fontsize=9,
@@ -114,15 +118,39 @@ def main() -> int:
             rig, board, args.trials, seed0=args.seed0, model_error=args.model_error, progress=say
         )
     cov = coverage(trials)
-    print(f"SBC: {len(trials)} trials, {time.perf_counter() - t0:.0f} s")
-    print(f"{'parameter':12s} {'68 %':>6s} {'95 %':>6s}  (ratio to nominal)")
+    n = len(trials)
+    sd68, sd95 = (100 * np.sqrt(p * (1 - p) / n) for p in (0.68, 0.95))
+    cpu = [t.cpu_seconds for t in trials if np.isfinite(t.cpu_seconds)]
+    print(
+        f"SBC: {n} trials, {time.perf_counter() - t0:.0f} s"
+        + (f"; median {np.median(cpu):.1f} CPU-s a trial" if cpu else "")
+    )
+    print(
+        f"binomial sd of a calibrated coverage at {n} trials: 68 %: {sd68:.1f}, 95 %: {sd95:.1f}"
+        " points; issue band 68 +- 7, 95 +- 4"
+    )
+    print(
+        f"{'parameter':12s} {'68 %':>6s} {'95 %':>6s}  (ratio to nominal)  in band  "
+        "ranks per quintile"
+    )
     for name, (c68, c95) in cov.items():
+        ok68 = abs(100 * c68 - 68) <= 7
+        ok95 = abs(100 * c95 - 95) <= 4
+        q, _ = np.histogram([t.rank[name] for t in trials], bins=5, range=(0, 1))
         print(
             f"{name:12s} {100 * c68:5.0f}% {100 * c95:5.0f}%  ({c68 / 0.68:.2f}, {c95 / 0.95:.2f})"
+            f"        {'yes' if ok68 else 'NO ':3s} {'yes' if ok95 else 'NO ':3s}  "
+            + " ".join(f"{v:2d}" for v in q)
         )
     all68 = np.mean([v[0] for v in cov.values()])
     all95 = np.mean([v[1] for v in cov.values()])
-    print(f"{'all':12s} {100 * all68:5.1f}% {100 * all95:5.1f}%")
+    print(f"{'all':12s} {100 * all68:5.1f}% {100 * all95:5.1f}%  (pooled over parameters)")
+    pp = [t.predictive_inside95 for t in trials if np.isfinite(t.predictive_inside95)]
+    if pp:
+        print(
+            f"held-back observations inside their 95 % posterior-predictive interval: "
+            f"median {np.median(pp):.1%}, range {min(pp):.1%} .. {max(pp):.1%}"
+        )
     me = [t.model_error for t in trials]
     print(f"estimated model error: median {np.median(me):.2%} (injected {args.model_error:.2%})")
     print(

@@ -1,11 +1,12 @@
 """Simulation-based calibration of the water fit, reduced (the full run: bench/water_fit_sbc.py).
 
 Sessions drawn from the prior's box (uwlab.calibrate.fit_sbc), rendered by uwlab's model
-with a 1 % per-pixel model error and sensor noise, fitted with the defaults: the 68 % and
-95 % intervals must hold the truth about as often as they say. With 10 trials x 10
-parameters the pooled coverage has a binomial sd of ~5 % (68 %) and ~2 % (95 %); the
-bounds are about 3 sd wide (the parameters of one trial are correlated). About 50 s per
-trial on an idle 2-core machine (estimated; measured 550 s at a load of 30).
+(3 board frames and one open-water frame at 96x72) with a 1 % per-pixel model error and
+sensor noise, fitted with the defaults: the 68 % and 95 % intervals must hold the truth
+about as often as they say. With 10 trials x 10 parameters the pooled coverage has a
+binomial sd of ~5 % (68 %) and ~2 % (95 %) if the parameters were independent; the
+bounds are about 3 sd wide (the parameters of one trial are correlated). About 35 CPU-s
+per trial (6 min idle).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ FIX = Path(__file__).resolve().parents[2] / "fixtures" / "calib_sessions"
 
 @pytest.mark.slow
 def test_sbc_intervals_cover_the_truth():
-    rig = scaled_rig(load_rig(FIX / "rig.toml"), 64)
+    rig = scaled_rig(load_rig(FIX / "rig.toml"), 96)
     board = load_board(FIX / "board.toml")
     trials = run_sbc(rig, board, 10, seed0=2000, model_error=0.01)
     cov = coverage(trials)
@@ -31,9 +32,17 @@ def test_sbc_intervals_cover_the_truth():
     c95 = float(np.mean([v[1] for v in cov.values()]))
     assert 0.53 <= c68 <= 0.83, cov
     assert 0.88 <= c95 <= 1.0, cov
+    # no parameter is off in most trials (a systematic miss: a calibrated parameter
+    # leaves its 95 % interval in 4 or more of 10 trials with probability 0.1 %)
+    assert min(v[1] for v in cov.values()) >= 0.7, cov
     # the model error is estimated from the residuals, not assumed: the injected 1 % per
-    # pixel is at most 1 % on a block (0.5 % on 4 pixels), next to the sensor noise
+    # pixel is about 0.25-0.35 % on the fit's 4x4-pixel blocks (partial blocks at edges),
+    # not the 1 % default
     me = np.median([t.model_error for t in trials])
-    assert 0.002 <= me <= 0.01
+    assert me <= 0.005, me
+    # the report's posterior-predictive check: held-back observations (10 %, not in the
+    # sampled likelihood) fall inside their 95 % predictive interval about 95 % of the time
+    pp = np.median([t.predictive_inside95 for t in trials])
+    assert 0.88 <= pp <= 0.99, pp
     # the chains pass the fit's own convergence check
     assert min(t.tau_multiple for t in trials) >= 50

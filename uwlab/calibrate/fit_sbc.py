@@ -2,13 +2,16 @@
 
 Each trial draws a water (c, w per channel, the HG g) and k from a box inside the fit's
 prior (uniform in the fit's sampling coordinates: log c, w, atanh g, log k, as the prior
-itself), renders a small session of board frames with :func:`uwlab.model.render`,
-multiplies every pixel by ``1 + model_error * N(0, 1)`` (a stated model error the fit
-does not know), adds the sensor's noise (:func:`uwlab.sensor.model.radiance_to_dn`) and
-runs :func:`~uwlab.calibrate.water_fit.fit_water` with its defaults (except the two
-settings that match a uwlab render: pixel-centre albedo classes, ``footprint=False``, and
-no board shadow, ``board_shadow=False``; :func:`uwlab.model.render` point-samples the
-texture and has no visibility term). Over many trials the
+itself), renders a small session with :func:`uwlab.model.render` -- three board frames
+(:data:`SBC_POSES`) and one open-water frame, as a real session has: white and black
+board observations and backscatter-only open water --, multiplies every pixel by
+``1 + model_error * N(0, 1)`` (a stated model error the fit does not know), adds the
+sensor's noise (:func:`uwlab.sensor.model.radiance_to_dn`) and runs
+:func:`~uwlab.calibrate.water_fit.fit_water` with its defaults (except the settings that
+match a uwlab render: pixel-centre albedo classes, ``footprint=False``, with a
+:data:`SBC_MARGIN_PX` margin, and no board shadow, ``board_shadow=False``;
+:func:`uwlab.model.render` box-filters the texture over each pixel, so a pixel wholly in
+one class has the class's albedo, and has no visibility term). Over many trials the
 rank of the truth among the posterior draws is uniform, and the central 68 % and 95 %
 intervals hold the truth 68 % and 95 % of the time, when the inference is
 self-consistent (Talts et al. 2018, "Validating Bayesian inference algorithms with
@@ -38,6 +41,7 @@ from numpy.typing import NDArray
 from uwlab.calibrate.fit_frames import FrameInput, prepare_frames
 from uwlab.calibrate.fit_sim import centred_tvec, pose_from_rt
 from uwlab.calibrate.registration import Pose, board_plane
+from uwlab.calibrate.report import posterior_predictive
 from uwlab.calibrate.water_fit import FitOptions, WaterFit, fit_water
 from uwlab.model import render
 from uwlab.optics.phase import HenyeyGreenstein
@@ -81,8 +85,12 @@ class SbcTrial:
     model_error: float  # the fit's estimate
     n_steps: int
     tau_multiple: float  # chain length after burn-in / max tau
-    seconds: float
+    seconds: float  # wall
     warnings: list[str] = field(default_factory=list)
+    cpu_seconds: float = float("nan")  # this process's CPU time (render, fit, scoring)
+    #: fraction of the held-back observations inside their 95 % posterior-predictive
+    #: interval (the report's panel, :func:`uwlab.calibrate.report.posterior_predictive`)
+    predictive_inside95: float = float("nan")
 
 
 def scaled_rig(rig: Rig, width: int, height: int | None = None) -> Rig:
@@ -202,7 +210,7 @@ def run_trial(
     channels = ("R", "G", "B")
     k_rig = np.atleast_1d(np.asarray(rig.sensor.k, np.float64))
     truth = draw_truth(channels, k_rig, rng)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     frames_in = simulate_session(rig, board, truth, channels, model_error=model_error, rng=rng)
     # uwlab's renders point-sample the board texture at pixel centres and have no
     # visibility term: fit them with the pixel-centre classes and without the board's
@@ -224,6 +232,7 @@ def run_trial(
         warnings.simplefilter("ignore")
         fit = fit_water(frames, board, cam, opt)
     rank, i68, i95 = score(fit, truth)
+    pp = posterior_predictive(fit, seed=seed)
     tau = float(np.nanmax(fit.tau))
     return SbcTrial(
         truth=truth,
@@ -235,6 +244,8 @@ def run_trial(
         tau_multiple=(fit.n_steps - fit.burn_in) / tau if tau > 0 else float("nan"),
         seconds=time.perf_counter() - t0,
         warnings=list(fit.warnings),
+        cpu_seconds=time.process_time() - c0,
+        predictive_inside95=float(pp[-1]) if pp is not None else float("nan"),
     )
 
 
