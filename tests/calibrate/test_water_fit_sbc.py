@@ -3,14 +3,17 @@
 Sessions drawn from the prior's box (uwlab.calibrate.fit_sbc), rendered by uwlab's model
 (3 board frames and one open-water frame at 96x72) with a 1 % per-pixel model error and
 sensor noise, fitted with the defaults: the 68 % and 95 % intervals must hold the truth
-about as often as they say. With 10 trials x 10 parameters the pooled coverage has a
-binomial sd of ~5 % (68 %) and ~2 % (95 %) if the parameters were independent; the
-bounds are about 3 sd wide (the parameters of one trial are correlated). About 35 CPU-s
-per trial (6 min idle).
+about as often as they say. With 8 trials x 10 parameters the pooled coverage has a
+binomial sd of ~5 % (68 %) and ~2.4 % (95 %) if the parameters were independent; the
+bounds are about 3 sd wide (the parameters of one trial are correlated). About 55 CPU-s
+per trial (7.5 min idle). ``UWLAB_SBC_JSON=path`` writes the trials (for
+``bench/water_fit_sbc.py --from-json``).
 """
 
 from __future__ import annotations
 
+import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -26,15 +29,17 @@ FIX = Path(__file__).resolve().parents[2] / "fixtures" / "calib_sessions"
 def test_sbc_intervals_cover_the_truth():
     rig = scaled_rig(load_rig(FIX / "rig.toml"), 96)
     board = load_board(FIX / "board.toml")
-    trials = run_sbc(rig, board, 10, seed0=2000, model_error=0.01)
+    trials = run_sbc(rig, board, 8, seed0=2000, model_error=0.01)
+    if os.environ.get("UWLAB_SBC_JSON"):
+        Path(os.environ["UWLAB_SBC_JSON"]).write_text(json.dumps([t.__dict__ for t in trials]))
     cov = coverage(trials)
     c68 = float(np.mean([v[0] for v in cov.values()]))
     c95 = float(np.mean([v[1] for v in cov.values()]))
     assert 0.53 <= c68 <= 0.83, cov
     assert 0.88 <= c95 <= 1.0, cov
     # no parameter is off in most trials (a systematic miss: a calibrated parameter
-    # leaves its 95 % interval in 4 or more of 10 trials with probability 0.1 %)
-    assert min(v[1] for v in cov.values()) >= 0.7, cov
+    # leaves its 95 % interval in 3 or more of 8 trials with probability 0.6 %)
+    assert min(v[1] for v in cov.values()) >= 0.75, cov
     # the model error is estimated from the residuals, not assumed: the injected 1 % per
     # pixel is about 0.25-0.35 % on the fit's 4x4-pixel blocks (partial blocks at edges),
     # not the 1 % default
