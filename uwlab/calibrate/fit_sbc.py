@@ -48,6 +48,7 @@ from uwlab.optics.phase import HenyeyGreenstein
 from uwlab.optics.water import Water
 from uwlab.scene.board import Board
 from uwlab.scene.scene import Rig, Scene
+from uwlab.scene.surfaces import Surface
 from uwlab.sensor.model import radiance_to_dn
 
 #: the box the truths are drawn from (uniform in log c, w, atanh g, log k/k_rig)
@@ -159,7 +160,7 @@ def simulate_session(
         shots.append((None, float(open_water_exposure_s)))
     frames = []
     for i, (pose, t) in enumerate(shots):
-        planes = [] if pose is None else [board_plane(board, pose.R, pose.t)]
+        planes: list[Surface] = [] if pose is None else [board_plane(board, pose.R, pose.t)]
         scene = Scene(rig, water, planes)
         rad = np.asarray(render(scene, orders="single")["total"], np.float64)
         rad = rad * (1.0 + model_error * rng.standard_normal(rad.shape))

@@ -224,6 +224,10 @@ def first_estimate(
     return FirstEstimate(c_est, k_est)
 
 
+#: most surrogate tables :func:`locate_map` builds (the first locates the MAP)
+MAX_TABLES = 5
+
+
 @dataclass
 class MapSearch:
     """Result of :func:`locate_map`."""
@@ -301,12 +305,19 @@ def locate_map(
     w_wins = [(0.05, 0.95)] * len(chans)
     x0 = None
     window_log: list[Any] = []
-    for attempt in range(3):
+    # a MAP at a window's edge: the next window reaches as far as the first one in that
+    # direction (a contrast estimate off by a factor 4 took 1.3x steps otherwise)
+    reach = max(first_window[0], c_window_factor)
+    ups = np.full(len(chans), float(first_window[0]))
+    downs = np.full(len(chans), float(first_window[1]))
+    for attempt in range(MAX_TABLES):
         # the contrast estimate is low (it ignores the albedo-proportional scatter, up to
         # a factor ~2.5 in clear-ish forward-scattering water): the first window reaches
         # further up
-        up, down = first_window if attempt == 0 else (c_window_factor, c_window_factor)
-        windows = [(max(lo * 0.9, cc / down), min(hi * 1.1, cc * up)) for cc in centre]
+        windows = [
+            (max(lo * 0.9, cc / dn), min(hi * 1.1, cc * up))
+            for cc, up, dn in zip(centre, ups, downs, strict=True)
+        ]
         say(
             f"tabulating the model for {obs.n_obs} observations (table {attempt + 1}, "
             f"c {', '.join(f'{a:.3g}-{b:.3g}' for a, b in windows)} 1/m)"
@@ -386,16 +397,20 @@ def locate_map(
                 if f"w_{c}" not in fixed_d and whi > wlo:
                     wp = (wv - wlo) / (whi - wlo)
                     w_ok &= (0.05 < wp < 0.95) or (whi >= 0.99 and wp >= 0.05)
-        if attempt > 0 and np.all((pos > 0.05) & (pos < 0.95)) and 0.05 < xpos < 0.95 and w_ok:
+        # a table that reached out (ups/downs above the refined factor) only places the next
+        refined = attempt > 0 and bool(np.all(np.maximum(ups, downs) <= c_window_factor))
+        if refined and np.all((pos > 0.05) & (pos < 0.95)) and 0.05 < xpos < 0.95 and w_ok:
             break
         centre = c_map
+        ups = np.where(pos >= 0.95, reach, c_window_factor)
+        downs = np.where(pos <= 0.05, reach, c_window_factor)
         w_map = [float(p[f"w_{c}"][0]) for c in chans]
         w_wins = [(w / c_window_factor, min(0.99, w * c_window_factor)) for w in w_map]
         if space.phase_name not in fixed_d:
             x_window = (max(x_prior[0], xm_ - x_half), min(x_prior[1], xm_ + x_half))
     else:
         warn_list.append(
-            "the MAP extinction is near the edge of the surrogate window after 3 builds"
+            f"the MAP extinction is near the edge of the surrogate window after {MAX_TABLES} builds"
         )
     assert x0 is not None
     return MapSearch(x0, sur, lik, window_log, warn_list)
