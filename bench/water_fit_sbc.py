@@ -55,8 +55,7 @@ def plot(trials: list[SbcTrial], path: Path, width: int, model_error: float) -> 
     ax.set_xticks(range(len(names)), names)
     ax.set_ylabel("trials per rank decile")
     ax.set_title(
-        f"SBC of the water fit: {n} simulated sessions (3 board + 1 open-water frame at "
-        f"{width} px width, "
+        f"SBC of the water fit: {n} sessions (3 board + 1 open-water frame, {width} px, "
         f"model error {model_error:.0%}); ranks of the truth (uniform if calibrated, "
         "grey: +-2 sd)",
         fontsize=9,
@@ -69,7 +68,7 @@ def plot(trials: list[SbcTrial], path: Path, width: int, model_error: float) -> 
         ax.axhspan(lvl - tol, lvl + tol, color=col, alpha=0.15)
         ax.axhline(lvl, color=col, lw=0.8)
     ax.set_xticks(x, names)
-    ax.set_ylim(30, 101)
+    ax.set_ylim(0, 101)
     ax.set_ylabel("coverage [%]")
     ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
@@ -145,6 +144,22 @@ def main() -> int:
     all68 = np.mean([v[0] for v in cov.values()])
     all95 = np.mean([v[1] for v in cov.values()])
     print(f"{'all':12s} {100 * all68:5.1f}% {100 * all95:5.1f}%  (pooled over parameters)")
+    clean = [t for t in trials if not t.warnings]
+    if 0 < len(clean) < n:
+        cc = coverage(clean)
+        print(
+            f"{n - len(clean)} of {n} fits warned (MAP window, short chain); the {len(clean)} "
+            f"others: pooled {100 * np.mean([v[0] for v in cc.values()]):.1f}% "
+            f"{100 * np.mean([v[1] for v in cc.values()]):.1f}%"
+        )
+        for t in trials:
+            if t.warnings:
+                print(f"  warned: {t.warnings[0]}")
+    miss = {k: sum(not t.in95[k] for t in trials) for k in cov}
+    print(
+        "misses of the 95 % interval per parameter: "
+        + ", ".join(f"{k} {v}" for k, v in miss.items())
+    )
     pp = [t.predictive_inside95 for t in trials if np.isfinite(t.predictive_inside95)]
     if pp:
         print(
