@@ -51,3 +51,33 @@ def test_sbc_intervals_cover_the_truth():
     assert 0.88 <= pp <= 0.99, pp
     # the chains pass the fit's own convergence check
     assert min(t.tau_multiple for t in trials) >= 50
+
+
+def test_sbc_session_has_white_black_and_open_water():
+    """Each SBC session carries what a real one does: white and black board observations
+    (the pixel-centre classes at the 0.75 px margin, exact for render's box filter) and
+    a backscatter-only open-water frame."""
+    from uwlab.calibrate.fit_frames import build_observations, prepare_frames
+    from uwlab.calibrate.fit_sbc import SBC_MARGIN_PX, draw_truth, simulate_session
+
+    rig = scaled_rig(load_rig(FIX / "rig.toml"), 96)
+    board = load_board(FIX / "board.toml")
+    assert rig.sensor is not None and rig.sensor.k is not None
+    rng = np.random.default_rng(1000)
+    ch = ("R", "G", "B")
+    truth = draw_truth(ch, np.asarray(rig.sensor.k, np.float64), rng)
+    inputs = simulate_session(rig, board, truth, ch, model_error=0.01, rng=rng)
+    assert [f.open_water for f in inputs] == [False, False, False, True]
+    frames, skipped, _ = prepare_frames(
+        inputs, board, rig.camera, rig.sensor, footprint=False, margin_px=SBC_MARGIN_PX
+    )
+    assert not skipped
+    obs = build_observations(frames, block=4, board=board)
+    alb = obs.albedo[:, 0]
+    board_obs = obs.kind == 1
+    white = board_obs & (alb > 0.8)
+    black = board_obs & (alb < 0.1)
+    assert not np.any(board_obs & ~white & ~black)  # pixel-centre classes: no mixed albedo
+    assert np.sum(white & (obs.frame == 0)) >= 40 and np.sum(white & (obs.frame == 1)) >= 8
+    assert all(np.sum(black & (obs.frame == i)) >= 20 for i in range(3))
+    assert np.sum((obs.frame == 3) & (obs.kind == 0)) == np.sum(obs.frame == 3) >= 100
