@@ -1,15 +1,19 @@
 """Simulation-based calibration of the water fit, reduced (the full run: bench/water_fit_sbc.py).
 
 Sessions drawn from the prior's box (uwlab.calibrate.fit_sbc), rendered by uwlab's model
-with a 1 % per-pixel model error and sensor noise, fitted with the defaults: the 68 % and
-95 % intervals must hold the truth about as often as they say. With 10 trials x 10
-parameters the pooled coverage has a binomial sd of ~5 % (68 %) and ~2 % (95 %); the
-bounds are about 3 sd wide (the parameters of one trial are correlated). About 50 s per
-trial on an idle 2-core machine (estimated; measured 550 s at a load of 30).
+(3 board frames and one open-water frame at 96x72) with a 1 % per-pixel model error and
+sensor noise, fitted with the defaults: the 68 % and 95 % intervals must hold the truth
+about as often as they say. With 8 trials x 10 parameters the pooled coverage has a
+binomial sd of ~5 % (68 %) and ~2.4 % (95 %) if the parameters were independent; the
+bounds are about 3 sd wide (the parameters of one trial are correlated). About 55 CPU-s
+per trial (7.5 min idle). ``UWLAB_SBC_JSON=path`` writes the trials (for
+``bench/water_fit_sbc.py --from-json``).
 """
 
 from __future__ import annotations
 
+import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -23,17 +27,57 @@ FIX = Path(__file__).resolve().parents[2] / "fixtures" / "calib_sessions"
 
 @pytest.mark.slow
 def test_sbc_intervals_cover_the_truth():
-    rig = scaled_rig(load_rig(FIX / "rig.toml"), 64)
+    rig = scaled_rig(load_rig(FIX / "rig.toml"), 96)
     board = load_board(FIX / "board.toml")
-    trials = run_sbc(rig, board, 10, seed0=2000, model_error=0.01)
+    trials = run_sbc(rig, board, 8, seed0=2000, model_error=0.01)
+    if os.environ.get("UWLAB_SBC_JSON"):
+        Path(os.environ["UWLAB_SBC_JSON"]).write_text(json.dumps([t.__dict__ for t in trials]))
     cov = coverage(trials)
     c68 = float(np.mean([v[0] for v in cov.values()]))
     c95 = float(np.mean([v[1] for v in cov.values()]))
     assert 0.53 <= c68 <= 0.83, cov
     assert 0.88 <= c95 <= 1.0, cov
+    # no parameter is off in most trials (a systematic miss: a calibrated parameter
+    # leaves its 95 % interval in 3 or more of 8 trials with probability 0.6 %)
+    assert min(v[1] for v in cov.values()) >= 0.75, cov
     # the model error is estimated from the residuals, not assumed: the injected 1 % per
-    # pixel is at most 1 % on a block (0.5 % on 4 pixels), next to the sensor noise
+    # pixel is about 0.25-0.35 % on the fit's 4x4-pixel blocks (partial blocks at edges),
+    # not the 1 % default
     me = np.median([t.model_error for t in trials])
-    assert 0.002 <= me <= 0.01
+    assert me <= 0.005, me
+    # the report's posterior-predictive check: held-back observations (10 %, not in the
+    # sampled likelihood) fall inside their 95 % predictive interval about 95 % of the time
+    pp = np.median([t.predictive_inside95 for t in trials])
+    assert 0.88 <= pp <= 0.99, pp
     # the chains pass the fit's own convergence check
     assert min(t.tau_multiple for t in trials) >= 50
+
+
+def test_sbc_session_has_white_black_and_open_water():
+    """Each SBC session carries what a real one does: white and black board observations
+    (the pixel-centre classes at the 0.75 px margin, exact for render's box filter) and
+    a backscatter-only open-water frame."""
+    from uwlab.calibrate.fit_frames import build_observations, prepare_frames
+    from uwlab.calibrate.fit_sbc import SBC_MARGIN_PX, draw_truth, simulate_session
+
+    rig = scaled_rig(load_rig(FIX / "rig.toml"), 96)
+    board = load_board(FIX / "board.toml")
+    assert rig.sensor is not None and rig.sensor.k is not None
+    rng = np.random.default_rng(1000)
+    ch = ("R", "G", "B")
+    truth = draw_truth(ch, np.asarray(rig.sensor.k, np.float64), rng)
+    inputs = simulate_session(rig, board, truth, ch, model_error=0.01, rng=rng)
+    assert [f.open_water for f in inputs] == [False, False, False, True]
+    frames, skipped, _ = prepare_frames(
+        inputs, board, rig.camera, rig.sensor, footprint=False, margin_px=SBC_MARGIN_PX
+    )
+    assert not skipped
+    obs = build_observations(frames, block=4, board=board)
+    alb = obs.albedo[:, 0]
+    board_obs = obs.kind == 1
+    white = board_obs & (alb > 0.8)
+    black = board_obs & (alb < 0.1)
+    assert not np.any(board_obs & ~white & ~black)  # pixel-centre classes: no mixed albedo
+    assert np.sum(white & (obs.frame == 0)) >= 40 and np.sum(white & (obs.frame == 1)) >= 8
+    assert all(np.sum(black & (obs.frame == i)) >= 20 for i in range(3))
+    assert np.sum((obs.frame == 3) & (obs.kind == 0)) == np.sum(obs.frame == 3) >= 100

@@ -2,13 +2,16 @@
 
 Each trial draws a water (c, w per channel, the HG g) and k from a box inside the fit's
 prior (uniform in the fit's sampling coordinates: log c, w, atanh g, log k, as the prior
-itself), renders a small session of board frames with :func:`uwlab.model.render`,
-multiplies every pixel by ``1 + model_error * N(0, 1)`` (a stated model error the fit
-does not know), adds the sensor's noise (:func:`uwlab.sensor.model.radiance_to_dn`) and
-runs :func:`~uwlab.calibrate.water_fit.fit_water` with its defaults (except the two
-settings that match a uwlab render: pixel-centre albedo classes, ``footprint=False``, and
-no board shadow, ``board_shadow=False``; :func:`uwlab.model.render` point-samples the
-texture and has no visibility term). Over many trials the
+itself), renders a small session with :func:`uwlab.model.render` -- three board frames
+(:data:`SBC_POSES`) and one open-water frame, as a real session has: white and black
+board observations and backscatter-only open water --, multiplies every pixel by
+``1 + model_error * N(0, 1)`` (a stated model error the fit does not know), adds the
+sensor's noise (:func:`uwlab.sensor.model.radiance_to_dn`) and runs
+:func:`~uwlab.calibrate.water_fit.fit_water` with its defaults (except the settings that
+match a uwlab render: pixel-centre albedo classes, ``footprint=False``, with a
+:data:`SBC_MARGIN_PX` margin, and no board shadow, ``board_shadow=False``;
+:func:`uwlab.model.render` box-filters the texture over each pixel, so a pixel wholly in
+one class has the class's albedo, and has no visibility term). Over many trials the
 rank of the truth among the posterior draws is uniform, and the central 68 % and 95 %
 intervals hold the truth 68 % and 95 % of the time, when the inference is
 self-consistent (Talts et al. 2018, "Validating Bayesian inference algorithms with
@@ -37,13 +40,15 @@ from numpy.typing import NDArray
 
 from uwlab.calibrate.fit_frames import FrameInput, prepare_frames
 from uwlab.calibrate.fit_sim import centred_tvec, pose_from_rt
-from uwlab.calibrate.registration import board_plane
+from uwlab.calibrate.registration import Pose, board_plane
+from uwlab.calibrate.report import posterior_predictive
 from uwlab.calibrate.water_fit import FitOptions, WaterFit, fit_water
 from uwlab.model import render
 from uwlab.optics.phase import HenyeyGreenstein
 from uwlab.optics.water import Water
 from uwlab.scene.board import Board
 from uwlab.scene.scene import Rig, Scene
+from uwlab.scene.surfaces import Surface
 from uwlab.sensor.model import radiance_to_dn
 
 #: the box the truths are drawn from (uniform in log c, w, atanh g, log k/k_rig)
@@ -61,6 +66,13 @@ SBC_POSES: tuple[tuple[float, tuple[float, float, float]], ...] = (
 )
 #: exposures [s] of the SBC frames (one per pose)
 SBC_EXPOSURES = (0.002, 0.003, 0.005)
+#: exposure [s] of the session's open-water frame (no board: backscatter only)
+SBC_OPEN_WATER_EXPOSURE = 0.02
+#: registration margin [px] of the SBC fits: a pixel whose centre is farther than
+#: sqrt(2)/2 px from every albedo edge lies wholly in one class, so render's box filter
+#: gives it the class's albedo (the registration's default 1.5 px keeps no white pixel
+#: at the small SBC widths)
+SBC_MARGIN_PX = 0.75
 
 
 @dataclass
@@ -74,8 +86,12 @@ class SbcTrial:
     model_error: float  # the fit's estimate
     n_steps: int
     tau_multiple: float  # chain length after burn-in / max tau
-    seconds: float
+    seconds: float  # wall
     warnings: list[str] = field(default_factory=list)
+    cpu_seconds: float = float("nan")  # this process's CPU time (render, fit, scoring)
+    #: fraction of the held-back observations inside their 95 % posterior-predictive
+    #: interval (the report's panel, :func:`uwlab.calibrate.report.posterior_predictive`)
+    predictive_inside95: float = float("nan")
 
 
 def scaled_rig(rig: Rig, width: int, height: int | None = None) -> Rig:
@@ -125,19 +141,27 @@ def simulate_session(
     rng: np.random.Generator,
     poses: Sequence[tuple[float, tuple[float, float, float]]] = SBC_POSES,
     exposures_s: Sequence[float] = SBC_EXPOSURES,
+    open_water_exposure_s: float | None = SBC_OPEN_WATER_EXPOSURE,
 ) -> list[FrameInput]:
-    """Board frames of the water and k of ``truth`` (known poses), with the model error and
-    the sensor noise."""
+    """Board frames of the water and k of ``truth`` (known poses) and, unless
+    ``open_water_exposure_s`` is None, one open-water frame (no board), with the model
+    error and the sensor noise."""
     assert rig.sensor is not None
     c = np.array([truth[f"c_{ch}"] for ch in channels])
     w = np.array([truth[f"w_{ch}"] for ch in channels])
     water = Water(c * (1 - w), c * w, HenyeyGreenstein(truth["g"]), tuple(channels))
     k = np.array([truth[f"k_{ch}"] for ch in channels])
     sensor = dataclasses.replace(rig.sensor, k=k)
+    shots: list[tuple[Pose | None, float]] = [
+        (pose_from_rt(rv, [float(v) for v in centred_tvec(board, dist, rv)]), t)
+        for (dist, rv), t in zip(poses, exposures_s, strict=True)
+    ]
+    if open_water_exposure_s is not None:
+        shots.append((None, float(open_water_exposure_s)))
     frames = []
-    for i, ((dist, rv), t) in enumerate(zip(poses, exposures_s, strict=True)):
-        pose = pose_from_rt(rv, [float(v) for v in centred_tvec(board, dist, rv)])
-        scene = Scene(rig, water, [board_plane(board, pose.R, pose.t)])
+    for i, (pose, t) in enumerate(shots):
+        planes: list[Surface] = [] if pose is None else [board_plane(board, pose.R, pose.t)]
+        scene = Scene(rig, water, planes)
         rad = np.asarray(render(scene, orders="single")["total"], np.float64)
         rad = rad * (1.0 + model_error * rng.standard_normal(rad.shape))
         dn = radiance_to_dn(
@@ -145,7 +169,12 @@ def simulate_session(
             dataclasses.replace(sensor, exposure_s=t),
             rng=rng,
         )
-        frames.append(FrameInput(f"sbc{i}", dn, t, sensor.gain_e, list(rig.lights), pose=pose))
+        name = "sbc-open-water" if pose is None else f"sbc{i}"
+        frames.append(
+            FrameInput(
+                name, dn, t, sensor.gain_e, list(rig.lights), pose=pose, open_water=pose is None
+            )
+        )
     return frames
 
 
@@ -174,6 +203,7 @@ def run_trial(
     seed: int,
     model_error: float = 0.01,
     options: FitOptions | None = None,
+    margin_px: float = SBC_MARGIN_PX,
 ) -> SbcTrial:
     """Draw a truth, simulate its session, fit it and score the posterior."""
     assert rig.sensor is not None and rig.sensor.k is not None
@@ -181,12 +211,14 @@ def run_trial(
     channels = ("R", "G", "B")
     k_rig = np.atleast_1d(np.asarray(rig.sensor.k, np.float64))
     truth = draw_truth(channels, k_rig, rng)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     frames_in = simulate_session(rig, board, truth, channels, model_error=model_error, rng=rng)
     # uwlab's renders point-sample the board texture at pixel centres and have no
     # visibility term: fit them with the pixel-centre classes and without the board's
     # shadow on open-water sight lines (as the recovery tests do)
-    frames, _, cam = prepare_frames(frames_in, board, rig.camera, rig.sensor, footprint=False)
+    frames, _, cam = prepare_frames(
+        frames_in, board, rig.camera, rig.sensor, footprint=False, margin_px=margin_px
+    )
     opt = (
         options
         if options is not None
@@ -201,6 +233,7 @@ def run_trial(
         warnings.simplefilter("ignore")
         fit = fit_water(frames, board, cam, opt)
     rank, i68, i95 = score(fit, truth)
+    pp = posterior_predictive(fit, seed=seed)
     tau = float(np.nanmax(fit.tau))
     return SbcTrial(
         truth=truth,
@@ -212,6 +245,8 @@ def run_trial(
         tau_multiple=(fit.n_steps - fit.burn_in) / tau if tau > 0 else float("nan"),
         seconds=time.perf_counter() - t0,
         warnings=list(fit.warnings),
+        cpu_seconds=time.process_time() - c0,
+        predictive_inside95=float(pp[-1]) if pp is not None else float("nan"),
     )
 
 
