@@ -7,7 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import uwlab.model.multiple as mm
 from uwlab.model import build_operator, render
+from uwlab.model.components import Quadrature
+from uwlab.model.geometry import trace
 from uwlab.model.linops import dottest
 from uwlab.model.multiple import TruncatedPhase, scaled_water
 from uwlab.optics import FournierForand, HenyeyGreenstein, Water
@@ -110,18 +113,21 @@ TILTED_HG_TAU3 = (
 )
 
 
-def _case(name: str):  # type: ignore[no-untyped-def]
+def _case(name: str, double: bool):  # type: ignore[no-untyped-def]
     if name == "fronto-ff-tau1":
-        return name
+        return pytest.param(name, double)
     marks = [pytest.mark.slow]
-    if name == "tilted-hg-tau3":
+    if name == "tilted-hg-tau3" and not double:
         marks.append(pytest.mark.xfail(strict=True, reason=TILTED_HG_TAU3))
-    return pytest.param(name, marks=marks)
+    return pytest.param(name, double, marks=marks)
 
 
-@pytest.mark.parametrize("name", [_case(n) for n in REFERENCES])
-def test_total_matches_every_order_of_the_path_tracer(name):
-    """uwlab's total against reftrace's all orders (fixtures/multiple, independent code)."""
+@pytest.mark.parametrize("name,double", [_case(n, d) for d in (False, True) for n in REFERENCES])
+def test_total_matches_every_order_of_the_path_tracer(name, double, monkeypatch):
+    """uwlab's total against reftrace's all orders (fixtures/multiple, independent code),
+    as shipped (``double`` False) and with the volume light's second wide-angle scattering
+    explicit (``DOUBLE_BACKSCATTER``, ADR 0006 step 5: every reference meets the targets)."""
+    monkeypatch.setattr(mm, "DOUBLE_BACKSCATTER", double)
     scene = load_scene(FIXTURES / name / "scene.toml")
     ref_all, ref_single = _reference(name)
     r = render(scene)
@@ -134,6 +140,47 @@ def test_total_matches_every_order_of_the_path_tracer(name):
     single = _block_means(r["total"] - r["multiple"])
     assert np.median(np.abs(single / ref_all - 1)) > SINGLE_MISS[tau]
     assert np.median(np.abs(single / ref_single - 1)) < 0.03
+
+
+def _volume_light(scene: Scene, double: bool) -> np.ndarray:
+    """The all-orders model's backscatter (H, W, C), its volume light."""
+    geom = trace(scene)
+    parts = mm.AllOrdersAssembly(scene, geom, Quadrature(), double_backscatter=double)
+    return parts.backscatter.reshape(*geom.shape, -1)
+
+
+def test_volume_light_of_a_black_plane_matches_every_order():
+    """The tilted HG plane at tau 3 made black (albedo 0; reftrace, 1024 spp, block noise
+    1 %): only volume light reaches the camera, camera-to-plane c D 1.5-8. With the
+    second wide-angle scattering explicit the model is 2.4 % low (median; p90 5 %), the
+    same at every c D; with one (the closure sends no light back into the line of
+    sight) it was 14 % low (docs/explanation/validity.md)."""
+    scene = load_scene(FIXTURES / "tilted-hg-tau3" / "scene.toml")
+    ref = np.load(FIXTURES / "tilted-hg-tau3" / "black_blocks.npy").astype(np.float64)
+    ref = ref.mean(axis=0).sum(axis=2)
+    e = _block_means(_volume_light(scene, True)) / ref - 1
+    assert abs(np.median(e)) < 0.04 and np.percentile(np.abs(e), 90) < 0.08
+    e1 = _block_means(_volume_light(scene, False)) / ref - 1
+    assert np.median(e1) < -0.10
+
+
+SESSIONS = Path(__file__).resolve().parents[2] / "fixtures" / "reftrace_sessions"
+
+
+@pytest.mark.parametrize("session", ["hg-9x6", pytest.param("ff-7x5", marks=pytest.mark.slow)])
+def test_open_water_volume_light_matches_every_order(session):
+    """The open-water frames of the two reftrace tank sessions (all orders, 8 spp / 16 spp;
+    image-mean noise < 0.2 %): per channel the image mean of the volume light within 1 %
+    with the second wide-angle scattering explicit (measured +0.5 / +0.4 / +0.4 % HG,
+    +0.3 / 0.0 / -0.1 % FF), 2-4 % low with one."""
+    z = np.load(SESSIONS / session / "frames.npz")
+    i = list(z["all_names"]).index("open-water")
+    ref = z["all_tags_blocks"][i][..., 8, :].astype(np.float64).mean(axis=(0, 1))
+    scene = load_scene(SESSIONS / session / "open-water.toml")
+    e = _block_means(_volume_light(scene, True)).mean(axis=(0, 1)) / ref - 1
+    assert np.all(np.abs(e) < 0.01), e
+    e1 = _block_means(_volume_light(scene, False)).mean(axis=(0, 1)) / ref - 1
+    assert np.all(e1 < -0.015), e1
 
 
 def test_depth_map_of_a_tilted_plane_gets_the_plane_multiple_term():

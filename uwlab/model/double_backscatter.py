@@ -55,7 +55,10 @@ def fibonacci_sphere(n: int, turn: float = 0.0) -> NDArray[np.float64]:
 
 
 def _tangent_range(
-    x: NDArray[np.float64], dirs: NDArray[np.float64], p: NDArray[np.float64], n: NDArray[np.float64]
+    x: NDArray[np.float64],
+    dirs: NDArray[np.float64],
+    p: NDArray[np.float64],
+    n: NDArray[np.float64],
 ) -> NDArray[np.float64]:
     """Distance from ``x`` along ``dirs`` (M, 3) to the plane through ``p`` with normal
     ``n`` (inf where the ray leaves it)."""

@@ -45,11 +45,13 @@ from uwlab.model.beam_spread import hit_quasi_direct, quasi_direct_irradiance, s
 from uwlab.model.binned_blur import binned_blur
 from uwlab.model.blur import BlurOperator
 from uwlab.model.components import Quadrature
+from uwlab.model.double_backscatter import double_backscatter
 from uwlab.model.geometry import Geometry, intersect_all
 from uwlab.model.outside_scatter import scatter_irradiance_along
 from uwlab.model.peak_orders import PeakOrdersBlur, n_orders, order_kernels, order_weights
 from uwlab.model.similar_waters import (
     KAPPA,
+    KAPPA_TWO_ORDERS,
     PSI_C,
     EffectiveWater,
     SimilarWaters,
@@ -73,6 +75,25 @@ ORDERS = ("single", "multiple")
 #: default of :attr:`AllOrdersAssembly.peak_orders` (every order of the peak's spread): off
 #: until the water fit's surrogate tabulates the same terms (ADR 0006 step 4)
 PEAK_ORDERS = False
+
+#: default of :attr:`AllOrdersAssembly.double_backscatter`: the second wide-angle scattering
+#: of the volume light explicit and the closure kappa = KAPPA_TWO_ORDERS (ADR 0006 step 5);
+#: off (default, until the water fit's surrogate tabulates it): one wide-angle scattering
+#: of the volume light with the closure c2 on both legs, kappa = KAPPA
+DOUBLE_BACKSCATTER = False
+
+
+def volume_light(
+    geom: Geometry, waters: SimilarWaters, *, quad: Quadrature | None = None
+) -> NDArray[np.float64]:
+    """All-orders backscatter (N, C): backscatter(b1 p1, c1), the first wide-angle
+    scattering of the quasi-direct lamp light seen along a quasi-direct line of sight,
+    plus :func:`~uwlab.model.double_backscatter.double_backscatter` (b1 p1, c2), the
+    light scattered at a wide angle twice (out of the beams and back into the line of
+    sight) with the closure c2 for the orders beyond."""
+    q = Quadrature() if quad is None else quad
+    first = comp.backscatter(geom, waters.direct, quad=q)
+    return first + double_backscatter(geom, waters.scattered, quad=q)
 
 
 def multiple_direct_gain(geom: Geometry, water: Water) -> NDArray[np.float64]:
@@ -185,9 +206,12 @@ class AllOrdersAssembly(ModelAssembly):
     """
 
     peak_orders: bool = field(default_factory=lambda: PEAK_ORDERS)
+    double_backscatter: bool = field(default_factory=lambda: DOUBLE_BACKSCATTER)
 
     @cached_property
     def waters(self) -> SimilarWaters:
+        if self.double_backscatter:  # the closure after the volume's second order
+            return SimilarWaters.of(self.scene.water, kappa=KAPPA_TWO_ORDERS)
         return SimilarWaters.of(self.scene.water)
 
     @cached_property
@@ -272,7 +296,12 @@ class AllOrdersAssembly(ModelAssembly):
 
     @cached_property
     def backscatter(self) -> NDArray[np.float64]:
-        return comp.backscatter(self.geom, self.waters.scattered, quad=self.quad)
+        """The volume light: one wide-angle scattering with quasi-direct legs,
+        backscatter(b1 p1, c1), plus the second wide-angle scattering explicit, its
+        once-scattered legs attenuated by c2 (:func:`volume_light`)."""
+        if not self.double_backscatter:
+            return comp.backscatter(self.geom, self.waters.scattered, quad=self.quad)
+        return volume_light(self.geom, self.waters, quad=self.quad)
 
     @cached_property
     def blur(self) -> BlurOperator:
@@ -357,6 +386,7 @@ def assembly(scene: Scene, geom: Geometry, quad: comp.Quadrature, orders: str) -
 
 __all__ = [
     "BIN_MIN_PIXELS",
+    "DOUBLE_BACKSCATTER",
     "KAPPA",
     "AllOrdersAssembly",
     "assembly",
@@ -371,4 +401,5 @@ __all__ = [
     "peak_kernel",
     "peak_psf_profile",
     "scaled_water",
+    "volume_light",
 ]

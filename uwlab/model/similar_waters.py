@@ -1,8 +1,10 @@
 """The similar waters of the all-orders model (ADR 0006; :mod:`uwlab.model.multiple`).
 
 The phase function is split at ``psi_c``: the forward peak (psi < psi_c, probability f)
-is treated as no scattering, the rest (the truncated phase p1, b1 = b (1 - f)) as one
-wide-angle scattering whose further legs are attenuated by c2 = a + b1 (1 - kappa g1).
+is treated as no scattering, the rest (the truncated phase p1, b1 = b (1 - f)) as
+wide-angle scatterings; the legs after the explicit ones (one for the light that meets
+the surface, two for the volume light: :mod:`uwlab.model.double_backscatter`) are
+attenuated by c2 = a + b1 (1 - kappa g1).
 """
 
 from __future__ import annotations
@@ -18,8 +20,14 @@ from uwlab.optics.water import Water
 
 #: truncation angle of the forward peak [rad]
 PSI_C = 0.5
-#: share of the mean cosine of the wide-angle part kept forward by once-scattered light
+#: share of the mean cosine of the wide-angle part kept forward by scattered light (the
+#: closure) when the volume light has one explicit wide-angle scattering (ADR 0006)
 KAPPA = 0.9
+#: the closure when the volume light's second wide-angle scattering is explicit
+#: (``uwlab.model.multiple.DOUBLE_BACKSCATTER``; ADR 0006 step 5): chosen on
+#: fronto-hg-tau1, fronto-ff-tau1 and fronto-hg-tau3 (scan 0-0.9 by 0.1, least sum of
+#: |median error|), every other reference held out
+KAPPA_TWO_ORDERS = 0.5
 
 _GX, _GW = np.polynomial.legendre.leggauss(16)
 
@@ -150,4 +158,12 @@ def scaled_water(water: Water, psi_c: float = PSI_C) -> Water:
     return Water(water.absorption, water.scattering * (1.0 - tp.fraction), tp, water.channels)
 
 
-__all__ = ["KAPPA", "PSI_C", "EffectiveWater", "SimilarWaters", "TruncatedPhase", "scaled_water"]
+__all__ = [
+    "KAPPA",
+    "KAPPA_TWO_ORDERS",
+    "PSI_C",
+    "EffectiveWater",
+    "SimilarWaters",
+    "TruncatedPhase",
+    "scaled_water",
+]
