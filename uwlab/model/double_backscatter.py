@@ -77,7 +77,7 @@ def double_backscatter_rays(
     water: Water,
     lights: LightTable,
     *,
-    quad: Quadrature = Quadrature(),
+    quad: Quadrature | None = None,
     n_directions: int = N_DIRECTIONS,
 ) -> NDArray[np.float64]:
     """L2 (N, C) along camera rays ``dirs`` (N, 3) up to ``tmax`` (N,) (inf: open water).
@@ -86,6 +86,7 @@ def double_backscatter_rays(
     once-scattered light is taken from the volume in front of that tangent plane; ignored
     where ``tmax`` is inf). ``water``: b1, p1 and the extinction of the scattered legs.
     """
+    quad = Quadrature() if quad is None else quad
     n, nc = dirs.shape[0], water.n_channels
     out = np.zeros((n, nc))
     b = np.asarray(water.scattering, dtype=np.float64)
@@ -140,10 +141,11 @@ def double_backscatter_rays(
 
 
 def double_backscatter(
-    geom: Geometry, water: Water, *, quad: Quadrature = Quadrature()
+    geom: Geometry, water: Water, *, quad: Quadrature | None = None
 ) -> NDArray[np.float64]:
     """L2 (N, C) of every pixel, from a coarse grid of about :data:`GRID_ACROSS` pixels
     across the image, interpolated (evaluated directly where the range jumps)."""
+    quad = Quadrature() if quad is None else quad
     h, w = geom.shape
     step = max(1, int(np.ceil(max(h, w) / (GRID_ACROSS - 1))))
     pts = np.where(geom.valid[:, None], geom.points, 0.0)
