@@ -12,7 +12,11 @@ multiple) and prints, on 8 x 8 block means over all channels:
   median signed), and the multiple term alone against the reference's higher orders;
 * per component, uwlab's single-scattering components against the matching tags;
 * the multiple model with every order of the forward peak's spread
-  (``uwlab.model.multiple.PEAK_ORDERS``, off by default) against all orders.
+  (``uwlab.model.multiple.PEAK_ORDERS``, off by default) against all orders;
+* the multiple model with the volume light's second wide-angle scattering explicit
+  (``uwlab.model.multiple.DOUBLE_BACKSCATTER``, off by default), alone and with every
+  peak order, against all orders; where the reference has a black-plane render
+  (``black_blocks.npy``: the volume light alone), the model's volume light against it.
 
 and draws ``validity.png``: top row (figure 7) the share of each order against optical
 depth for the paper's set-up (the validation scenes: plane at 1.5 m, fronto-parallel or
@@ -68,11 +72,29 @@ def evaluate(name: str) -> dict[str, object]:
     noise = np.abs(blocks[0].sum(axis=2) - blocks[1].sum(axis=2)) / 2 / ref_all
     scene = load_scene(FIX / name / "scene.toml")
     r = {k: block_means(v) for k, v in render(scene, orders="multiple").items()}
-    mm.PEAK_ORDERS = True
-    try:
-        every_peak = block_means(render(scene, orders="multiple")["total"])
-    finally:
-        mm.PEAK_ORDERS = False
+    switched = {}
+    for key, peak, double in (
+        ("peak_orders", True, False),
+        ("double", False, True),
+        ("double_peak", True, True),
+    ):
+        mm.PEAK_ORDERS, mm.DOUBLE_BACKSCATTER = peak, double
+        try:
+            switched[key] = block_means(render(scene, orders="multiple")["total"])
+        finally:
+            mm.PEAK_ORDERS, mm.DOUBLE_BACKSCATTER = False, False
+    volume = None
+    if (FIX / name / "black_blocks.npy").is_file():  # the plane black: volume light only
+        from uwlab.model.components import Quadrature
+        from uwlab.model.geometry import trace
+
+        black = np.load(FIX / name / "black_blocks.npy").astype(np.float64).mean(axis=0)
+        geom = trace(scene)
+        volume = {}
+        for key, double in (("one order", False), ("two orders", True)):
+            parts = mm.AllOrdersAssembly(scene, geom, Quadrature(), double_backscatter=double)
+            bs = block_means(parts.backscatter.reshape(*geom.shape, -1))
+            volume[key] = _err(bs, black.sum(axis=2))
     single = r["total"] - r["multiple"]
     ref_multi = tags[:, :, 5] + tags[:, :, 6] + tags[:, :, 7]
     tau = float(name.rsplit("tau", 1)[1])
@@ -102,7 +124,10 @@ def evaluate(name: str) -> dict[str, object]:
         },
         "single": _err(single, ref_all),
         "multiple": _err(r["total"], ref_all),
-        "peak_orders": _err(every_peak, ref_all),
+        "peak_orders": _err(switched["peak_orders"], ref_all),
+        "double": _err(switched["double"], ref_all),
+        "double_peak": _err(switched["double_peak"], ref_all),
+        "volume": volume,
         "multiple_term": _err(r["multiple"], ref_multi),
         "components": {k: _err(m, ref) for k, (m, ref) in comps.items()},
     }
@@ -113,8 +138,9 @@ def table(rows: list[dict]) -> str:  # type: ignore[type-arg]
         "| scene | MC noise | share direct / 1 / >=2 orders | single model: median, p90, bias "
         "| multiple model: median, p90, bias | multiple term alone: median, bias "
         "| single components vs tags (median): direct, backsc., blur+isc "
-        "| every peak order: median, p90, bias |",
-        "|---|---|---|---|---|---|---|---|",
+        "| every peak order: median, p90, bias "
+        "| volume's 2nd order: median, p90, bias | both: median, p90, bias |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         s, m, t, c = r["single"], r["multiple"], r["multiple_term"], r["components"]
@@ -128,7 +154,12 @@ def table(rows: list[dict]) -> str:  # type: ignore[type-arg]
             f"| {t['median']:.1%}, {t['bias']:+.1%} "
             f"| {c['direct']['median']:.1%}, {c['backscatter']['median']:.1%}, "
             f"{c['blur+isc']['median']:.1%} "
-            f"| {po['median']:.1%}, {po['p90']:.1%}, {po['bias']:+.1%} |"
+            f"| {po['median']:.1%}, {po['p90']:.1%}, {po['bias']:+.1%} "
+            + "".join(
+                f"| {r[k]['median']:.1%}, {r[k]['p90']:.1%}, {r[k]['bias']:+.1%} "
+                for k in ("double", "double_peak")
+            )
+            + "|"
         )
     return "\n".join(out).replace("%", " %")
 
@@ -214,6 +245,16 @@ def main() -> None:
         print(table(rows[-1:]).splitlines()[-1], flush=True)
     print()
     print(table(rows))
+    for r in rows:
+        vol: Any = r["volume"]
+        if vol is not None:
+            print(
+                f"{r['name']} with its plane black (volume light only), model / all orders - 1: "
+                + "; ".join(
+                    f"{k}: median {v['median']:.1%}, p90 {v['p90']:.1%}, bias {v['bias']:+.1%}"
+                    for k, v in vol.items()
+                )
+            )
     for r in rows:
         mi: Any = r["mitsuba"]
         if mi is not None:
