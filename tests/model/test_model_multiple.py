@@ -107,9 +107,9 @@ REFERENCES = sorted(p.name for p in FIXTURES.iterdir() if (p / "blocks.npy").is_
 #: the single-scattering model's median miss there is at least this (what the term is for)
 SINGLE_MISS = {0.3: 0.04, 1.0: 0.3, 2.0: 0.3, 3.0: 0.3}
 TILTED_HG_TAU3 = (
-    "p90 13.2 % (target 12 %; median 5.5 %, 4.9 % / 12.9 % with every peak order): the far "
-    "columns of the 35 deg plane, camera range tau 4-7, where the multiple term is 13-25 % "
-    "low (docs/explanation/validity.md)"
+    "as shipped p90 13.2 % (target 12 %; median 5.5 %): the far columns of the 35 deg plane, "
+    "camera range c D 4-7, where the volume light of one wide-angle scattering is 14 % low "
+    "(black-plane reference); passes with DOUBLE_BACKSCATTER (docs/explanation/validity.md)"
 )
 
 
@@ -162,6 +162,41 @@ def test_volume_light_of_a_black_plane_matches_every_order():
     assert abs(np.median(e)) < 0.04 and np.percentile(np.abs(e), 90) < 0.08
     e1 = _block_means(_volume_light(scene, False)) / ref - 1
     assert np.median(e1) < -0.10
+
+
+@pytest.mark.slow
+def test_second_scattering_of_the_true_water_matches_the_double_backscatter_tag():
+    """The second-order integral itself (uwlab.model.double_backscatter), evaluated with the
+    true water (HG 0.9, both scatterings and every leg the water's own: no truncation, no
+    closure) is reftrace's tag 5 (light -> medium -> medium -> camera) of the black tilted
+    plane: on six blocks (mean of the 2 x 2 central pixels; 3072 directions, the HG peak
+    resolved to a few %) measured -3 to +11 %, mean +3 %."""
+    from uwlab.model.double_backscatter import double_backscatter_rays
+
+    scene = load_scene(FIXTURES / "tilted-hg-tau3" / "scene.toml")
+    tag5 = np.load(FIXTURES / "tilted-hg-tau3" / "black_blocks.npy").astype(np.float64)
+    tag5 = tag5.mean(axis=0)[:, :, 5]
+    geom = trace(scene)
+    blocks = [(0, 0), (2, 3), (3, 4), (5, 7), (1, 6), (4, 1)]
+    idx = np.array(
+        [(8 * r + dy) * 64 + 8 * c + dx for r, c in blocks for dy in (3, 4) for dx in (3, 4)]
+    )
+    got = (
+        double_backscatter_rays(
+            geom.rays[idx],
+            geom.range[idx],
+            geom.points[idx],
+            geom.hit.normal[idx],
+            scene.water,
+            geom.lights,
+            n_directions=3072,
+        )
+        .reshape(len(blocks), 4, -1)
+        .mean(axis=1)
+    )
+    e = got / np.array([tag5[r, c] for r, c in blocks]) - 1
+    assert np.all(np.abs(e) < 0.15), e
+    assert abs(np.mean(e)) < 0.06, e
 
 
 SESSIONS = Path(__file__).resolve().parents[2] / "fixtures" / "reftrace_sessions"
