@@ -204,10 +204,11 @@ SESSIONS = Path(__file__).resolve().parents[2] / "fixtures" / "reftrace_sessions
 
 @pytest.mark.parametrize("session", ["hg-9x6", pytest.param("ff-7x5", marks=pytest.mark.slow)])
 def test_open_water_volume_light_matches_every_order(session):
-    """The open-water frames of the two reftrace tank sessions (all orders, 8 spp / 16 spp;
-    image-mean noise < 0.2 %): per channel the image mean of the volume light within 1 %
-    with the second wide-angle scattering explicit (measured +0.5 / +0.4 / +0.4 % HG,
-    +0.3 / 0.0 / -0.1 % FF), 2-4 % low with one."""
+    """The open-water frames of the two reftrace tank sessions (all orders, 8 / 16 spp;
+    noise of the image means 0.15-0.27 %): per channel the image mean of the volume light
+    within 1 % with the second wide-angle scattering explicit (measured -0.0 / -0.1 /
+    -0.2 % HG, +0.4 / 0.0 / -0.1 % FF), 2-4 % low with one (-2.1 / -3.0 / -3.5 %,
+    -2.2 / -3.2 / -3.6 %)."""
     z = np.load(SESSIONS / session / "frames.npz")
     i = list(z["all_names"]).index("open-water")
     ref = z["all_tags_blocks"][i][..., 8, :].astype(np.float64).mean(axis=(0, 1))
