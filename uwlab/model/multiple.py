@@ -18,6 +18,11 @@ still travels as if unscattered. The model splits the phase function at ``psi_c`
    small-angle point spread function (:func:`peak_kernel`, :class:`PeakSpreadBlur`), so
    that every order adds light, at sharp edges too.
 
+4. **The volume light's second wide-angle scattering** (:data:`DOUBLE_BACKSCATTER`, off
+   by default): backscatter(b1 p1, c1) plus the light scattered at a wide angle twice,
+   explicit (:mod:`uwlab.model.double_backscatter`), instead of backscatter(b1 p1, c2);
+   with it the closure is kappa = ``KAPPA_TWO_ORDERS`` on every leg.
+
 The all-orders image is then unscattered(c) + peak spread + backscatter(b1 p1, c2) +
 illumination scatter(b1 p1, c2) + blur(b1 p1, c2) of the light leaving the surface
 (direct(c1) + illumination scatter); still affine in the albedo. ``psi_c`` and ``kappa`` were chosen

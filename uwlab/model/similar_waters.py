@@ -2,9 +2,10 @@
 
 The phase function is split at ``psi_c``: the forward peak (psi < psi_c, probability f)
 is treated as no scattering, the rest (the truncated phase p1, b1 = b (1 - f)) as
-wide-angle scatterings; the legs after the explicit ones (one for the light that meets
-the surface, two for the volume light: :mod:`uwlab.model.double_backscatter`) are
-attenuated by c2 = a + b1 (1 - kappa g1).
+wide-angle scatterings; the legs after the explicit ones (one; two for the volume light
+with ``uwlab.model.multiple.DOUBLE_BACKSCATTER``: :mod:`uwlab.model.double_backscatter`)
+are attenuated by c2 = a + b1 (1 - kappa g1), kappa :data:`KAPPA` (one) or
+:data:`KAPPA_TWO_ORDERS` (two).
 """
 
 from __future__ import annotations
