@@ -27,9 +27,8 @@ import time
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.ndimage import distance_transform_edt
 
-from uwlab.model import blur_kernels
+from uwlab.model import blur_geometry, blur_kernels
 from uwlab.model.blur_grid import (
     GridConvolution,
     equidistant_coords,
@@ -123,108 +122,66 @@ class BlurOperator:
         self.enabled = bool(np.any(valid)) and bool(np.any(water.scattering > 0))
         if not self.enabled:
             return
-        # open-water pixels take the range of the nearest surface pixel
-        d_img = np.where(valid, rng, 0.0).reshape(h, w)
-        if not np.all(valid):
-            _, (iy, ix) = distance_transform_edt(~valid.reshape(h, w), return_indices=True)
-            d_img = d_img[iy, ix]
-        d_eff = d_img.reshape(-1)
-        self.levels = range_levels(d_eff, n_levels)
-        self.d_eff = np.where(d_eff > 0, d_eff, 1.0)
+        geo = blur_geometry.geometry(
+            self.rays,
+            self.omega,
+            shape,
+            np.asarray(rng, dtype=np.float64),
+            focal,
+            project,
+            normals,
+            n_levels,
+            self.TAPER,
+            self.COARSE,
+            self.MARGIN,
+        )
+        self.levels = geo.levels
+        self.d_eff = geo.d_eff
+        self.lev0, self.levf = geo.lev0, geo.levf
+        self._level_weight_stack = geo.level_weight_stack  # (L, N)
+        self._inv_d = geo.inv_d
+        self.grid_scale = geo.grid_scale
+        self.fine, self.coarse = geo.grids()
+        self._outside, self._outside_d = geo.outside, geo.outside_d
         self.alphas = np.geomspace(ALPHA_MIN, ALPHA_MAX, N_ALPHA)
+        self._la = np.log(self.alphas)
         self.la0 = float(np.log(self.alphas[0]))
         self.dla = float(np.log(self.alphas[1]) - self.la0)
         self.stab = shape_table(water, self.levels, self.alphas)
         self.mtab = cumulative_moment(self.stab, self.alphas)
-        ld = np.log(np.clip(d_eff, self.levels[0], self.levels[-1]))
-        x = np.interp(ld, np.log(self.levels), np.arange(self.levels.size))
-        self.lev0 = np.minimum(x.astype(np.int64), self.levels.size - 2)
-        self.levf = x - self.lev0
         b, c = water.scattering, water.extinction
+        d_raw = geo.d_raw
         self.amp = np.ascontiguousarray(
-            b[None, :] * d_eff[:, None] * np.exp(-c[None, :] * d_eff[:, None])
+            b[None, :] * d_raw[:, None] * np.exp(-c[None, :] * d_raw[:, None])
         )
         self.selfw = self._self_weights()
-        self._level_weights = [
-            np.where(self.lev0 == k, 1 - self.levf, 0.0)
-            + np.where(self.lev0 + 1 == k, self.levf, 0.0)
-            for k in range(self.levels.size)
-        ]
-        self._level_weight_stack = np.ascontiguousarray(np.stack(self._level_weights))  # (L, N)
-        self._inv_d = 1.0 / self.d_eff
-        xy = equidistant_coords(self.rays)
-        # the equidistant grid stretches tangential distances by theta / sin(theta): a
-        # shift-invariant kernel on it underestimates the local integral by that factor
-        th = np.hypot(xy[:, 0], xy[:, 1])
-        self.grid_scale = np.ascontiguousarray(
-            np.divide(th, np.sin(th), out=np.ones_like(th), where=th > 1e-8)
-        )
         delta = 1.0 / focal
-        r1, r2 = self.TAPER
-        self.fine = GridConvolution(
-            xy, delta, grid_reference(shape, xy, 1), (r2 + 2) * delta, support=r2, bilinear=False
-        )
         fc = self.COARSE
-        self.coarse = GridConvolution(
-            xy, fc * delta, grid_reference(shape, xy, fc), self.MARGIN, support=None, bilinear=True
-        )
         # sources off the receiver's perpendicular plane: K = S + dK/drho (rho - 1) with
         # rho_ij = D_j cos(alpha_ij) / D_i, i.e. (S - K1) * F + (K1 cos alpha) * (D F) / D_i
         self.k1tab = range_derivative(
             water, self.levels, self.alphas, self.stab, onset=self.K1_ONSET
         )
         self.k1cos = self.k1tab * np.cos(self.alphas)
-        for grid, cpx, win in (
-            (self.fine, 1.0, lambda r: taper(r, r1, r2)),
-            (self.coarse, float(fc), lambda r: 1.0 - taper(r, r1, r2)),
-        ):
-            k_s = self._cell_kernel(grid.offsets, cpx * delta, cpx, win)
-            k_1 = self._cell_kernel(grid.offsets, cpx * delta, cpx, win, table=self.k1tab)
-            k_b = self._cell_kernel(grid.offsets, cpx * delta, cpx, win, table=self.k1cos)
+        for grid, cpx, mode in ((self.fine, 1.0, 0), (self.coarse, float(fc), 1)):
+            k_s, k_1, k_b = self._cell_kernels(
+                grid.offsets, cpx * delta, cpx, mode, (self.stab, self.k1tab, self.k1cos)
+            )
             grid.set_kernels(k_s - k_1, k_b)
         # fine-grid kernel on the near window, for the near-field correction
         rc = self.RADIUS + 2
         self.rc = rc
         off = np.arange(-rc, rc + 1)
-        self.kc_near = self._cell_kernel(
-            np.meshgrid(off, off, indexing="ij"), delta, 1.0, lambda r: taper(r, r1, r2)
+        (self.kc_near,) = self._cell_kernels(
+            np.meshgrid(off, off, indexing="ij"), delta, 1.0, 0, (self.stab,)
         )
         # near-field taps: ratio of the kernel's mean over a pixel to its centre value
         R = self.RADIUS
         poff = np.arange(-R, R + 1)
-        PY, PX = np.meshgrid(poff, poff, indexing="ij")
-        mean = self._cell_kernel((PY, PX), delta, 1.0, lambda r: np.ones_like(r))
-        centre = np.stack(
-            [
-                np.stack(
-                    [
-                        np.interp(
-                            np.log(np.maximum(np.hypot(PY, PX) * delta, ALPHA_MIN)),
-                            np.log(self.alphas),
-                            self.stab[ch, k],
-                        )
-                        for k in range(self.levels.size)
-                    ]
-                )
-                for ch in range(self.stab.shape[0])
-            ]
-        )
+        taps = np.meshgrid(poff, poff, indexing="ij")
+        (mean,) = self._cell_kernels(taps, delta, 1.0, 2, (self.stab,))
+        (centre,) = self._cell_kernels(taps, delta, 1.0, 2, (self.stab,), near=-1)
         self.rho = np.ascontiguousarray(mean / centre)
-        # cells beyond the image: solid angle not covered by pixels, and nearest pixel
-        self._outside = [self._outside_cells(g, project, focal) for g in (self.fine, self.coarse)]
-        # range of the surface beyond the image, continued from the nearest pixel's plane
-        self._outside_d = []
-        for g, (cells, _, nearest) in zip((self.fine, self.coarse), self._outside, strict=True):
-            d_near = self.d_eff[nearest]
-            if normals is None or cells.size == 0:
-                self._outside_d.append(d_near)
-                continue
-            rays_c = equidistant_rays(g.cell_xy(cells))
-            nrm = normals[nearest]
-            num = np.einsum("ij,ij->i", nrm, self.rays[nearest])
-            den = np.einsum("ij,ij->i", nrm, rays_c)
-            ok = (den < -0.05) & (num < 0)
-            self._outside_d.append(np.where(ok, d_near * num / np.where(ok, den, 1.0), d_near))
 
     # -- kernels ---------------------------------------------------------------------
     def _self_weights(self) -> NDArray[np.float64]:
@@ -234,95 +191,56 @@ class BlurOperator:
             np.geomspace(lo, hi * 1.000001, 33) if hi > lo * 1.0001 else np.array([lo, lo * 1.0001])
         )
         nc, nl = self.stab.shape[:2]
-        tab = np.array(
-            [
-                [
-                    [
-                        blur_kernels.self_average(self.mtab[ch, k], self.la0, self.dla, om, *_GL8)
-                        for om in grid
-                    ]
-                    for k in range(nl)
-                ]
-                for ch in range(nc)
-            ]
+        mtab = np.ascontiguousarray(self.mtab.reshape(nc * nl, -1))
+        tab = blur_kernels.self_average_table(mtab, self.la0, self.dla, grid, *_GL8)
+        return blur_kernels.level_interp(  # type: ignore[no-any-return]
+            np.log(self.omega), np.log(grid), tab.reshape(nc, nl, -1), self.lev0, self.levf
         )
-        lo_g = np.log(grid)
-        lom = np.log(self.omega)
-        out = np.empty((self.omega.size, nc))
-        for ch in range(nc):
-            per_level = np.stack([np.interp(lom, lo_g, tab[ch, k]) for k in range(nl)])
-            i = np.arange(self.omega.size)
-            out[:, ch] = (
-                per_level[self.lev0, i] * (1 - self.levf) + per_level[self.lev0 + 1, i] * self.levf
-            )
-        return out
 
-    def _cell_kernel(
-        self, offsets, cell_angle: float, cell_px: float, window, table=None
-    ) -> NDArray[np.float64]:  # type: ignore[no-untyped-def]
-        """Cell mean of S * window at integer cell offsets, (C, L, *offsets.shape).
+    def _cell_kernels(
+        self,
+        offsets: tuple[NDArray[np.int64], NDArray[np.int64]] | list[NDArray[np.int64]],
+        cell_angle: float,
+        cell_px: float,
+        mode: int,
+        tables: tuple[NDArray[np.float64], ...],
+        *,
+        near: int = 3,
+    ) -> list[NDArray[np.float64]]:
+        """Cell means of table * window at integer cell offsets, (C, L, *offsets.shape) per
+        table (the first is ``self.stab``, whose origin cell is integrated analytically).
 
-        ``cell_angle``: cell size [rad]; ``window`` takes distances in pixels
-        (``cell_px`` pixels per cell). Cells within 3 of the origin are averaged over 4x4
-        sub-samples, the origin's own cell analytically.
-        """
+        ``cell_angle``: cell size [rad]; the window (``mode``: 0 the fine grid's taper, 1
+        its complement, 2 none) takes distances in pixels (``cell_px`` pixels per cell).
+        Cells within ``near`` of the origin are averaged over 4x4 sub-samples
+        (:func:`uwlab.model.blur_kernels.cell_means`, one pass for every table)."""
         oy, ox = (np.asarray(o, dtype=np.float64) for o in offsets)
-        r = np.hypot(oy, ox)
-        la = np.log(self.alphas)
-        tab = self.stab if table is None else table
         nc, nl = self.stab.shape[:2]
-        out = np.empty((nc, nl) + oy.shape)
-        lr = np.log(np.maximum(r * cell_angle, ALPHA_MIN))
-        win = window(r * cell_px)
-        near = np.nonzero((np.abs(oy) <= 3) & (np.abs(ox) <= 3))
-        sub = (np.arange(4) + 0.5) / 4 - 0.5
-        su, sv = (m.reshape(-1) for m in np.meshgrid(sub, sub))
-        w0 = float(window(np.array(0.0)))
-        # the near cells' 4x4 sub-samples, all at once: (n_near, 16)
-        rr = np.hypot(oy[near][:, None] + sv[None, :], ox[near][:, None] + su[None, :])
-        lrr = np.log(np.maximum(rr * cell_angle, ALPHA_MIN))
-        wrr = window(rr * cell_px)
-        origin = (oy[near] == 0) & (ox[near] == 0) & (table is None)
-        for ch in range(nc):
-            for k in range(nl):
-                vals = np.interp(lr, la, tab[ch, k]) * win
-                sub_mean = np.mean(np.interp(lrr, la, tab[ch, k]) * wrr, axis=1)
-                if np.any(origin):
-                    sub_mean[origin] = w0 * blur_kernels.self_average(
-                        self.mtab[ch, k], self.la0, self.dla, cell_angle**2, *_GL8
-                    )
-                vals[near] = sub_mean
-                out[ch, k] = vals
-        return out
-
-    def _outside_cells(
-        self, grid: GridConvolution, project, focal: float
-    ) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]]:  # type: ignore[no-untyped-def]
-        h, w = self.shape
-        cov = np.bincount(grid.cell_flat, weights=self.omega, minlength=grid.n_cells)
-        dom = grid.cell_solid_angle()
-        unc = np.maximum(dom - cov, 0.0)
-        cand = np.nonzero(unc > 1e-3 * dom)[0]
-        rays = equidistant_rays(grid.cell_xy(cand))
-        uv = np.full((cand.size, 2), -1e9)
-        front = rays[:, 2] > 1e-6
-        uv[front] = project(rays[front])
-        # a cell is fully inside (its pixels carry its flux) when its centre lies deeper in
-        # the image than its own size; border cells are topped up to their solid angle
-        m = 0.75 * grid.delta * focal + 0.5
-        inside = (
-            front
-            & (uv[:, 0] >= m - 0.5)
-            & (uv[:, 0] <= w - 0.5 - m)
-            & (uv[:, 1] >= m - 0.5)
-            & (uv[:, 1] <= h - 0.5 - m)
-        )
-        keep = ~inside & front
-        cells = cand[keep]
-        uv = uv[keep]
-        px = np.clip(np.rint(uv), [0, 0], [w - 1, h - 1]).astype(np.int64)
-        nearest = px[:, 1] * w + px[:, 0]
-        return cells, unc[cells], nearest
+        tab_t = np.ascontiguousarray(np.concatenate([t.reshape(nc * nl, -1) for t in tables]).T)
+        r1, r2 = self.TAPER
+        vals = blur_kernels.cell_means(
+            oy.ravel(),
+            ox.ravel(),
+            cell_angle,
+            cell_px,
+            mode,
+            r1,
+            r2,
+            self._la,
+            tab_t,
+            ALPHA_MIN,
+            near,
+        ).T
+        at = np.flatnonzero((oy.ravel() == 0) & (ox.ravel() == 0))
+        if near >= 0 and at.size:
+            t0 = float(taper(np.array(0.0), r1, r2))
+            w0 = (t0, 1.0 - t0, 1.0)[mode]
+            mtab = np.ascontiguousarray(self.mtab.reshape(nc * nl, -1))
+            own = blur_kernels.self_average_table(
+                mtab, self.la0, self.dla, np.array([cell_angle**2]), *_GL8
+            )
+            vals[: nc * nl, at[0]] = w0 * own[:, 0]
+        return [v.reshape((nc, nl) + oy.shape) for v in np.split(vals, len(tables))]
 
     def outside_rays(self) -> list[NDArray[np.float64]]:
         """Rays of the cells beyond the image, per grid (fine, coarse)."""

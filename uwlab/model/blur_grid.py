@@ -127,14 +127,14 @@ class GridConvolution:
         ny, nx = self.fft_shape
         oy, ox = self.offsets
         nc, nl = values.shape[:2]
-        self.k_hat = np.empty((nc, nl, ny, nx // 2 + 1), dtype=np.complex64)
-        self.k_hat_b = np.empty_like(self.k_hat)
-        for target, vals in ((self.k_hat, values), (self.k_hat_b, values_b)):
-            for ch in range(nc):
-                for k in range(nl):
-                    kw = np.zeros((ny, nx), dtype=np.float32)
-                    kw[oy % ny, ox % nx] = vals[ch, k]
-                    target[ch, k] = sfft.rfft2(kw, workers=-1)
+        flat = ((oy % ny) * nx + (ox % nx)).ravel()
+        hats = []
+        for vals in (values, values_b):
+            kw = np.zeros((nc * nl, ny * nx), dtype=np.float32)
+            kw[:, flat] = vals.reshape(nc * nl, -1)
+            hat = sfft.rfft2(kw.reshape(nc * nl, ny, nx), workers=-1)
+            hats.append(hat.astype(np.complex64, copy=False).reshape(nc, nl, ny, nx // 2 + 1))
+        self.k_hat, self.k_hat_b = hats
 
     def bin_sources(self, f: NDArray[np.float64]) -> NDArray[np.float64]:
         return np.bincount(self.cell_flat, weights=f, minlength=self.n_cells).astype(np.float64)

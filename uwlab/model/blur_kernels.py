@@ -378,3 +378,142 @@ def far_scatter(y, idx, wts, lw, inv_d, rec, rec_b):  # type: ignore[no-untyped-
                 w = wts[q, i]
                 rec[k, c] += w * v
                 rec_b[k, c] += w * vb
+
+
+# -- operator set-up ----------------------------------------------------------------------
+@nb.njit(inline="always", cache=True)
+def _locate(xp, x):  # type: ignore[no-untyped-def]
+    """np.interp's interval of x on the sorted grid xp: j with xp[j] <= x < xp[j + 1],
+    -1 below xp[0], xp.size - 1 at or above the last node (the grid is near-uniform: the
+    first guess is off by at most a node or two)."""
+    n = xp.size
+    if x < xp[0]:
+        return -1
+    if x >= xp[n - 1]:
+        return n - 1
+    j = int((x - xp[0]) / (xp[n - 1] - xp[0]) * (n - 1))
+    j = min(max(j, 0), n - 2)
+    while j > 0 and xp[j] > x:
+        j -= 1
+    while j < n - 2 and xp[j + 1] <= x:
+        j += 1
+    return j
+
+
+@nb.njit(inline="always", cache=True)
+def _interp_row(xp, fp, t, j, x):  # type: ignore[no-untyped-def]
+    """np.interp(x, xp, fp[t]) at the interval j of :func:`_locate` (its arithmetic)."""
+    if j < 0:
+        return fp[t, 0]
+    if j >= xp.size - 1:
+        return fp[t, xp.size - 1]
+    slope = (fp[t, j + 1] - fp[t, j]) / (xp[j + 1] - xp[j])
+    return slope * (x - xp[j]) + fp[t, j]
+
+
+@nb.njit(inline="always", cache=True)
+def _window(r, mode, r1, r2):  # type: ignore[no-untyped-def]
+    """The fine grid's taper (mode 0), its complement (1) or 1 (2), at distance r [px]."""
+    if mode == 2:
+        return 1.0
+    t = min(max((r - r1) / (r2 - r1), 0.0), 1.0)
+    v = 0.5 * (1.0 + math.cos(math.pi * t))
+    return v if mode == 0 else 1.0 - v
+
+
+@nb.njit(inline="always", cache=True)
+def _add_sample(out, m, tab_t, la, j, lr, w):  # type: ignore[no-untyped-def]
+    """out[m] += w * every column of ``tab_t`` (A, T) read at lr, interval j of :func:`_locate`."""
+    na = la.size
+    if j < 0:
+        for t in range(tab_t.shape[1]):
+            out[m, t] += tab_t[0, t] * w
+    elif j >= na - 1:
+        for t in range(tab_t.shape[1]):
+            out[m, t] += tab_t[na - 1, t] * w
+    else:
+        fr = (lr - la[j]) / (la[j + 1] - la[j])
+        for t in range(tab_t.shape[1]):
+            out[m, t] += (tab_t[j, t] + (tab_t[j + 1, t] - tab_t[j, t]) * fr) * w
+
+
+def _cell_means(oy, ox, cell_angle, cell_px, mode, r1, r2, la, tab_t, amin, near):  # type: ignore[no-untyped-def]
+    """Cell means of tab * window at the cell offsets (oy, ox) (M,), for every column of
+    ``tab_t`` (A, T) on the log-angle nodes ``la``: (M, T).
+
+    At offset r (cells) the table is read at log(max(r cell_angle, amin)) (linear in log
+    angle, clamped at the ends, like np.interp) and the window (:func:`_window`) at
+    r cell_px pixels; cells within ``near`` of the origin (Chebyshev) are the mean of 4x4
+    sub-samples. All columns share each sample's interval on ``la``."""
+    m_n = oy.size
+    out = np.zeros((m_n, tab_t.shape[1]))
+    for m in nb.prange(m_n):
+        y = oy[m]
+        x = ox[m]
+        if abs(y) <= near and abs(x) <= near:
+            for a in range(4):
+                sv = (a + 0.5) / 4 - 0.5
+                for b in range(4):
+                    su = (b + 0.5) / 4 - 0.5
+                    rr = math.hypot(y + sv, x + su)
+                    lr = math.log(max(rr * cell_angle, amin))
+                    w = _window(rr * cell_px, mode, r1, r2) / 16.0
+                    _add_sample(out, m, tab_t, la, _locate(la, lr), lr, w)
+        else:
+            r = math.hypot(y, x)
+            lr = math.log(max(r * cell_angle, amin))
+            _add_sample(out, m, tab_t, la, _locate(la, lr), lr, _window(r * cell_px, mode, r1, r2))
+    return out
+
+
+@nb.njit(cache=True)
+def self_average_table(mtab, la0, dla, omegas, gx, gw):  # type: ignore[no-untyped-def]
+    """:func:`self_average` of every row of ``mtab`` (T, A) at every solid angle (G,): (T, G)."""
+    nt = mtab.shape[0]
+    ng = omegas.size
+    out = np.empty((nt, ng))
+    for q in range(nt * ng):
+        t = q // ng
+        g = q - t * ng
+        out[t, g] = self_average(mtab[t], la0, dla, omegas[g], gx, gw)
+    return out
+
+
+def _level_interp(x, xp, tab, lev0, levf):  # type: ignore[no-untyped-def]
+    """Per pixel i and channel: np.interp(x_i, xp, tab[ch, k]) between the range levels
+    k = lev0_i (weight 1 - levf_i) and lev0_i + 1 (levf_i); ``tab`` (C, L, G): (N, C)."""
+    n = x.size
+    nc, nl, ng = tab.shape
+    out = np.empty((n, nc))
+    flat = tab.reshape(nc * nl, ng)
+    for i in nb.prange(n):
+        j = _locate(xp, x[i])
+        k0 = lev0[i]
+        f = levf[i]
+        for ch in range(nc):
+            v0 = _interp_row(xp, flat, ch * nl + k0, j, x[i])
+            v1 = _interp_row(xp, flat, ch * nl + k0 + 1, j, x[i])
+            out[i, ch] = v0 * (1 - f) + v1 * f
+    return out
+
+
+#: work (samples x tables) below which the set-up kernels run on one thread: a parallel
+#: region costs more than the work there (the fit builds many small operators)
+SERIAL_BELOW = 200_000
+
+_cell_means_par = nb.njit(parallel=True, cache=True)(_cell_means)
+_cell_means_ser = nb.njit(cache=True)(_cell_means)
+_level_interp_par = nb.njit(parallel=True, cache=True)(_level_interp)
+_level_interp_ser = nb.njit(cache=True)(_level_interp)
+
+
+def cell_means(oy, ox, cell_angle, cell_px, mode, r1, r2, la, tab_t, amin, near):  # type: ignore[no-untyped-def]
+    """:func:`_cell_means`, parallel over the offsets when the work is large."""
+    fn = _cell_means_par if oy.size * tab_t.shape[1] >= SERIAL_BELOW else _cell_means_ser
+    return fn(oy, ox, cell_angle, cell_px, mode, r1, r2, la, tab_t, amin, near)
+
+
+def level_interp(x, xp, tab, lev0, levf):  # type: ignore[no-untyped-def]
+    """:func:`_level_interp`, parallel over the pixels when the work is large."""
+    fn = _level_interp_par if x.size * tab.shape[0] >= SERIAL_BELOW else _level_interp_ser
+    return fn(x, xp, tab, lev0, levf)
