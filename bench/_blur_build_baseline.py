@@ -1,6 +1,7 @@
 """Baseline for bench/blur.py's operator build: uwlab/model/blur.py of main at e21c204
 (before session 5's set-up work), verbatim but for this docstring's head and
-GridConvolution.set_kernels of that commit (below). Not part of the package; do not import
+GridConvolution.set_kernels, blur_tables.shape_table and range_derivative of that commit
+(below). Not part of the package; do not import
 it from uwlab.
 
 Space-variant blur operator: light leaving the surface, scattered once into the line of
@@ -50,10 +51,9 @@ from uwlab.model.blur_tables import (
     N_PSI_NODES,
     cumulative_moment,
     oblique_plane_blur,
-    range_derivative,
-    shape_table,
     uniform_plane_blur,
 )
+from uwlab.optics.phase import PhaseTable
 from uwlab.optics.water import Water
 
 __all__ = [
@@ -74,6 +74,89 @@ __all__ = [
     "taper",
     "uniform_plane_blur",
 ]
+
+
+# main's blur_tables.shape_table and range_derivative, verbatim
+def shape_table(
+    water: Water, levels: NDArray[np.float64], alphas: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """S(D_k, alpha) for every channel (C, L, A) [1/sr per unit b D exp(-c D)]."""
+    pt = PhaseTable.log_uniform(water.phase)
+    c = water.extinction
+    la = np.log(alphas)
+    # psi = exp(u), u uniform from log(alpha) to log(pi/2): Simpson rule
+    t = np.linspace(0.0, 1.0, N_PSI_NODES + 1)
+    u = la[:, None] + (np.log(np.pi / 2) - la[:, None]) * t[None, :]
+    psi = np.exp(u)
+    du = (np.log(np.pi / 2) - la)[:, None] / N_PSI_NODES
+    wts = np.ones(N_PSI_NODES + 1)
+    wts[1:-1:2] = 4.0
+    wts[2:-1:2] = 2.0
+    wts = wts / 3.0
+    base = np.cos(psi) * pt(psi) * psi * wts[None, :] * du
+    ta = np.tan(alphas)[:, None] * np.tan(psi / 2)
+    pref = 1.0 / (np.cos(alphas) ** 2 * np.sin(alphas))
+    out = np.empty((c.size, levels.size, alphas.size))
+    for ch in range(c.size):
+        for k, d in enumerate(levels):
+            out[ch, k] = pref * np.sum(base * np.exp(-c[ch] * d * ta), axis=1)
+    return out
+
+
+def range_derivative(
+    water: Water,
+    levels: NDArray[np.float64],
+    alphas: NDArray[np.float64],
+    stab: NDArray[np.float64],
+    *,
+    onset: tuple[float, float] = (0.01, 0.03),
+    h: float = 0.05,
+    n_alpha: int = 48,
+    n_z: int = 1200,
+) -> NDArray[np.float64]:
+    """dK/drho (C, L, A), in the units of S, for a source at range rho * D / cos(alpha).
+
+    The kernel S assumes the source on the plane perpendicular to the receiving ray
+    (rho = 1). For a source at another range the exact pairwise integral of model.md,
+
+        K(D, rho, alpha) = D_j^3 / D^2 int_0^D exp(c z) p(psi) exp(-c r) z / r^3 dz,
+        D_j = rho D / cos(alpha),
+
+    (normalised like S; equal to S at rho = 1) is linearised in rho. The derivative is
+    switched on smoothly between ``onset`` angles: closer to the ray the kernel's ridge
+    moves with rho and no linearisation holds (there the ranges of neighbours agree).
+    """
+    pt = PhaseTable.log_uniform(water.phase)
+    a_c = np.geomspace(onset[0] * 0.5, ALPHA_MAX, n_alpha)
+    out = np.zeros((water.n_channels, levels.size, alphas.size))
+    u = np.concatenate([np.geomspace(1e-9, 1.0, n_z // 2), np.linspace(0.0, 1.0, n_z // 2)[1:]])
+    u = np.unique(u)
+    ramp = np.clip(
+        (np.log(alphas) - np.log(onset[0])) / (np.log(onset[1]) - np.log(onset[0])), 0, 1
+    )
+    ramp = 0.5 - 0.5 * np.cos(np.pi * ramp)
+    for k, d in enumerate(levels):
+        z = u * d
+        t = d - z
+        vals = []
+        for rho in (1.0 - h, 1.0 + h):
+            dj = rho * d / np.cos(a_c)
+            dx = dj * np.sin(a_c)
+            dz = t[None, :] - (dj * np.cos(a_c))[:, None]
+            r = np.sqrt(dx[:, None] ** 2 + dz**2)
+            psi = np.arccos(np.clip(-dz / r, -1.0, 1.0))
+            geo = pt(psi) * z[None, :] / r**3
+            per_ch = []
+            for c in water.extinction:
+                f = np.exp(c * z)[None, :] * geo * np.exp(-c * r)
+                per_ch.append((dj**3 / d**2) * np.trapezoid(f, z, axis=1))
+            vals.append(np.array(per_ch))
+        deriv = (vals[1] - vals[0]) / (2 * h)  # (C, n_alpha)
+        for ch in range(water.n_channels):
+            s_c = np.interp(np.log(a_c), np.log(alphas), stab[ch, k])
+            beta = np.interp(np.log(alphas), np.log(a_c), deriv[ch] / s_c)
+            out[ch, k] = beta * stab[ch, k] * ramp
+    return out
 
 
 class GridConvolution(_grid.GridConvolution):

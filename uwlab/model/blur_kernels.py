@@ -499,7 +499,7 @@ def _level_interp(x, xp, tab, lev0, levf):  # type: ignore[no-untyped-def]
 
 #: work (samples x tables) below which the set-up kernels run on one thread: a parallel
 #: region costs more than the work there (the fit builds many small operators)
-SERIAL_BELOW = 200_000
+SERIAL_BELOW = 2_000_000
 
 _cell_means_par = nb.njit(parallel=True, cache=True)(_cell_means)
 _cell_means_ser = nb.njit(cache=True)(_cell_means)
@@ -517,3 +517,54 @@ def level_interp(x, xp, tab, lev0, levf):  # type: ignore[no-untyped-def]
     """:func:`_level_interp`, parallel over the pixels when the work is large."""
     fn = _level_interp_par if x.size * tab.shape[0] >= SERIAL_BELOW else _level_interp_ser
     return fn(x, xp, tab, lev0, levf)
+
+
+# -- kernel tables ------------------------------------------------------------------------
+def _shape_sums(base, ta, cd):  # type: ignore[no-untyped-def]
+    """sum_p base[a, p] exp(-cd_t ta[a, p]) for every attenuation cd (T,): (T, A)
+    (the psi quadrature of :func:`uwlab.model.blur_tables.shape_table`)."""
+    nt = cd.size
+    na, npsi = ta.shape
+    out = np.empty((nt, na))
+    for a in nb.prange(na):
+        for t in range(nt):
+            m = -cd[t]
+            acc = 0.0
+            for p in range(npsi):
+                acc += base[a, p] * math.exp(m * ta[a, p])
+            out[t, a] = acc
+    return out
+
+
+@nb.njit(cache=True)
+def path_integrals(geo, r, z, c):  # type: ignore[no-untyped-def]
+    """Trapezoid over z (Z,) of exp(c z) geo exp(-c r) (geo, r: (A, Z)) for every
+    extinction c (C,): (C, A) (:func:`uwlab.model.blur_tables.range_derivative`)."""
+    nc = c.size
+    na, nz = geo.shape
+    out = np.zeros((nc, na))
+    ez = np.empty((nc, nz))
+    for ch in range(nc):
+        for q in range(nz):
+            ez[ch, q] = math.exp(c[ch] * z[q])
+    for a in range(na):
+        for ch in range(nc):
+            cc = c[ch]
+            prev = ez[ch, 0] * geo[a, 0] * math.exp(-cc * r[a, 0])
+            acc = 0.0
+            for q in range(1, nz):
+                cur = ez[ch, q] * geo[a, q] * math.exp(-cc * r[a, q])
+                acc += 0.5 * (prev + cur) * (z[q] - z[q - 1])
+                prev = cur
+            out[ch, a] = acc
+    return out
+
+
+_shape_sums_par = nb.njit(parallel=True, cache=True)(_shape_sums)
+_shape_sums_ser = nb.njit(cache=True)(_shape_sums)
+
+
+def shape_sums(base, ta, cd):  # type: ignore[no-untyped-def]
+    """:func:`_shape_sums`, parallel over the angles when the work is large."""
+    fn = _shape_sums_par if ta.size * cd.size >= 4 * SERIAL_BELOW else _shape_sums_ser
+    return fn(base, ta, cd)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from uwlab.model import blur_kernels
 from uwlab.optics.phase import PhaseTable
 from uwlab.optics.water import Water
 
@@ -51,11 +52,9 @@ def shape_table(
     base = np.cos(psi) * pt(psi) * psi * wts[None, :] * du
     ta = np.tan(alphas)[:, None] * np.tan(psi / 2)
     pref = 1.0 / (np.cos(alphas) ** 2 * np.sin(alphas))
-    out = np.empty((c.size, levels.size, alphas.size))
-    for ch in range(c.size):
-        for k, d in enumerate(levels):
-            out[ch, k] = pref * np.sum(base * np.exp(-c[ch] * d * ta), axis=1)
-    return out
+    cd = (c[:, None] * np.asarray(levels)[None, :]).reshape(-1)
+    sums = blur_kernels.shape_sums(np.ascontiguousarray(base), np.ascontiguousarray(ta), cd)
+    return (pref[None, :] * sums).reshape(c.size, levels.size, alphas.size)  # type: ignore[no-any-return]
 
 
 def range_derivative(
@@ -101,11 +100,13 @@ def range_derivative(
             r = np.sqrt(dx[:, None] ** 2 + dz**2)
             psi = np.arccos(np.clip(-dz / r, -1.0, 1.0))
             geo = pt(psi) * z[None, :] / r**3
-            per_ch = []
-            for c in water.extinction:
-                f = np.exp(c * z)[None, :] * geo * np.exp(-c * r)
-                per_ch.append((dj**3 / d**2) * np.trapezoid(f, z, axis=1))
-            vals.append(np.array(per_ch))
+            ints = blur_kernels.path_integrals(
+                np.ascontiguousarray(geo),
+                np.ascontiguousarray(r),
+                z,
+                np.asarray(water.extinction, dtype=np.float64),
+            )
+            vals.append((dj**3 / d**2)[None, :] * ints)
         deriv = (vals[1] - vals[0]) / (2 * h)  # (C, n_alpha)
         for ch in range(water.n_channels):
             s_c = np.interp(np.log(a_c), np.log(alphas), stab[ch, k])
