@@ -1,6 +1,7 @@
 """Benchmark of the blur operator and of the operator build (issue 12, items 1 and 2).
 
     python bench/blur.py [--size 1280x800] [--scenes restore,fronto-hg] [--repeat 2]
+                         [--fit-size 480x360] [--fit-waters 4]
 
 For each scene, one process, CPU seconds (all threads of this process; the machine is
 shared, so compare ratios, not seconds against a target):
@@ -12,6 +13,13 @@ shared, so compare ratios, not seconds against a target):
   of the far field (sparse bilinear read, per-level stack, einsum), both on the same
   operator. Printed: baseline, now, ratio now / baseline, and the largest difference of
   the outputs relative to their largest value (the two paths compute the same operator);
+* the operator's set-up (``BlurOperator`` built, and all of ``build_operator``) against
+  main's ``uwlab/model/blur.py`` at e21c204 (``bench/_blur_build_baseline.py``, with that
+  commit's kernel FFTs and kernel tables), each a fresh build (the geometry cache
+  cleared), with the difference of the two operators' forward on random sources;
+* the water fit's pattern: ``--fit-waters`` operators of one frame that differ only in
+  water (the surrogate's phase nodes at 5 extinction nodes, the scattered water of every
+  order) at ``--fit-size``, built in a row, against main's (which shares nothing);
 * ``x unit``: the blur's set-up in units of a fixed numpy workload (``bench/simulate.py``'s
   ``unit_workload``, CPU seconds), as there is no baseline of the set-up in this process.
 
@@ -35,10 +43,11 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT.parent))
 
 import _blur_baseline as base  # noqa: E402
+import _blur_build_baseline as build_base  # noqa: E402
 from simulate import bench_scene, unit_workload  # noqa: E402
 
+from uwlab.model import assembly, blur_geometry, build_operator  # noqa: E402
 from uwlab.model import blur_kernels as bk  # noqa: E402
-from uwlab.model import build_operator  # noqa: E402
 from uwlab.model.assembly import make_blur_operator  # noqa: E402
 from uwlab.model.blur import BlurOperator  # noqa: E402
 from uwlab.model.geometry import trace  # noqa: E402
@@ -137,6 +146,93 @@ def rel(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.abs(a - b).max() / max(np.abs(b).max(), 1e-300))
 
 
+def fresh(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """``fn`` after forgetting the kept blur geometries (a fresh build)."""
+
+    def call(*args: Any) -> Any:
+        blur_geometry.clear_cache()
+        return fn(*args)
+
+    return call
+
+
+def main_build(scene: Scene) -> Any:
+    """build_operator with main's blur operator."""
+    assembly.BlurOperator = build_base.BlurOperator  # type: ignore[misc]
+    try:
+        return build_operator(scene)
+    finally:
+        assembly.BlurOperator = BlurOperator  # type: ignore[misc]
+
+
+def build_rows(scene: Scene, repeat: int) -> list[tuple[str, float, float, float]]:
+    """The set-up against main's, in this process."""
+    geom = trace(scene)
+    rows = []
+    assembly.BlurOperator = build_base.BlurOperator  # type: ignore[misc]
+    try:
+        t_old, b_old = cpu(make_blur_operator, scene, geom, repeat=repeat)
+    finally:
+        assembly.BlurOperator = BlurOperator  # type: ignore[misc]
+    t_new, b_new = cpu(fresh(make_blur_operator), scene, geom, repeat=repeat)
+    X = np.random.default_rng(2).random(b_new.amp.shape)
+    rows.append(("blur set-up", t_old, t_new, rel(b_new.forward(X), b_old.forward(X))))
+    t_old, op_old = cpu(main_build, scene, repeat=repeat)
+    t_new, op_new = cpu(fresh(build_operator), scene, repeat=repeat)
+    a = np.random.default_rng(3).random(op_new.shape)
+    rows.append(("build_operator", t_old, t_new, rel(op_new.apply(a), op_old.apply(a))))
+    return rows
+
+
+def fit_waters(n: int) -> list[Any]:
+    """The surrogate's pattern: scattered waters at 5 c nodes, one per phase node."""
+    from uwlab.model.similar_waters import PSI_C, EffectiveWater, TruncatedPhase
+    from uwlab.optics.phase import HenyeyGreenstein
+
+    c = np.geomspace(0.25, 1.2, 5)
+    return [
+        EffectiveWater(
+            c * 0.3,
+            c * 0.7,
+            TruncatedPhase(HenyeyGreenstein(g), PSI_C),
+            tuple(f"n{i}" for i in range(c.size)),
+            attenuation=c,
+        )
+        for g in np.linspace(0.8, 0.95, n)
+    ]
+
+
+def run_fit(w: int, h: int, n_waters: int) -> None:
+    """Operators of one frame differing only in water, built in a row: main vs now."""
+    scene = restore_scene(w, h)
+    geom = trace(scene)
+    cam = scene.camera
+    waters = fit_waters(n_waters)
+
+    def build_all(cls: type) -> list[Any]:
+        return [
+            cls(
+                geom.rays,
+                geom.solid_angle,
+                geom.shape,
+                geom.range,
+                wat,
+                float(np.sqrt(cam.fx * cam.fy)),
+                cam.project,
+                normals=geom.hit.normal,
+            )
+            for wat in waters
+        ]
+
+    t_old, ops_old = cpu(build_all, build_base.BlurOperator)
+    t_new, ops_new = cpu(fresh(build_all), BlurOperator)
+    X = np.random.default_rng(4).random(ops_new[0].amp.shape)
+    diff = max(rel(a.forward(X), b.forward(X)) for a, b in zip(ops_new, ops_old, strict=True))
+    print(f"fit pattern {w}x{h}: {n_waters} operators of one frame, 5 channels each")
+    print(f"  {'':<22}{'baseline':>10}{'now':>8}{'ratio':>8}{'max rel diff':>14}")
+    print(f"  {'operators built':<22}{t_old:>10.2f}{t_new:>8.2f}{t_new / t_old:>8.2f}{diff:>14.1e}")
+
+
 def run_scene(name: str, w: int, h: int, repeat: int, unit: float) -> None:
     scene = make_scene(name, w, h)
     t_build, op = cpu(build_operator, scene)
@@ -155,7 +251,7 @@ def run_scene(name: str, w: int, h: int, repeat: int, unit: float) -> None:
     n, nc = b.amp.shape
     rng = np.random.default_rng(1)
     X, Y = rng.random((n, nc)), rng.random((n, nc))
-    rows: list[tuple[str, float, float, float]] = []
+    rows = build_rows(scene, repeat)
     t_old, w_old = cpu(base.near_weights, 0, h_, h_, w_, *_old_args(b), repeat=repeat)
     t_new, w_new = cpu(bk.near_weights, 0, h_, h_, w_, *b._near_args(), repeat=repeat)
     rows.append(("near taps, stored", t_old, t_new, rel(w_new, w_old)))
@@ -183,15 +279,20 @@ def main() -> None:
     ap.add_argument("--size", default="1280x800")
     ap.add_argument("--scenes", default="restore,fronto-hg")
     ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--fit-size", default="480x360")
+    ap.add_argument("--fit-waters", type=int, default=4)
     args = ap.parse_args()
     w, h = (int(v) for v in args.size.split("x"))
     names = args.scenes.split(",")
     for name in names:  # compile or load every kernel first
         run_scene(name, 48, 32, 1, 1.0)
+    run_fit(48, 32, 2)
     unit, _ = cpu(unit_workload, w, h)  # its CPU seconds
     print(f"--- {w}x{h}, unit workload {unit:.3f} s, best of {args.repeat} where repeated")
     for name in names:
         run_scene(name, w, h, args.repeat, unit)
+    fw, fh = (int(v) for v in args.fit_size.split("x"))
+    run_fit(fw, fh, args.fit_waters)
 
 
 if __name__ == "__main__":
