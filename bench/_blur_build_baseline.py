@@ -1,6 +1,6 @@
 """Baseline for bench/blur.py's operator build: uwlab/model/blur.py of main at e21c204
 (before session 5's set-up work), verbatim but for this docstring's head and
-GridConvolution.set_kernels, blur_tables.shape_table and range_derivative of that commit
+blur_grid.GridConvolution, blur_tables.shape_table and range_derivative of that commit
 (below). Not part of the package; do not import
 it from uwlab.
 
@@ -32,10 +32,10 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import scipy.fft as sfft
 from numpy.typing import NDArray
 from scipy.ndimage import distance_transform_edt
 
-from uwlab.model import blur_grid as _grid
 from uwlab.model import blur_kernels
 from uwlab.model.blur_grid import (
     equidistant_coords,
@@ -159,10 +159,93 @@ def range_derivative(
     return out
 
 
-class GridConvolution(_grid.GridConvolution):
-    """main's GridConvolution, with its per-channel, per-level kernel FFTs."""
+# main's blur_grid.GridConvolution, verbatim
+class GridConvolution:
+    """Shift-invariant convolution on a grid uniform in equidistant-angle coordinates.
+
+    Sources (pixel flux) are binned into the nearest cell; receivers read their cell
+    (``bilinear=False``, exact counterpart of the binning) or interpolate bilinearly.
+    The kernel is given per channel and range level as a function of cell offsets.
+    """
+
+    def __init__(
+        self,
+        xy: NDArray[np.float64],
+        delta: float,
+        ref: NDArray[np.float64],
+        margin: float,
+        *,
+        support: float | None,
+        bilinear: bool,
+        theta_cap: float = 1.45,
+    ):
+        self.delta = delta
+        lo = np.maximum(xy.min(axis=0) - margin, -theta_cap)
+        hi = np.minimum(xy.max(axis=0) + margin, theta_cap)
+        i0 = np.floor((lo - ref) / delta).astype(int)
+        i1 = np.ceil((hi - ref) / delta).astype(int)
+        self.origin = ref + i0 * delta
+        gx = int(i1[0] - i0[0] + 1)
+        gy = int(i1[1] - i0[1] + 1)
+        self.shape = (gy, gx)
+        fx = (xy[:, 0] - self.origin[0]) / delta
+        fy = (xy[:, 1] - self.origin[1]) / delta
+        self.cell_x = np.rint(fx).astype(np.int64)
+        self.cell_y = np.rint(fy).astype(np.int64)
+        self.cell_flat = self.cell_y * gx + self.cell_x
+        self.bilinear = bilinear
+        if bilinear:
+            x0 = np.clip(np.floor(fx).astype(np.int64), 0, gx - 2)
+            y0 = np.clip(np.floor(fy).astype(np.int64), 0, gy - 2)
+            ax = fx - x0
+            ay = fy - y0
+            self._corners = [
+                (y0 * gx + x0, (1 - ax) * (1 - ay)),
+                (y0 * gx + x0 + 1, ax * (1 - ay)),
+                ((y0 + 1) * gx + x0, (1 - ax) * ay),
+                ((y0 + 1) * gx + x0 + 1, ax * ay),
+            ]
+        #: cells (K, N) and weights (K, N) each receiver reads: nearest (K = 1) or bilinear
+        if bilinear:
+            self.read_idx = np.ascontiguousarray(np.stack([c for c, _ in self._corners]))
+            self.read_w = np.ascontiguousarray(np.stack([wt for _, wt in self._corners]))
+        else:
+            self.read_idx = self.cell_flat[None, :].copy()
+            self.read_w = np.ones((1, self.cell_flat.size))
+        by0, by1 = int(self.cell_y.min()), int(self.cell_y.max())
+        bx0, bx1 = int(self.cell_x.min()), int(self.cell_x.max())
+        if support is None:
+            ny = gy + (by1 - by0) + 1
+            nx = gx + (bx1 - bx0) + 1
+            oy = np.arange(by0 - gy + 1, by1 + 1)
+            ox = np.arange(bx0 - gx + 1, bx1 + 1)
+        else:
+            r = int(np.ceil(support))
+            ny, nx = gy + 1, gx + 1
+            oy = np.arange(-r, r + 1)
+            ox = np.arange(-r, r + 1)
+        self.fft_shape = (sfft.next_fast_len(ny, real=True), sfft.next_fast_len(nx, real=True))
+        self.offsets = np.meshgrid(oy, ox, indexing="ij")
+
+    @property
+    def n_cells(self) -> int:
+        return self.shape[0] * self.shape[1]
+
+    def cell_xy(self, cells: NDArray[np.int64] | None = None) -> NDArray[np.float64]:
+        """Equidistant coordinates (M, 2) of the cells (flat indices; default: all)."""
+        if cells is None:
+            cells = np.arange(self.n_cells)
+        gy, gx = np.divmod(cells, self.shape[1])
+        return np.stack([gx, gy], axis=1) * self.delta + self.origin
+
+    def cell_solid_angle(self) -> NDArray[np.float64]:
+        th = np.hypot(*self.cell_xy().T)
+        s = np.divide(np.sin(th), th, out=np.ones_like(th), where=th > 1e-15)
+        return s * self.delta**2
 
     def set_kernels(self, values: NDArray[np.float64], values_b: NDArray[np.float64]) -> None:
+        """Kernels ``values`` (for F) and ``values_b`` (for range-weighted sources), each
+        (C, L, len(oy), len(ox)) on :attr:`offsets`; stored as FFTs."""
         ny, nx = self.fft_shape
         oy, ox = self.offsets
         nc, nl = values.shape[:2]
@@ -173,7 +256,76 @@ class GridConvolution(_grid.GridConvolution):
                 for k in range(nl):
                     kw = np.zeros((ny, nx), dtype=np.float32)
                     kw[oy % ny, ox % nx] = vals[ch, k]
-                    target[ch, k] = _grid.sfft.rfft2(kw, workers=-1)
+                    target[ch, k] = sfft.rfft2(kw, workers=-1)
+
+    def bin_sources(self, f: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.bincount(self.cell_flat, weights=f, minlength=self.n_cells).astype(np.float64)
+
+    def _fft(self, a: NDArray[np.float64]) -> NDArray[np.complex64]:
+        gy, gx = self.shape
+        return sfft.rfft2(a.reshape(gy, gx).astype(np.float32), s=self.fft_shape, workers=-1)
+
+    def _ifft_into(self, a: NDArray[np.complex64], out: NDArray[np.floating]) -> None:
+        gy, gx = self.shape
+        out.reshape(gy, gx)[...] = sfft.irfft2(a, s=self.fft_shape, workers=-1)[:gy, :gx]
+
+    def _ifft(self, a: NDArray[np.complex64]) -> NDArray[np.float64]:
+        out = np.empty(self.n_cells)
+        self._ifft_into(a, out)
+        return out
+
+    def convolve(
+        self, src: NDArray[np.float64], src_b: NDArray[np.float64], ch: int
+    ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        """Per range level, K_a * src and K_b * src_b as (L, n_cells) float32 arrays."""
+        s_hat, b_hat = self._fft(src), self._fft(src_b)
+        nl = self.k_hat.shape[1]
+        a = np.empty((nl, self.n_cells), dtype=np.float32)
+        b = np.empty_like(a)
+        for k in range(nl):
+            self._ifft_into(s_hat * self.k_hat[ch, k], a[k])
+            self._ifft_into(b_hat * self.k_hat_b[ch, k], b[k])
+        return a, b
+
+    def correlate(
+        self, rec: NDArray[np.float64], rec_b: NDArray[np.float64], ch: int
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Adjoint of :meth:`convolve`, on (L, n_cells) arrays:
+        (sum_k K_a,k^T rec_k, sum_k K_b,k^T rec_b_k)."""
+        nl = self.k_hat.shape[1]
+        acc = sum(self._fft(rec[k]) * np.conj(self.k_hat[ch, k]) for k in range(nl))
+        acc_b = sum(self._fft(rec_b[k]) * np.conj(self.k_hat_b[ch, k]) for k in range(nl))
+        return self._ifft(acc), self._ifft(acc_b)  # type: ignore[arg-type]
+
+    @property
+    def _read_matrix(self):  # type: ignore[no-untyped-def]
+        """Sparse (N, n_cells) matrix of the bilinear read, and its transpose (CSR both)."""
+        if not hasattr(self, "_rm"):
+            import scipy.sparse as sp
+
+            n = self.cell_flat.size
+            rows = np.tile(np.arange(n), 4)
+            cols = np.concatenate([idx for idx, _ in self._corners])
+            vals = np.concatenate([w for _, w in self._corners])
+            m = sp.csr_matrix((vals, (rows, cols)), shape=(n, self.n_cells))
+            self._rm = (m, m.T.tocsr())
+        return self._rm
+
+    def read(self, cells: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Receiver values (N, ...) of cell values (n_cells, ...)."""
+        if not self.bilinear:
+            return cells[self.cell_flat]
+        return np.asarray(self._read_matrix[0] @ cells)
+
+    def read_adjoint(self, y: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Adjoint of :meth:`read`: (N, ...) -> (n_cells, ...)."""
+        if not self.bilinear:
+            if y.ndim == 1:
+                return np.bincount(self.cell_flat, weights=y, minlength=self.n_cells).astype(
+                    np.float64
+                )
+            return np.stack([self.read_adjoint(y[:, k]) for k in range(y.shape[1])], axis=1)
+        return np.asarray(self._read_matrix[1] @ y)
 
 
 #: 8-point Gauss-Legendre nodes and weights for the pixel's own cone

@@ -7,6 +7,8 @@ import numpy as np
 import scipy.fft as sfft
 from numpy.typing import NDArray
 
+from uwlab.model import blur_kernels
+
 __all__ = [
     "GridConvolution",
     "equidistant_coords",
@@ -66,30 +68,15 @@ class GridConvolution:
         gx = int(i1[0] - i0[0] + 1)
         gy = int(i1[1] - i0[1] + 1)
         self.shape = (gy, gx)
-        fx = (xy[:, 0] - self.origin[0]) / delta
-        fy = (xy[:, 1] - self.origin[1]) / delta
-        self.cell_x = np.rint(fx).astype(np.int64)
-        self.cell_y = np.rint(fy).astype(np.int64)
-        self.cell_flat = self.cell_y * gx + self.cell_x
+        xy = np.ascontiguousarray(xy, dtype=np.float64)
+        ox0, oy0 = float(self.origin[0]), float(self.origin[1])
+        cells = blur_kernels.grid_cells(xy, ox0, oy0, float(delta), gx, gy, bilinear)
+        self.cell_x, self.cell_y, self.cell_flat = cells[:3]
         self.bilinear = bilinear
-        if bilinear:
-            x0 = np.clip(np.floor(fx).astype(np.int64), 0, gx - 2)
-            y0 = np.clip(np.floor(fy).astype(np.int64), 0, gy - 2)
-            ax = fx - x0
-            ay = fy - y0
-            self._corners = [
-                (y0 * gx + x0, (1 - ax) * (1 - ay)),
-                (y0 * gx + x0 + 1, ax * (1 - ay)),
-                ((y0 + 1) * gx + x0, (1 - ax) * ay),
-                ((y0 + 1) * gx + x0 + 1, ax * ay),
-            ]
         #: cells (K, N) and weights (K, N) each receiver reads: nearest (K = 1) or bilinear
+        self.read_idx, self.read_w = cells[3], cells[4]
         if bilinear:
-            self.read_idx = np.ascontiguousarray(np.stack([c for c, _ in self._corners]))
-            self.read_w = np.ascontiguousarray(np.stack([wt for _, wt in self._corners]))
-        else:
-            self.read_idx = self.cell_flat[None, :].copy()
-            self.read_w = np.ones((1, self.cell_flat.size))
+            self._corners = [(self.read_idx[q], self.read_w[q]) for q in range(4)]
         by0, by1 = int(self.cell_y.min()), int(self.cell_y.max())
         bx0, bx1 = int(self.cell_x.min()), int(self.cell_x.max())
         if support is None:
@@ -117,9 +104,9 @@ class GridConvolution:
         return np.stack([gx, gy], axis=1) * self.delta + self.origin
 
     def cell_solid_angle(self) -> NDArray[np.float64]:
-        th = np.hypot(*self.cell_xy().T)
-        s = np.divide(np.sin(th), th, out=np.ones_like(th), where=th > 1e-15)
-        return s * self.delta**2
+        gy, gx = self.shape
+        ox0, oy0 = float(self.origin[0]), float(self.origin[1])
+        return blur_kernels.cell_solid_angles(gx, gy, float(self.delta), ox0, oy0)  # type: ignore[no-any-return]
 
     def set_kernels(self, values: NDArray[np.float64], values_b: NDArray[np.float64]) -> None:
         """Kernels ``values`` (for F) and ``values_b`` (for range-weighted sources), each

@@ -568,3 +568,57 @@ def shape_sums(base, ta, cd):  # type: ignore[no-untyped-def]
     """:func:`_shape_sums`, parallel over the angles when the work is large."""
     fn = _shape_sums_par if ta.size * cd.size >= 4 * SERIAL_BELOW else _shape_sums_ser
     return fn(base, ta, cd)
+
+
+# -- grids ----------------------------------------------------------------------------------
+@nb.njit(parallel=True, cache=True)
+def grid_cells(xy, ox0, oy0, delta, gx, gy, bilinear):  # type: ignore[no-untyped-def]
+    """Per pixel: nearest cell (x, y, flat) of the equidistant coordinates ``xy`` (N, 2) on
+    the grid of origin (ox0, oy0), cell ``delta``, gx x gy cells, and the cells and
+    weights (K, N) a receiver reads (bilinear: K = 4, corners clipped to the grid; else
+    K = 1, its own cell); the arithmetic of :class:`uwlab.model.blur_grid.GridConvolution`."""
+    n = xy.shape[0]
+    cx = np.empty(n, np.int64)
+    cy = np.empty(n, np.int64)
+    cf = np.empty(n, np.int64)
+    nk = 4 if bilinear else 1
+    idx = np.empty((nk, n), np.int64)
+    wts = np.empty((nk, n))
+    for i in nb.prange(n):
+        fx = (xy[i, 0] - ox0) / delta
+        fy = (xy[i, 1] - oy0) / delta
+        ix = np.int64(np.rint(fx))
+        iy = np.int64(np.rint(fy))
+        cx[i] = ix
+        cy[i] = iy
+        cf[i] = iy * gx + ix
+        if not bilinear:
+            idx[0, i] = cf[i]
+            wts[0, i] = 1.0
+            continue
+        x0 = min(max(np.int64(math.floor(fx)), 0), gx - 2)
+        y0 = min(max(np.int64(math.floor(fy)), 0), gy - 2)
+        ax = fx - x0
+        ay = fy - y0
+        idx[0, i] = y0 * gx + x0
+        idx[1, i] = y0 * gx + x0 + 1
+        idx[2, i] = (y0 + 1) * gx + x0
+        idx[3, i] = (y0 + 1) * gx + x0 + 1
+        wts[0, i] = (1 - ax) * (1 - ay)
+        wts[1, i] = ax * (1 - ay)
+        wts[2, i] = (1 - ax) * ay
+        wts[3, i] = ax * ay
+    return cx, cy, cf, idx, wts
+
+
+@nb.njit(parallel=True, cache=True)
+def cell_solid_angles(gx, gy, delta, ox0, oy0):  # type: ignore[no-untyped-def]
+    """Solid angle (gy gx,) of every cell of an equidistant grid: delta^2 sin(theta)/theta."""
+    out = np.empty(gx * gy)
+    for c in nb.prange(gx * gy):
+        y = c // gx
+        x = c - y * gx
+        th = math.hypot(x * delta + ox0, y * delta + oy0)
+        s = math.sin(th) / th if th > 1e-15 else 1.0
+        out[c] = s * delta**2
+    return out
