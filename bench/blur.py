@@ -158,7 +158,7 @@ def fresh(fn: Callable[..., Any]) -> Callable[..., Any]:
 
 def main_build(scene: Scene) -> Any:
     """build_operator with main's blur operator."""
-    assembly.BlurOperator = build_base.BlurOperator  # type: ignore[misc]
+    assembly.BlurOperator = build_base.BlurOperator  # type: ignore[misc,assignment]
     try:
         return build_operator(scene)
     finally:
@@ -169,7 +169,7 @@ def build_rows(scene: Scene, repeat: int) -> list[tuple[str, float, float, float
     """The set-up against main's, in this process."""
     geom = trace(scene)
     rows = []
-    assembly.BlurOperator = build_base.BlurOperator  # type: ignore[misc]
+    assembly.BlurOperator = build_base.BlurOperator  # type: ignore[misc,assignment]
     try:
         t_old, b_old = cpu(make_blur_operator, scene, geom, repeat=repeat)
     finally:
