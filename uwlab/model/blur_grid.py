@@ -40,6 +40,10 @@ def taper(r: NDArray[np.float64], r1: float, r2: float) -> NDArray[np.float64]:
     return 0.5 * (1.0 + np.cos(np.pi * t))
 
 
+#: FFT size (cells) from which the grid's FFTs use every core
+FFT_THREADS_FROM = 200_000
+
+
 class GridConvolution:
     """Shift-invariant convolution on a grid uniform in equidistant-angle coordinates.
 
@@ -90,6 +94,8 @@ class GridConvolution:
             oy = np.arange(-r, r + 1)
             ox = np.arange(-r, r + 1)
         self.fft_shape = (sfft.next_fast_len(ny, real=True), sfft.next_fast_len(nx, real=True))
+        #: FFT threads: one below FFT_THREADS_FROM cells (threads cost more than they save)
+        self.workers = -1 if self.fft_shape[0] * self.fft_shape[1] >= FFT_THREADS_FROM else 1
         self.offsets = np.meshgrid(oy, ox, indexing="ij")
 
     @property
@@ -119,7 +125,7 @@ class GridConvolution:
         for vals in (values, values_b):
             kw = np.zeros((nc * nl, ny * nx), dtype=np.float32)
             kw[:, flat] = vals.reshape(nc * nl, -1)
-            hat = sfft.rfft2(kw.reshape(nc * nl, ny, nx), workers=-1)
+            hat = sfft.rfft2(kw.reshape(nc * nl, ny, nx), workers=self.workers)
             hats.append(hat.astype(np.complex64, copy=False).reshape(nc, nl, ny, nx // 2 + 1))
         self.k_hat, self.k_hat_b = hats
 
@@ -128,11 +134,13 @@ class GridConvolution:
 
     def _fft(self, a: NDArray[np.float64]) -> NDArray[np.complex64]:
         gy, gx = self.shape
-        return sfft.rfft2(a.reshape(gy, gx).astype(np.float32), s=self.fft_shape, workers=-1)
+        return sfft.rfft2(
+            a.reshape(gy, gx).astype(np.float32), s=self.fft_shape, workers=self.workers
+        )
 
     def _ifft_into(self, a: NDArray[np.complex64], out: NDArray[np.floating]) -> None:
         gy, gx = self.shape
-        out.reshape(gy, gx)[...] = sfft.irfft2(a, s=self.fft_shape, workers=-1)[:gy, :gx]
+        out.reshape(gy, gx)[...] = sfft.irfft2(a, s=self.fft_shape, workers=self.workers)[:gy, :gx]
 
     def _ifft(self, a: NDArray[np.complex64]) -> NDArray[np.float64]:
         out = np.empty(self.n_cells)

@@ -9,9 +9,25 @@ kernel averaged over the pixel's own cone (``selfw``).
 from __future__ import annotations
 
 import math
+import types
 
 import numba as nb
 import numpy as np
+
+#: work (samples x tables) below which the set-up kernels run on one thread: a parallel
+#: region costs more than the work there (the fit builds many small operators)
+SERIAL_BELOW = 2_000_000
+#: pixels below which the operator's application kernels run on one thread
+SERIAL_PIXELS = 100_000
+
+
+def _twins(fn):  # type: ignore[no-untyped-def]
+    """Parallel and one-thread compilations of ``fn`` (the one-thread one under another
+    name, so that numba's cache keeps the two apart)."""
+    one = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__ + "_1", fn.__defaults__)
+    one.__qualname__ = fn.__qualname__ + "_1"
+    one.__doc__ = fn.__doc__
+    return nb.njit(parallel=True, cache=True)(fn), nb.njit(cache=True)(one)
 
 
 @nb.njit(inline="always", cache=True)
@@ -122,8 +138,7 @@ def _tap_weight(  # type: ignore[no-untyped-def]
     return np.float32(a0 * s0 * rho[ch, k0, t] + a1 * s1 * rho[ch, k1, t] - kc)
 
 
-@nb.njit(parallel=True, cache=True)
-def near_weights(  # type: ignore[no-untyped-def]
+def _near_weights(  # type: ignore[no-untyped-def]
     row0,
     row1,
     H,
@@ -204,8 +219,7 @@ def near_weights(  # type: ignore[no-untyped-def]
     return out
 
 
-@nb.njit(parallel=True, cache=True)
-def near_forward(  # type: ignore[no-untyped-def]
+def _near_forward(  # type: ignore[no-untyped-def]
     X,
     out,
     H,
@@ -285,8 +299,7 @@ def near_forward(  # type: ignore[no-untyped-def]
                 out[i, ch] += acc
 
 
-@nb.njit(parallel=True, cache=True)
-def apply_weights(Wt, F, H, W, R, row0, out):  # type: ignore[no-untyped-def]
+def _apply_weights(Wt, F, H, W, R, row0, out):  # type: ignore[no-untyped-def]
     """out_i += sum_t Wt[i, t] F[j(i, t)] for the receivers of ``Wt`` (rows from row0)."""
     nc = F.shape[1]
     side = 2 * R + 1
@@ -309,8 +322,7 @@ def apply_weights(Wt, F, H, W, R, row0, out):  # type: ignore[no-untyped-def]
                     out[i, ch] += Wt[ii, t, ch] * F[j, ch]
 
 
-@nb.njit(parallel=True, cache=True)
-def apply_weights_adjoint(Wt, Y, H, W, R, row0, out):  # type: ignore[no-untyped-def]
+def _apply_weights_adjoint(Wt, Y, H, W, R, row0, out):  # type: ignore[no-untyped-def]
     """Adjoint of :func:`apply_weights`: out_j += sum over the receivers i of ``Wt`` of
     Wt[i, t(j - i)] Y_i, scattered receiver by receiver (``Wt`` read in order). Receiver rows
     are taken in 2R + 1 passes of rows 2R + 1 apart, so the rows written in parallel within
@@ -338,8 +350,7 @@ def apply_weights_adjoint(Wt, Y, H, W, R, row0, out):  # type: ignore[no-untyped
                             out[j, ch] += Wt[ii, t, ch] * Y[i, ch]
 
 
-@nb.njit(parallel=True, cache=True)
-def far_gather(conv_a, conv_b, idx, wts, lw, inv_d, scale, out, ch):  # type: ignore[no-untyped-def]
+def _far_gather(conv_a, conv_b, idx, wts, lw, inv_d, scale, out, ch):  # type: ignore[no-untyped-def]
     """out[i, ch] += scale_i sum_k lw[k, i] (read_i(conv_a[k]) + read_i(conv_b[k]) / D_i):
     the far field's reads of the per-level convolutions (L, M), through the K corner cells
     ``idx`` (K, N) with weights ``wts`` (nearest cell: K = 1; bilinear: K = 4)."""
@@ -362,8 +373,7 @@ def far_gather(conv_a, conv_b, idx, wts, lw, inv_d, scale, out, ch):  # type: ig
         out[i, ch] += acc * scale[i]
 
 
-@nb.njit(parallel=True, cache=True)
-def far_scatter(y, idx, wts, lw, inv_d, rec, rec_b):  # type: ignore[no-untyped-def]
+def _far_scatter(y, idx, wts, lw, inv_d, rec, rec_b):  # type: ignore[no-untyped-def]
     """Adjoint of :func:`far_gather` for one channel (y = Y scale): rec[k] += the reads'
     transpose of lw[k] y, rec_b[k] of lw[k] y / D (parallel over the levels)."""
     nk = idx.shape[0]
@@ -497,14 +507,8 @@ def _level_interp(x, xp, tab, lev0, levf):  # type: ignore[no-untyped-def]
     return out
 
 
-#: work (samples x tables) below which the set-up kernels run on one thread: a parallel
-#: region costs more than the work there (the fit builds many small operators)
-SERIAL_BELOW = 2_000_000
-
-_cell_means_par = nb.njit(parallel=True, cache=True)(_cell_means)
-_cell_means_ser = nb.njit(cache=True)(_cell_means)
-_level_interp_par = nb.njit(parallel=True, cache=True)(_level_interp)
-_level_interp_ser = nb.njit(cache=True)(_level_interp)
+_cell_means_par, _cell_means_ser = _twins(_cell_means)
+_level_interp_par, _level_interp_ser = _twins(_level_interp)
 
 
 def cell_means(oy, ox, cell_angle, cell_px, mode, r1, r2, la, tab_t, amin, near):  # type: ignore[no-untyped-def]
@@ -560,8 +564,7 @@ def path_integrals(geo, r, z, c):  # type: ignore[no-untyped-def]
     return out
 
 
-_shape_sums_par = nb.njit(parallel=True, cache=True)(_shape_sums)
-_shape_sums_ser = nb.njit(cache=True)(_shape_sums)
+_shape_sums_par, _shape_sums_ser = _twins(_shape_sums)
 
 
 def shape_sums(base, ta, cd):  # type: ignore[no-untyped-def]
@@ -571,8 +574,7 @@ def shape_sums(base, ta, cd):  # type: ignore[no-untyped-def]
 
 
 # -- grids ----------------------------------------------------------------------------------
-@nb.njit(parallel=True, cache=True)
-def grid_cells(xy, ox0, oy0, delta, gx, gy, bilinear):  # type: ignore[no-untyped-def]
+def _grid_cells(xy, ox0, oy0, delta, gx, gy, bilinear):  # type: ignore[no-untyped-def]
     """Per pixel: nearest cell (x, y, flat) of the equidistant coordinates ``xy`` (N, 2) on
     the grid of origin (ox0, oy0), cell ``delta``, gx x gy cells, and the cells and
     weights (K, N) a receiver reads (bilinear: K = 4, corners clipped to the grid; else
@@ -611,8 +613,7 @@ def grid_cells(xy, ox0, oy0, delta, gx, gy, bilinear):  # type: ignore[no-untype
     return cx, cy, cf, idx, wts
 
 
-@nb.njit(parallel=True, cache=True)
-def cell_solid_angles(gx, gy, delta, ox0, oy0):  # type: ignore[no-untyped-def]
+def _cell_solid_angles(gx, gy, delta, ox0, oy0):  # type: ignore[no-untyped-def]
     """Solid angle (gy gx,) of every cell of an equidistant grid: delta^2 sin(theta)/theta."""
     out = np.empty(gx * gy)
     for c in nb.prange(gx * gy):
@@ -622,3 +623,58 @@ def cell_solid_angles(gx, gy, delta, ox0, oy0):  # type: ignore[no-untyped-def]
         s = math.sin(th) / th if th > 1e-15 else 1.0
         out[c] = s * delta**2
     return out
+
+
+# -- one thread or several, by size -------------------------------------------------------
+_near_weights = _twins(_near_weights)
+_near_forward = _twins(_near_forward)
+_apply_weights = _twins(_apply_weights)
+_apply_weights_adjoint = _twins(_apply_weights_adjoint)
+_far_gather = _twins(_far_gather)
+_far_scatter = _twins(_far_scatter)
+_grid_cells = _twins(_grid_cells)
+_cell_solid_angles = _twins(_cell_solid_angles)
+
+
+def _pick(pair, n):  # type: ignore[no-untyped-def]
+    return pair[0] if n >= SERIAL_PIXELS else pair[1]
+
+
+def near_weights(row0, row1, H, W, *args):  # type: ignore[no-untyped-def]
+    """:func:`_near_weights` (one thread for small images)."""
+    return _pick(_near_weights, (row1 - row0) * W)(row0, row1, H, W, *args)
+
+
+def near_forward(X, out, H, W, *args):  # type: ignore[no-untyped-def]
+    """:func:`_near_forward` (one thread for small images)."""
+    return _pick(_near_forward, H * W)(X, out, H, W, *args)
+
+
+def apply_weights(Wt, F, H, W, R, row0, out):  # type: ignore[no-untyped-def]
+    """:func:`_apply_weights` (one thread for small images)."""
+    return _pick(_apply_weights, Wt.shape[0])(Wt, F, H, W, R, row0, out)
+
+
+def apply_weights_adjoint(Wt, Y, H, W, R, row0, out):  # type: ignore[no-untyped-def]
+    """:func:`_apply_weights_adjoint` (one thread for small images)."""
+    return _pick(_apply_weights_adjoint, Wt.shape[0])(Wt, Y, H, W, R, row0, out)
+
+
+def far_gather(conv_a, conv_b, idx, wts, lw, inv_d, scale, out, ch):  # type: ignore[no-untyped-def]
+    """:func:`_far_gather` (one thread for small images)."""
+    return _pick(_far_gather, idx.shape[1])(conv_a, conv_b, idx, wts, lw, inv_d, scale, out, ch)
+
+
+def far_scatter(y, idx, wts, lw, inv_d, rec, rec_b):  # type: ignore[no-untyped-def]
+    """:func:`_far_scatter` (one thread for small images)."""
+    return _pick(_far_scatter, idx.shape[1])(y, idx, wts, lw, inv_d, rec, rec_b)
+
+
+def grid_cells(xy, ox0, oy0, delta, gx, gy, bilinear):  # type: ignore[no-untyped-def]
+    """:func:`_grid_cells` (one thread for small images)."""
+    return _pick(_grid_cells, xy.shape[0])(xy, ox0, oy0, delta, gx, gy, bilinear)
+
+
+def cell_solid_angles(gx, gy, delta, ox0, oy0):  # type: ignore[no-untyped-def]
+    """:func:`_cell_solid_angles` (one thread for small grids)."""
+    return _pick(_cell_solid_angles, gx * gy)(gx, gy, delta, ox0, oy0)
