@@ -10,6 +10,7 @@ share it through a small cache keyed by the content of those inputs (:func:`geom
 from __future__ import annotations
 
 import copy
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -174,11 +175,13 @@ def build(
 
 
 _cache: list[tuple[tuple[Any, ...], list[NDArray[Any] | None], BlurGeometry]] = []
+_lock = threading.Lock()  # batch workers may build operators in threads
 
 
 def clear_cache() -> None:
     """Forget the kept geometries."""
-    _cache.clear()
+    with _lock:
+        _cache.clear()
 
 
 def _same(a: NDArray[Any] | None, b: NDArray[Any] | None) -> bool:
@@ -207,11 +210,15 @@ def geometry(
     key = (tuple(shape), float(focal), project, int(n_levels), tuple(taper), coarse, margin)
     arrays = [rays, omega, rng, normals]
     if n <= CACHE_PIXELS:
-        for k, arrs, geo in _cache:
+        with _lock:
+            kept = list(_cache)
+        for k, arrs, geo in kept:
             if k == key and all(_same(a, b) for a, b in zip(arrays, arrs, strict=True)):
                 return geo
     geo = build(rays, omega, shape, rng, focal, project, normals, n_levels, taper, coarse, margin)
     if n <= CACHE_PIXELS:
-        _cache.insert(0, (key, [None if a is None else np.array(a) for a in arrays], geo))
-        del _cache[CACHE_SIZE:]
+        entry = (key, [None if a is None else np.array(a) for a in arrays], geo)
+        with _lock:
+            _cache.insert(0, entry)
+            del _cache[CACHE_SIZE:]
     return geo
