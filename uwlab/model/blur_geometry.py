@@ -31,7 +31,7 @@ __all__ = ["BlurGeometry", "clear_cache", "geometry"]
 
 #: operators of at most this many pixels keep their geometry for the next operator of the
 #: same frame (the cache holds copies of the inputs: ~70 bytes a pixel each)
-CACHE_PIXELS = 600_000
+CACHE_PIXELS = 200_000
 #: geometries kept
 CACHE_SIZE = 2
 
