@@ -284,9 +284,13 @@ def main() -> None:
     args = ap.parse_args()
     w, h = (int(v) for v in args.size.split("x"))
     names = args.scenes.split(",")
-    for name in names:  # compile or load every kernel first
-        run_scene(name, 48, 32, 1, 1.0)
-    run_fit(48, 32, 2)
+    # compile or load every kernel first: both the one-thread and the parallel versions
+    limits = (bk.SERIAL_PIXELS, bk.SERIAL_BELOW)
+    for small in (0, 1):
+        bk.SERIAL_PIXELS, bk.SERIAL_BELOW = limits if small else (0, 0)
+        for name in names:
+            run_scene(name, 48, 32, 1, 1.0)
+        run_fit(48, 32, 2)
     unit, _ = cpu(unit_workload, w, h)  # its CPU seconds
     print(f"--- {w}x{h}, unit workload {unit:.3f} s, best of {args.repeat} where repeated")
     for name in names:
