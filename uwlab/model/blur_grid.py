@@ -7,6 +7,8 @@ import numpy as np
 import scipy.fft as sfft
 from numpy.typing import NDArray
 
+from uwlab.model import blur_kernels
+
 __all__ = [
     "GridConvolution",
     "equidistant_coords",
@@ -38,6 +40,10 @@ def taper(r: NDArray[np.float64], r1: float, r2: float) -> NDArray[np.float64]:
     return 0.5 * (1.0 + np.cos(np.pi * t))
 
 
+#: FFT size (cells) from which the grid's FFTs use every core
+FFT_THREADS_FROM = 200_000
+
+
 class GridConvolution:
     """Shift-invariant convolution on a grid uniform in equidistant-angle coordinates.
 
@@ -66,30 +72,15 @@ class GridConvolution:
         gx = int(i1[0] - i0[0] + 1)
         gy = int(i1[1] - i0[1] + 1)
         self.shape = (gy, gx)
-        fx = (xy[:, 0] - self.origin[0]) / delta
-        fy = (xy[:, 1] - self.origin[1]) / delta
-        self.cell_x = np.rint(fx).astype(np.int64)
-        self.cell_y = np.rint(fy).astype(np.int64)
-        self.cell_flat = self.cell_y * gx + self.cell_x
+        xy = np.ascontiguousarray(xy, dtype=np.float64)
+        ox0, oy0 = float(self.origin[0]), float(self.origin[1])
+        cells = blur_kernels.grid_cells(xy, ox0, oy0, float(delta), gx, gy, bilinear)
+        self.cell_x, self.cell_y, self.cell_flat = cells[:3]
         self.bilinear = bilinear
-        if bilinear:
-            x0 = np.clip(np.floor(fx).astype(np.int64), 0, gx - 2)
-            y0 = np.clip(np.floor(fy).astype(np.int64), 0, gy - 2)
-            ax = fx - x0
-            ay = fy - y0
-            self._corners = [
-                (y0 * gx + x0, (1 - ax) * (1 - ay)),
-                (y0 * gx + x0 + 1, ax * (1 - ay)),
-                ((y0 + 1) * gx + x0, (1 - ax) * ay),
-                ((y0 + 1) * gx + x0 + 1, ax * ay),
-            ]
         #: cells (K, N) and weights (K, N) each receiver reads: nearest (K = 1) or bilinear
+        self.read_idx, self.read_w = cells[3], cells[4]
         if bilinear:
-            self.read_idx = np.ascontiguousarray(np.stack([c for c, _ in self._corners]))
-            self.read_w = np.ascontiguousarray(np.stack([wt for _, wt in self._corners]))
-        else:
-            self.read_idx = self.cell_flat[None, :].copy()
-            self.read_w = np.ones((1, self.cell_flat.size))
+            self._corners = [(self.read_idx[q], self.read_w[q]) for q in range(4)]
         by0, by1 = int(self.cell_y.min()), int(self.cell_y.max())
         bx0, bx1 = int(self.cell_x.min()), int(self.cell_x.max())
         if support is None:
@@ -103,6 +94,8 @@ class GridConvolution:
             oy = np.arange(-r, r + 1)
             ox = np.arange(-r, r + 1)
         self.fft_shape = (sfft.next_fast_len(ny, real=True), sfft.next_fast_len(nx, real=True))
+        #: FFT threads: one below FFT_THREADS_FROM cells (threads cost more than they save)
+        self.workers = -1 if self.fft_shape[0] * self.fft_shape[1] >= FFT_THREADS_FROM else 1
         self.offsets = np.meshgrid(oy, ox, indexing="ij")
 
     @property
@@ -117,9 +110,9 @@ class GridConvolution:
         return np.stack([gx, gy], axis=1) * self.delta + self.origin
 
     def cell_solid_angle(self) -> NDArray[np.float64]:
-        th = np.hypot(*self.cell_xy().T)
-        s = np.divide(np.sin(th), th, out=np.ones_like(th), where=th > 1e-15)
-        return s * self.delta**2
+        gy, gx = self.shape
+        ox0, oy0 = float(self.origin[0]), float(self.origin[1])
+        return blur_kernels.cell_solid_angles(gx, gy, float(self.delta), ox0, oy0)  # type: ignore[no-any-return]
 
     def set_kernels(self, values: NDArray[np.float64], values_b: NDArray[np.float64]) -> None:
         """Kernels ``values`` (for F) and ``values_b`` (for range-weighted sources), each
@@ -127,25 +120,27 @@ class GridConvolution:
         ny, nx = self.fft_shape
         oy, ox = self.offsets
         nc, nl = values.shape[:2]
-        self.k_hat = np.empty((nc, nl, ny, nx // 2 + 1), dtype=np.complex64)
-        self.k_hat_b = np.empty_like(self.k_hat)
-        for target, vals in ((self.k_hat, values), (self.k_hat_b, values_b)):
-            for ch in range(nc):
-                for k in range(nl):
-                    kw = np.zeros((ny, nx), dtype=np.float32)
-                    kw[oy % ny, ox % nx] = vals[ch, k]
-                    target[ch, k] = sfft.rfft2(kw, workers=-1)
+        flat = ((oy % ny) * nx + (ox % nx)).ravel()
+        hats = []
+        for vals in (values, values_b):
+            kw = np.zeros((nc * nl, ny * nx), dtype=np.float32)
+            kw[:, flat] = vals.reshape(nc * nl, -1)
+            hat = sfft.rfft2(kw.reshape(nc * nl, ny, nx), workers=self.workers)
+            hats.append(hat.astype(np.complex64, copy=False).reshape(nc, nl, ny, nx // 2 + 1))
+        self.k_hat, self.k_hat_b = hats
 
     def bin_sources(self, f: NDArray[np.float64]) -> NDArray[np.float64]:
         return np.bincount(self.cell_flat, weights=f, minlength=self.n_cells).astype(np.float64)
 
     def _fft(self, a: NDArray[np.float64]) -> NDArray[np.complex64]:
         gy, gx = self.shape
-        return sfft.rfft2(a.reshape(gy, gx).astype(np.float32), s=self.fft_shape, workers=-1)
+        return sfft.rfft2(
+            a.reshape(gy, gx).astype(np.float32), s=self.fft_shape, workers=self.workers
+        )
 
     def _ifft_into(self, a: NDArray[np.complex64], out: NDArray[np.floating]) -> None:
         gy, gx = self.shape
-        out.reshape(gy, gx)[...] = sfft.irfft2(a, s=self.fft_shape, workers=-1)[:gy, :gx]
+        out.reshape(gy, gx)[...] = sfft.irfft2(a, s=self.fft_shape, workers=self.workers)[:gy, :gx]
 
     def _ifft(self, a: NDArray[np.complex64]) -> NDArray[np.float64]:
         out = np.empty(self.n_cells)
