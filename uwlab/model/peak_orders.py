@@ -23,7 +23,7 @@ from scipy import fft as sp_fft
 from scipy.stats import poisson
 
 from uwlab.model.blur import BlurOperator
-from uwlab.model.peak_spread import PeakSpread
+from uwlab.model.peak_spread import PeakSpread, SpreadSum
 
 #: the last order kept (its weight takes the Poisson tail beyond it)
 MAX_ORDER = 12
@@ -50,10 +50,19 @@ def n_orders(m_max: float) -> int:
 def order_weights(m: NDArray[np.float64], n: int) -> NDArray[np.float64]:
     """Poisson weights (n, *m.shape) of orders 1..n for means m, the last order with the
     tail: sum = 1 - exp(-m)."""
-    k = np.arange(1, n + 1).reshape((n,) + (1,) * m.ndim)
-    w = poisson.pmf(k, m[None])
-    w[-1] += poisson.sf(n, m)
-    return np.asarray(w, dtype=np.float64)
+    # the recursion pmf(k) = pmf(k - 1) m / k (scipy's pmf costs 0.4 s per 1280x800x3
+    # call); the last order takes the rest of 1 - exp(-m), so the sum holds to rounding
+    m = np.asarray(m, dtype=np.float64)
+    w = np.empty((n, *m.shape))
+    w[0] = m * np.exp(-m)
+    for k in range(1, n):
+        np.multiply(w[k - 1], m, out=w[k])
+        w[k] *= 1.0 / (k + 1)
+    if n > 1:
+        w[-1] = np.maximum(-np.expm1(-m) - w[:-1].sum(axis=0), 0.0)
+    else:
+        w[0] = -np.expm1(-m)
+    return w
 
 
 def order_kernels(kernel: NDArray[np.float64], n: int, limit: int) -> list[NDArray[np.float64]]:
@@ -65,7 +74,9 @@ def order_kernels(kernel: NDArray[np.float64], n: int, limit: int) -> list[NDArr
     cur = kernel
     for _ in range(1, n):
         r = cur.shape[0] // 2
-        size = 2 * (r + r1) + 1
+        # a fast FFT length (2 (r + r1) + 1 is odd, often with a large prime factor):
+        # the same linear convolution, no wrap-around reaches it
+        size = sp_fft.next_fast_len(2 * (r + r1) + 1, real=True)
         full = sp_fft.irfft2(
             sp_fft.rfft2(cur, s=(size, size)) * sp_fft.rfft2(kernel, s=(size, size)),
             s=(size, size),
@@ -101,6 +112,8 @@ class PeakOrdersBlur(BlurOperator):
         self.kernels = kernels
         self.weights = weights  # (n, N, C)
         self.peaks = [PeakSpread(k, self.shape) for k in kernels]
+        #: the forward spread of every order at once (one inverse FFT)
+        self.spread_sum = SpreadSum(kernels, self.shape)
 
     def outside_rays(self) -> list[NDArray[np.float64]]:
         return self.wide.outside_rays()
@@ -122,8 +135,7 @@ class PeakOrdersBlur(BlurOperator):
         out = self.wide.forward(F, outside, outside_range)
         if self.enabled:
             x = np.asarray(F, dtype=np.float64)
-            for peak, w in zip(self.peaks, self.weights, strict=True):
-                out += peak.apply(x * w, adjoint=False)
+            out += self.spread_sum.apply([x * w for w in self.weights])
         return out
 
     def adjoint(self, Y: NDArray[np.float64]) -> NDArray[np.float64]:
