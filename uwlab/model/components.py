@@ -6,6 +6,7 @@ calibration fit can call these for many waters on one geometry.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -153,28 +154,48 @@ def scatter_irradiance_points(
     quad: Quadrature = Quadrature(),
 ) -> NDArray[np.float64]:
     """E_sc (N, C) [W/m^2]: irradiance at surface points from light scattered once in the water."""
-    if lights.n_lights == 0 or points.shape[0] == 0 or not np.any(water.scattering > 0):
-        return np.zeros((points.shape[0], water.n_channels))
-    pt = PhaseTable.log_uniform(water.phase)
+    return scatter_irradiance_points_waters(points, normals, [water], lights, quad=quad)[:, 0]
+
+
+def scatter_irradiance_points_waters(
+    points: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    waters: Sequence[Water],
+    lights: LightTable,
+    *,
+    quad: Quadrature = Quadrature(),
+) -> NDArray[np.float64]:
+    """E_sc (N, W, C) of each of ``waters`` (the same channels) at the same points, in one
+    pass of the quadrature (its geometry shared: a second water costs about a third of
+    the first)."""
+    nc = waters[0].n_channels
+    if any(w.n_channels != nc for w in waters):
+        raise ValueError("the waters must have the same channels")
+    out = np.zeros((points.shape[0], len(waters), nc))
+    live = [i for i, w in enumerate(waters) if np.any(w.scattering > 0)]
+    if lights.n_lights == 0 or points.shape[0] == 0 or not live:
+        return out
+    tables = [PhaseTable.log_uniform(waters[i].phase) for i in live]
     gx, gw = np.polynomial.legendre.leggauss(quad.isc_nodes)
-    return kernels.illumination_scatter_points(
+    out[:, live] = kernels.illumination_scatter_points(
         np.ascontiguousarray(points, dtype=np.float64),
         np.ascontiguousarray(normals, dtype=np.float64),
-        water.scattering,
-        water.extinction,
+        np.stack([np.asarray(waters[i].scattering, dtype=np.float64) for i in live]),
+        np.stack([np.asarray(waters[i].extinction, dtype=np.float64) for i in live]),
         lights.position,
         lights.axis,
         lights.intensity,
         lights.profile,
-        pt.log_psi0,
-        pt.dlog,
-        pt.log_p,
+        tables[0].log_psi0,
+        tables[0].dlog,
+        np.stack([t.log_p for t in tables]),
         gx,
         gw,
         GAMMA_EDGES,
         quad.isc_phi,
         quad.isc_psi_ratio,
     )
+    return out
 
 
 def interpolate_smooth(
@@ -398,31 +419,48 @@ def scatter_irradiance(
     than ``quad.isc_tol`` and at depth steps (:func:`interpolate_surface_adaptive`);
     ``isc_points = 0`` evaluates every pixel.
     """
+    return scatter_irradiance_waters(geom, [water], quad=quad)[0]
+
+
+def scatter_irradiance_waters(
+    geom: Geometry, waters: Sequence[Water], *, quad: Quadrature = Quadrature()
+) -> list[NDArray[np.float64]]:
+    """:func:`scatter_irradiance` of each of ``waters`` on one grid: the points are
+    evaluated for all waters at once (:func:`scatter_irradiance_points_waters`) and the
+    grid is refined until every water's field meets ``quad.isc_tol``, so each is at least
+    as accurate as alone."""
     h, w = geom.shape
     pts = geom.points
+    nw, nc = len(waters), waters[0].n_channels
 
     def evaluate(idx: NDArray[np.intp]) -> NDArray[np.float64]:
-        return scatter_irradiance_points(
-            pts[idx], geom.hit.normal[idx], water, geom.lights, quad=quad
+        e = scatter_irradiance_points_waters(
+            pts[idx], geom.hit.normal[idx], waters, geom.lights, quad=quad
         )
+        return e.reshape(idx.size, nw * nc)
 
     if quad.isc_points <= 0 or h * w <= 4 * quad.isc_points:
-        out = np.zeros((geom.n_pixels, water.n_channels))
+        out = np.zeros((geom.n_pixels, nw * nc))
         idx = np.nonzero(geom.valid)[0]
         out[idx] = evaluate(idx)
-        return out
-    step = max(4, int(np.ceil(2 * np.sqrt(h * w / quad.isc_points))))
-    return interpolate_surface_adaptive(geom, step, evaluate, water.n_channels, tol=quad.isc_tol)
+    else:
+        step = max(4, int(np.ceil(2 * np.sqrt(h * w / quad.isc_points))))
+        out = interpolate_surface_adaptive(geom, step, evaluate, nw * nc, tol=quad.isc_tol)
+    return [np.ascontiguousarray(out[:, i * nc : (i + 1) * nc]) for i in range(nw)]
 
 
 def scatter_gain(
     geom: Geometry, water: Water, *, quad: Quadrature = Quadrature()
 ) -> NDArray[np.float64]:
     """Diagonal of Gamma_isc (N, C): E_sc / pi * exp(-c D)."""
+    return scatter_gain_of(geom, water, scatter_irradiance(geom, water, quad=quad))
+
+
+def scatter_gain_of(geom: Geometry, water: Water, e_sc: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Gamma_isc (N, C) = E_sc / pi * exp(-c D) of a given E_sc (N, C)."""
     c = water.extinction
-    e = scatter_irradiance(geom, water, quad=quad)
     d = np.where(geom.valid, geom.range, 0.0)
-    g = e / np.pi * np.exp(-d[:, None] * c[None, :])
+    g = e_sc / np.pi * np.exp(-d[:, None] * c[None, :])
     g[~geom.valid] = 0.0
     return g
 
@@ -437,4 +475,7 @@ __all__ = [
     "scatter_gain",
     "scatter_irradiance",
     "scatter_irradiance_points",
+    "scatter_irradiance_points_waters",
+    "scatter_irradiance_waters",
+    "scatter_gain_of",
 ]

@@ -181,7 +181,10 @@ def backscatter_rays(  # type: ignore[no-untyped-def]
 def illumination_scatter_points(  # type: ignore[no-untyped-def]
     pts, nrm, b, c, lpos, laxis, lint, lprof, lp0, dl, logp, gx, gw, gamma_edges, n_phi, psi_ratio
 ):
-    """Irradiance E_sc (N, C) [W/m^2] of light scattered once in the water onto surface points.
+    """Irradiance E_sc (N, W, C) [W/m^2] of light scattered once in the water onto surface
+    points, for W waters at once: b, c (W, C), logp (W, n_psi) (the geometry of the
+    quadrature, its nodes and the lamps' profile sums are shared; each water adds its
+    phase and attenuation per node).
 
     E_sc(x) = int_V b p(psi) I(theta) exp(-c s)/s^2 exp(-c q) max(0, n.(y-x)/q)/q^2 dV(y)
     in spherical coordinates around x with the polar axis towards the light: for the polar
@@ -190,16 +193,16 @@ def illumination_scatter_points(  # type: ignore[no-untyped-def]
     dV/(q^2 s^2) -> dpsi dphi dgamma / L, which removes both 1/q^2 and 1/s^2 singularities.
     """
     n = pts.shape[0]
-    nc = b.size
+    nw, nc = b.shape
     nk = lpos.shape[0]
-    out = np.zeros((n, nc))
+    out = np.zeros((n, nw, nc))
     ng = gx.size
     ne = gamma_edges.size
     dphi = 2.0 * math.pi / n_phi
     for i in nb.prange(n):
         x = pts[i]
         nn = nrm[i]
-        acc = np.zeros(nc)
+        acc = np.zeros((nw, nc))
         wdir = np.empty(n_phi)
         o_ax = np.empty(n_phi)
         for k in range(nk):
@@ -227,7 +230,7 @@ def illumination_scatter_points(  # type: ignore[no-untyped-def]
             e2y = wz * e1x - wx * e1z
             e2z = wx * e1y - wy * e1x
             w_ax = wx * ax[0] + wy * ax[1] + wz * ax[2]
-            acc_k = np.zeros(nc)
+            acc_k = np.zeros((nw, nc))
             for ge in range(ne - 1):
                 g0 = gamma_edges[ge]
                 g1 = gamma_edges[ge + 1]
@@ -272,7 +275,6 @@ def illumination_scatter_points(  # type: ignore[no-untyped-def]
                                 continue
                             q = L * math.sin(psi - gam) / spsi
                             s = L * sg / spsi
-                            p = phase_at(psi, lp0, dl, logp)
                             # (x + q o - xi) . ax = q (o . ax) - L (w . ax)
                             rsum = 0.0
                             for jp in range(n_up):
@@ -285,13 +287,16 @@ def illumination_scatter_points(  # type: ignore[no-untyped-def]
                                     rsum += wdir[jp] * rel
                             if rsum <= 0.0:
                                 continue
-                            base = wp * p * rsum
-                            for ch in range(nc):
-                                acc_k[ch] += base * math.exp(-c[ch] * (s + q))
+                            for iw in range(nw):
+                                base = wp * phase_at(psi, lp0, dl, logp[iw]) * rsum
+                                for ch in range(nc):
+                                    acc_k[iw, ch] += base * math.exp(-c[iw, ch] * (s + q))
                         lo = hi
                         step *= psi_ratio
+            for iw in range(nw):
+                for ch in range(nc):
+                    acc[iw, ch] += acc_k[iw, ch] * b[iw, ch] * lint[k, ch] / L
+        for iw in range(nw):
             for ch in range(nc):
-                acc[ch] += acc_k[ch] * b[ch] * lint[k, ch] / L
-        for ch in range(nc):
-            out[i, ch] = acc[ch]
+                out[i, iw, ch] = acc[iw, ch]
     return out

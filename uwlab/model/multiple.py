@@ -249,7 +249,7 @@ class AllOrdersAssembly(ModelAssembly):
         """
         geom, water, quad = self.geom, self.waters.scattered, self.quad
         h, w = geom.shape
-        if quad.isc_points <= 0 or h * w <= 4 * quad.isc_points or has_depth_map(self.scene):
+        if self.scatter_on_single_grid():
             return comp.scatter_irradiance(geom, water, quad=quad)
         pts = geom.points
 
@@ -262,6 +262,14 @@ class AllOrdersAssembly(ModelAssembly):
         return comp.interpolate_smooth(
             geom, step, evaluate, water.n_channels, surface_only=True, range_tol=0.15
         )
+
+    def scatter_on_single_grid(self) -> bool:
+        """:attr:`scatter_irradiance` is on single scattering's grid (depth maps, small
+        images, ``isc_points = 0``): :func:`uwlab.model.render` then evaluates both waters
+        in one pass (:func:`~uwlab.model.components.scatter_irradiance_waters`)."""
+        h, w = self.geom.shape
+        q = self.quad
+        return q.isc_points <= 0 or h * w <= 4 * q.isc_points or has_depth_map(self.scene)
 
     @cached_property
     def scatter_gain(self) -> NDArray[np.float64]:

@@ -89,6 +89,25 @@ def _multiple_term(
     return out
 
 
+def _share_scatter_irradiance(single: ModelAssembly, every: AllOrdersAssembly) -> None:
+    """Where the all-orders E_sc is on single scattering's error-controlled grid (depth
+    maps), evaluate both waters' E_sc in one pass on one grid and keep them in both
+    assemblies (their cached ``scatter_gain`` / ``scatter_irradiance``): the second
+    water costs about a third of the first, not all of it."""
+    if (
+        not every.scatter_on_single_grid()
+        or "scatter_gain" in single.__dict__
+        or "scatter_irradiance" in every.__dict__
+    ):
+        return
+    water = single.scene.water
+    e_single, e_every = comp.scatter_irradiance_waters(
+        single.geom, [water, every.waters.scattered], quad=single.quad
+    )
+    single.__dict__["scatter_gain"] = comp.scatter_gain_of(single.geom, water, e_single)
+    every.__dict__["scatter_irradiance"] = e_every
+
+
 def render(
     scene: Scene,
     *,
@@ -179,8 +198,11 @@ def render(
             bs[edges] = _supersampled_backscatter(scene, edges, ss, quad)
         out["backscatter"] = bs
         lap("backscatter")
+    every = AllOrdersAssembly(scene, geom, quad) if "multiple" in wanted else None
     if "illumination_scatter" in wanted:
         say("illumination_scatter")
+        if every is not None:
+            _share_scatter_irradiance(parts, every)
         out["illumination_scatter"] = albedo * parts.scatter_gain
         lap("illumination_scatter")
     if "blur" in wanted:
@@ -192,7 +214,7 @@ def render(
         lap("blur")
     if "multiple" in wanted:
         say("multiple")
-        every = AllOrdersAssembly(scene, geom, quad)
+        assert every is not None
         fast_blur = out.get("blur") if quality == "fast" else None
         out["multiple"] = _multiple_term(parts, every, fast_blur)
         lap("multiple")
