@@ -81,3 +81,25 @@ def test_broken_calibrate_subcommand_fails_loudly(broken_module, monkeypatch, ca
     monkeypatch.delenv("UWLAB_DEBUG", raising=False)
     assert main(["simulate", "--help"]) == 1
     assert broken_module in capsys.readouterr().err
+
+
+def test_restore_parser_lists_every_solver():
+    """`uwlab restore --method` offers exactly the solvers (a literal list, so that
+    building the parser does not import them)."""
+    from uwlab.cli.restore import METHOD_NAMES
+    from uwlab.restore.solvers import METHODS
+
+    assert sorted(METHOD_NAMES) == sorted(METHODS)
+
+
+def test_building_the_parser_does_not_import_the_solvers():
+    """Every command builds the whole parser: the restoration stack (a second of imports)
+    stays out of `uwlab simulate`'s start-up."""
+    import subprocess
+
+    code = (
+        "import sys; from uwlab.cli.main import build_parser; build_parser(); "
+        "print(sorted(m for m in sys.modules if m.startswith('uwlab.restore')))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout

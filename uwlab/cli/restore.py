@@ -25,9 +25,12 @@ def _option(text: str) -> tuple[str, Any]:
     return key.replace("-", "_"), value
 
 
-def add_parser(subparsers: Any) -> argparse.ArgumentParser:
-    from uwlab.restore.solvers import METHODS
+#: the solvers' names (:data:`uwlab.restore.solvers.METHODS`, checked by a test): the
+#: parser is built by every command, and importing the solvers costs a second of start-up
+METHOD_NAMES = ("direct", "richardson-lucy", "tikhonov", "tv", "wiener")
 
+
+def add_parser(subparsers: Any) -> argparse.ArgumentParser:
     p = subparsers.add_parser("restore", help=HELP, description=__doc__.splitlines()[0])
     p.add_argument("images", nargs="+", metavar="IMAGES", help="PNG, TIFF or camera RAW files")
     p.add_argument("--rig", required=True, help="rig.toml (camera, sensor, lights)")
@@ -44,7 +47,7 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="capture session: depth from each frame's board pose (sidecar target)",
     )
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--method", default="tv", choices=sorted(METHODS), help="solver (default tv)")
+    p.add_argument("--method", default="tv", choices=METHOD_NAMES, help="solver (default tv)")
     p.add_argument(
         "--option",
         "-O",
