@@ -37,7 +37,9 @@ the same metric.
 The step table times the paper's single scattering (``orders = "single"``); the orders
 table prints, per scene, the render with ``orders = "single"`` and ``"multiple"`` (wall and
 CPU seconds, best of ``--repeat``), their CPU ratio (issue 10: at most 1.5), and the
-operator build with both orders (wall) and its ratio.
+operator build with both orders (wall) and its ratio; the multiple model once per
+``--peak-orders`` setting (default both: every order of the forward peak's spread off and
+on, whatever the library's default).
 
 CLI (issue 12: 1 s through the command line after the first run): per ``--cli-scenes``
 scene, the scene is written as scene.toml (``dump_scene``) and ``python -m uwlab simulate``
@@ -46,6 +48,7 @@ sys of the child) are printed ("CLI second run"), the first only pays numba's ca
 
 Usage: python bench/simulate.py [--size 1280x800] [--scenes fronto-hg,tilted-ff]
        [--repeat 3] [--cli-scenes fronto-hg,tilted-ff,depth-hg] [--no-orders]
+       [--peak-orders default|on|off|both]
        [--mitsuba] [--mitsuba-size 80x50] [--mitsuba-ref-spp 4096]
 """
 
@@ -65,6 +68,7 @@ from pathlib import Path
 
 import numpy as np
 
+import uwlab.model.multiple as multiple_module
 from uwlab.model import COMPONENTS, build_operator, render
 from uwlab.optics import Water
 from uwlab.optics.phase import (
@@ -247,28 +251,39 @@ def blur_breakdown(scene: Scene) -> dict[str, float]:
     return res
 
 
-def orders_table(names: list[str], width: int, height: int, repeat: int) -> None:
-    """Per scene: render (wall / cpu) and operator build (wall) with both orders (issue 10)."""
+def orders_table(
+    names: list[str], width: int, height: int, repeat: int, peak_orders: list[bool]
+) -> None:
+    """Per scene: render (wall / cpu) and operator build (wall) with both orders (issue 10),
+    the multiple model with each of ``peak_orders`` (every order of the forward peak's
+    spread, :data:`uwlab.model.multiple.PEAK_ORDERS`)."""
     print(
         "orders (issue 10): render best-of wall / cpu s, operator build wall s; "
-        "ratio = multiple / single (target <= 1.5)"
+        "ratio = multiple / single (target <= 1.5); peak = every order of the peak's spread"
     )
     print(
-        f"  {'scene':<18}{'single':>15}{'multiple':>15}{'ratio':>7}"
+        f"  {'scene':<18}{'peak':>5}{'single':>15}{'multiple':>15}{'ratio':>7}"
         f"{'op single':>11}{'op multiple':>13}{'ratio':>7}"
     )
-    for name in names:
-        scene = bench_scene(name, width, height)
-        ws, cs = time_render(scene, repeat, orders="single")
-        wm, cm = time_render(scene, repeat, orders="multiple")
-        op_s = time_operator(scene, repeat, "single")
-        op_m = time_operator(scene, repeat, "multiple")
-        print(
-            f"  {name:<18}{ws['total']:>7.2f}/{cs['total']:<7.2f}{wm['total']:>7.2f}/"
-            f"{cm['total']:<7.2f}{cm['total'] / cs['total']:>7.2f}"
-            f"{op_s:>11.2f}{op_m:>13.2f}{op_m / op_s:>7.2f}",
-            flush=True,
-        )
+    default = multiple_module.PEAK_ORDERS
+    try:
+        for name in names:
+            scene = bench_scene(name, width, height)
+            ws, cs = time_render(scene, repeat, orders="single")
+            op_s = time_operator(scene, repeat, "single")
+            for po in peak_orders:
+                multiple_module.PEAK_ORDERS = po
+                wm, cm = time_render(scene, repeat, orders="multiple")
+                op_m = time_operator(scene, repeat, "multiple")
+                print(
+                    f"  {name:<18}{'on' if po else 'off':>5}{ws['total']:>7.2f}/"
+                    f"{cs['total']:<7.2f}{wm['total']:>7.2f}/"
+                    f"{cm['total']:<7.2f}{cm['total'] / cs['total']:>7.2f}"
+                    f"{op_s:>11.2f}{op_m:>13.2f}{op_m / op_s:>7.2f}",
+                    flush=True,
+                )
+    finally:
+        multiple_module.PEAK_ORDERS = default
 
 
 def cli_runs(scene: Scene, orders: str, workdir: Path) -> list[tuple[float, float]]:
@@ -381,6 +396,12 @@ def main() -> None:
     ap.add_argument("--scenes", default=",".join(SCENES))
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--no-orders", action="store_true", help="skip single vs multiple (issue 10)")
+    ap.add_argument(
+        "--peak-orders",
+        choices=("default", "on", "off", "both"),
+        default="both",
+        help="the multiple model's PEAK_ORDERS in the orders table (default: both rows)",
+    )
     ap.add_argument("--cli-scenes", default="fronto-hg,tilted-ff,depth-hg")
     ap.add_argument("--no-cli", action="store_true", help="skip the CLI runs")
     ap.add_argument(
@@ -428,7 +449,13 @@ def main() -> None:
         ratio = totals["fronto-hg"] / TARGET_S
         print(f"fronto-hg cpu total / target ({TARGET_S:.0f} s): {ratio:.2f}")
     if not args.no_orders:
-        orders_table(args.scenes.split(","), w, h, args.repeat)
+        po = {
+            "default": [bool(multiple_module.PEAK_ORDERS)],
+            "on": [True],
+            "off": [False],
+            "both": [False, True],
+        }[args.peak_orders]
+        orders_table(args.scenes.split(","), w, h, args.repeat, po)
     if not args.no_cli:
         cli_table(args.cli_scenes.split(","), w, h)
     if args.mitsuba:
