@@ -102,28 +102,47 @@ def backscatter_rays(
     quad: Quadrature = Quadrature(),
 ) -> NDArray[np.float64]:
     """Backscatter radiance (N, C) along rays from the pinhole up to range ``tmax`` (inf ok)."""
-    pt = PhaseTable.log_uniform(water.phase)
+    return backscatter_rays_waters(dirs, tmax, [water], lights, quad=quad)[:, 0]
+
+
+def backscatter_rays_waters(
+    dirs: NDArray[np.float64],
+    tmax: NDArray[np.float64],
+    waters: Sequence[Water],
+    lights: LightTable,
+    *,
+    quad: Quadrature = Quadrature(),
+) -> NDArray[np.float64]:
+    """Backscatter (N, W, C) of each of ``waters`` (the same channels) along the same rays,
+    in one pass of the quadrature (the second water costs about half the first)."""
+    nc = waters[0].n_channels
+    if any(w.n_channels != nc for w in waters):
+        raise ValueError("the waters must have the same channels")
+    out = np.zeros((dirs.shape[0], len(waters), nc))
+    live = [i for i, w in enumerate(waters) if np.any(w.scattering > 0)]
+    if lights.n_lights == 0 or dirs.shape[0] == 0 or not live:
+        return out
+    tables = [PhaseTable.log_uniform(waters[i].phase) for i in live]
     gx, gw = np.polynomial.legendre.leggauss(quad.bs_nodes)
-    if lights.n_lights == 0 or not np.any(water.scattering > 0):
-        return np.zeros((dirs.shape[0], water.n_channels))
-    return kernels.backscatter_rays(
+    out[:, live] = kernels.backscatter_rays(
         np.ascontiguousarray(dirs, dtype=np.float64),
         np.ascontiguousarray(tmax, dtype=np.float64),
-        water.scattering,
-        water.extinction,
+        np.stack([np.asarray(waters[i].scattering, dtype=np.float64) for i in live]),
+        np.stack([np.asarray(waters[i].extinction, dtype=np.float64) for i in live]),
         lights.position,
         lights.axis,
         lights.intensity,
         lights.profile,
         lights.support,
         lights.kink,
-        pt.log_psi0,
-        pt.dlog,
-        pt.log_p,
+        tables[0].log_psi0,
+        tables[0].dlog,
+        np.stack([t.log_p for t in tables]),
         gx,
         gw,
         quad.bs_max_width,
     )
+    return out
 
 
 def backscatter(
@@ -134,15 +153,28 @@ def backscatter(
     Smooth wherever the range is: evaluated every ``quad.bs_step`` pixels and interpolated
     (:func:`interpolate_smooth`), directly at range discontinuities.
     """
+    return backscatter_waters(geom, [water], quad=quad)[0]
+
+
+def backscatter_waters(
+    geom: Geometry, waters: Sequence[Water], *, quad: Quadrature = Quadrature()
+) -> list[NDArray[np.float64]]:
+    """:func:`backscatter` of each of ``waters``, in one pass on the same pixels (the grid
+    and the pixels evaluated directly depend on the geometry only: each is what it is
+    alone)."""
+    nw, nc = len(waters), waters[0].n_channels
 
     def evaluate(idx: NDArray[np.intp]) -> NDArray[np.float64]:
-        return backscatter_rays(geom.rays[idx], geom.range[idx], water, geom.lights, quad=quad)
+        e = backscatter_rays_waters(geom.rays[idx], geom.range[idx], waters, geom.lights, quad=quad)
+        return e.reshape(idx.size, nw * nc)
 
     if quad.bs_step <= 1:
-        return evaluate(np.arange(geom.n_pixels))
-    return interpolate_smooth(
-        geom, quad.bs_step, evaluate, water.n_channels, surface_only=False, range_tol=0.01
-    )
+        out = evaluate(np.arange(geom.n_pixels))
+    else:
+        out = interpolate_smooth(
+            geom, quad.bs_step, evaluate, nw * nc, surface_only=False, range_tol=0.01
+        )
+    return [np.ascontiguousarray(out[:, i * nc : (i + 1) * nc]) for i in range(nw)]
 
 
 def scatter_irradiance_points(
@@ -469,6 +501,8 @@ __all__ = [
     "Quadrature",
     "backscatter",
     "backscatter_rays",
+    "backscatter_rays_waters",
+    "backscatter_waters",
     "direct_gain",
     "emission_direct",
     "light_geometry",

@@ -88,12 +88,14 @@ def backscatter_rays(  # type: ignore[no-untyped-def]
     which turns dt / s^2 into dphi / h, on Gauss-Legendre panels split at the light's cone
     boundaries and graded towards small scattering angles.
 
-    dirs (N, 3), tmax (N,) (inf allowed); returns (N, C).
+    dirs (N, 3), tmax (N,) (inf allowed); b, c (W, C) and logp (W, n_psi) of W waters
+    (the nodes, the geometry and the lamps' profile are shared; each water adds its phase
+    and attenuation per node); returns (N, W, C).
     """
     n = dirs.shape[0]
-    nc = b.size
+    nw, nc = b.shape
     nk = lpos.shape[0]
-    out = np.zeros((n, nc))
+    out = np.zeros((n, nw, nc))
     ng = gx.size
     for i in nb.prange(n):
         d = dirs[i]
@@ -138,7 +140,7 @@ def backscatter_rays(  # type: ignore[no-untyped-def]
                     m += 1
                     g *= 3.0
             edges = np.sort(phis[:m])
-            acc = np.zeros(nc)
+            acc = np.zeros((nw, nc))
             for e in range(m - 1):
                 a0 = edges[e]
                 a1 = edges[e + 1]
@@ -168,12 +170,14 @@ def backscatter_rays(  # type: ignore[no-untyped-def]
                         rel = profile_at(cos_t, lprof[k])
                         if rel <= 0.0:
                             continue
-                        p = phase_at(phi + HALF_PI, lp0, dl, logp)
-                        base = w * rel * p / h
-                        for ch in range(nc):
-                            acc[ch] += base * lint[k, ch] * math.exp(-c[ch] * (s + t))
-            for ch in range(nc):
-                out[i, ch] += acc[ch] * b[ch]
+                        wrh = w * rel / h
+                        for iw in range(nw):
+                            base = wrh * phase_at(phi + HALF_PI, lp0, dl, logp[iw])
+                            for ch in range(nc):
+                                acc[iw, ch] += base * lint[k, ch] * math.exp(-c[iw, ch] * (s + t))
+            for iw in range(nw):
+                for ch in range(nc):
+                    out[i, iw, ch] += acc[iw, ch] * b[iw, ch]
     return out
 
 

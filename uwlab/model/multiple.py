@@ -278,9 +278,14 @@ class AllOrdersAssembly(ModelAssembly):
         g[~geom.valid] = 0.0
         return g
 
+    def backscatter_water(self) -> Water:
+        """The water whose single-scattering backscatter is :attr:`backscatter`
+        (:func:`uwlab.model.render` evaluates it with the true water's in one pass)."""
+        return self.waters.scattered
+
     @cached_property
     def backscatter(self) -> NDArray[np.float64]:
-        return comp.backscatter(self.geom, self.waters.scattered, quad=self.quad)
+        return comp.backscatter(self.geom, self.backscatter_water(), quad=self.quad)
 
     @cached_property
     def blur(self) -> BlurOperator:

@@ -108,6 +108,18 @@ def _share_scatter_irradiance(single: ModelAssembly, every: AllOrdersAssembly) -
     every.__dict__["scatter_irradiance"] = e_every
 
 
+def _share_backscatter(single: ModelAssembly, every: AllOrdersAssembly) -> None:
+    """Evaluate both models' backscatter (the true and the scattered water,
+    :meth:`AllOrdersAssembly.backscatter_water`) in one pass on the same pixels and keep
+    each in its assembly (cached ``backscatter``): each is what it is alone."""
+    if "backscatter" in single.__dict__ or "backscatter" in every.__dict__:
+        return
+    both = comp.backscatter_waters(
+        single.geom, [single.scene.water, every.backscatter_water()], quad=single.quad
+    )
+    single.__dict__["backscatter"], every.__dict__["backscatter"] = both
+
+
 def render(
     scene: Scene,
     *,
@@ -191,14 +203,16 @@ def render(
             direct[edges] = footprint_direct(scene, edges, ss)
         out["direct"] = direct
         lap("direct")
+    every = AllOrdersAssembly(scene, geom, quad) if "multiple" in wanted else None
     if need_bs:
         say("backscatter")
+        if every is not None:
+            _share_backscatter(parts, every)
         bs = parts.backscatter.copy()
         if edges.size and not has_depth_map(scene):
             bs[edges] = _supersampled_backscatter(scene, edges, ss, quad)
         out["backscatter"] = bs
         lap("backscatter")
-    every = AllOrdersAssembly(scene, geom, quad) if "multiple" in wanted else None
     if "illumination_scatter" in wanted:
         say("illumination_scatter")
         if every is not None:
