@@ -94,12 +94,13 @@ def test_restore_parser_lists_every_solver():
 
 def test_building_the_parser_does_not_import_the_solvers():
     """Every command builds the whole parser: the restoration stack (a second of imports)
-    stays out of `uwlab simulate`'s start-up."""
+    and scipy.stats (0.5 s) stay out of `uwlab simulate`'s start-up."""
     import subprocess
 
     code = (
         "import sys; from uwlab.cli.main import build_parser; build_parser(); "
-        "print(sorted(m for m in sys.modules if m.startswith('uwlab.restore')))"
+        "import uwlab.model.render, uwlab.model.multiple; "
+        "print(sorted(m for m in sys.modules if m.startswith(('uwlab.restore', 'scipy.stats'))))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]", out.stdout

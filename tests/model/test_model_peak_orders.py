@@ -23,6 +23,21 @@ def test_order_weights_sum_to_the_peak_share_and_are_poisson():
     assert n_orders(3.0) >= 9  # Poisson(3) beyond 8: 0.4 %
 
 
+def test_order_weights_and_orders_match_scipy_poisson():
+    """The recursion and the tail (no scipy.stats at start-up) against scipy's Poisson."""
+    from scipy.stats import poisson
+
+    m = np.concatenate([[0.0], np.geomspace(1e-6, 60.0, 400)])
+    for n in (1, 2, 5, 12):
+        k = np.arange(1, n + 1)[:, None]
+        ref = poisson.pmf(k, m[None])
+        ref[-1] += poisson.sf(n, m)
+        np.testing.assert_allclose(order_weights(m, n), ref, rtol=1e-9, atol=1e-15)
+    for x in m[1:]:
+        want = next((n for n in range(1, 12) if poisson.sf(n, x) <= 2e-3), 12)
+        assert n_orders(float(x)) == want, x
+
+
 def _second_moment(k: np.ndarray) -> float:
     r = k.shape[0] // 2
     y, x = np.mgrid[-r : r + 1, -r : r + 1]

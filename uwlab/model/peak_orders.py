@@ -17,10 +17,11 @@ ones too dark).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 from scipy import fft as sp_fft
-from scipy.stats import poisson
 
 from uwlab.model.blur import BlurOperator
 from uwlab.model.peak_spread import PeakSpread, SpreadSum
@@ -42,9 +43,20 @@ def n_orders(m_max: float) -> int:
     if not np.isfinite(m_max) or m_max <= 0.0:
         return 1
     n = 1
-    while n < MAX_ORDER and float(poisson.sf(n, m_max)) > TAIL:
+    while n < MAX_ORDER and _poisson_sf(n, m_max) > TAIL:
         n += 1
     return n
+
+
+def _poisson_sf(n: int, m: float) -> float:
+    """P(X > n) for X ~ Poisson(m), by the sum of the first n + 1 terms (absolute error
+    ~1e-16, against a tail of ``TAIL``; scipy.stats costs 0.5 s of start-up)."""
+    term = math.exp(-m)
+    cdf = term
+    for k in range(1, n + 1):
+        term *= m / k
+        cdf += term
+    return max(1.0 - cdf, 0.0)
 
 
 def order_weights(m: NDArray[np.float64], n: int) -> NDArray[np.float64]:
