@@ -227,19 +227,19 @@ def blur_breakdown(scene: Scene) -> dict[str, float]:
         blur._near(flux, adjoint=False)
         t4 = time.process_time()
         n_pts = [0]
-        orig = comp.scatter_irradiance_points
+        orig = comp.scatter_irradiance_points_waters
 
         def counting(points, *a, _n=n_pts, _f=orig, **k):  # type: ignore[no-untyped-def]
             _n[0] += points.shape[0]
             return _f(points, *a, **k)
 
-        comp.scatter_irradiance_points = counting  # type: ignore[assignment]
+        comp.scatter_irradiance_points_waters = counting  # type: ignore[assignment]
         try:
             t5 = time.process_time()
             _ = parts.scatter_gain
             t6 = time.process_time()
         finally:
-            comp.scatter_irradiance_points = orig  # type: ignore[assignment]
+            comp.scatter_irradiance_points_waters = orig  # type: ignore[assignment]
         res = {
             "build": t1 - t0,
             "outside": t2 - t1,

@@ -58,19 +58,20 @@ def step_scene(width: int = 96, height: int = 64) -> Scene:
 def _fast_and_pointwise(scene: Scene) -> tuple[np.ndarray, np.ndarray, int, object]:
     geom = trace(scene)
     calls: list[int] = []
-    orig = comp.scatter_irradiance_points
+    orig = comp.scatter_irradiance_points_waters
 
     def counting(points, *a, **k):  # type: ignore[no-untyped-def]
         calls.append(points.shape[0])
         return orig(points, *a, **k)
 
     mp = pytest.MonkeyPatch()
-    mp.setattr(comp, "scatter_irradiance_points", counting)
+    mp.setattr(comp, "scatter_irradiance_points_waters", counting)
     try:
         fast = comp.scatter_irradiance(geom, scene.water)
     finally:
         mp.undo()
     ref = comp.scatter_irradiance(geom, scene.water, quad=comp.Quadrature(isc_points=0))
+    assert calls, "the point evaluations were not counted"
     return fast, ref, sum(calls), geom
 
 
@@ -104,3 +105,32 @@ def test_depth_step_is_not_interpolated_across():
     assert np.quantile(err, 0.9) < P90_TOL, np.quantile(err, 0.9)
     assert err.max() < MAX_TOL, err.max()
     assert n_points < fast.shape[0]
+
+
+def test_two_waters_in_one_pass_are_each_what_they_are_alone():
+    """render's depth maps evaluate single scattering's and the all-orders model's E_sc
+    (and both backscatters) in one pass: the same points give the same numbers as each
+    water alone, and the shared grid meets the tolerance for both."""
+    from uwlab.model.similar_waters import SimilarWaters
+
+    scene = step_scene()
+    geom = trace(scene)
+    other = SimilarWaters.of(WATER).scattered
+    idx = np.nonzero(geom.valid)[0][::7]
+    pts, nrm = geom.points[idx], geom.hit.normal[idx]
+    both = comp.scatter_irradiance_points_waters(pts, nrm, [WATER, other], geom.lights)
+    for i, w in enumerate((WATER, other)):
+        alone = comp.scatter_irradiance_points(pts, nrm, w, geom.lights)
+        np.testing.assert_allclose(both[:, i], alone, rtol=1e-13, atol=0)
+        bs_alone = comp.backscatter_rays(geom.rays[idx], geom.range[idx], w, geom.lights)
+        bs_both = comp.backscatter_rays_waters(
+            geom.rays[idx], geom.range[idx], [WATER, other], geom.lights
+        )[:, i]
+        np.testing.assert_allclose(bs_both, bs_alone, rtol=1e-13, atol=0)
+    assert np.any(np.abs(both[:, 0] - both[:, 1]) > 0.05 * both[:, 0])  # distinct waters
+    fields = comp.scatter_irradiance_waters(geom, [WATER, other])
+    for w, fast in zip((WATER, other), fields, strict=True):
+        ref = comp.scatter_irradiance(geom, w, quad=comp.Quadrature(isc_points=0))
+        err = _rel(fast, ref)
+        assert np.quantile(err, 0.9) < P90_TOL, np.quantile(err, 0.9)
+        assert err.max() < MAX_TOL, err.max()
