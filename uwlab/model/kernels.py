@@ -88,12 +88,14 @@ def backscatter_rays(  # type: ignore[no-untyped-def]
     which turns dt / s^2 into dphi / h, on Gauss-Legendre panels split at the light's cone
     boundaries and graded towards small scattering angles.
 
-    dirs (N, 3), tmax (N,) (inf allowed); returns (N, C).
+    dirs (N, 3), tmax (N,) (inf allowed); b, c (W, C) and logp (W, n_psi) of W waters
+    (the nodes, the geometry and the lamps' profile are shared; each water adds its phase
+    and attenuation per node); returns (N, W, C).
     """
     n = dirs.shape[0]
-    nc = b.size
+    nw, nc = b.shape
     nk = lpos.shape[0]
-    out = np.zeros((n, nc))
+    out = np.zeros((n, nw, nc))
     ng = gx.size
     for i in nb.prange(n):
         d = dirs[i]
@@ -138,7 +140,7 @@ def backscatter_rays(  # type: ignore[no-untyped-def]
                     m += 1
                     g *= 3.0
             edges = np.sort(phis[:m])
-            acc = np.zeros(nc)
+            acc = np.zeros((nw, nc))
             for e in range(m - 1):
                 a0 = edges[e]
                 a1 = edges[e + 1]
@@ -168,12 +170,14 @@ def backscatter_rays(  # type: ignore[no-untyped-def]
                         rel = profile_at(cos_t, lprof[k])
                         if rel <= 0.0:
                             continue
-                        p = phase_at(phi + HALF_PI, lp0, dl, logp)
-                        base = w * rel * p / h
-                        for ch in range(nc):
-                            acc[ch] += base * lint[k, ch] * math.exp(-c[ch] * (s + t))
-            for ch in range(nc):
-                out[i, ch] += acc[ch] * b[ch]
+                        wrh = w * rel / h
+                        for iw in range(nw):
+                            base = wrh * phase_at(phi + HALF_PI, lp0, dl, logp[iw])
+                            for ch in range(nc):
+                                acc[iw, ch] += base * lint[k, ch] * math.exp(-c[iw, ch] * (s + t))
+            for iw in range(nw):
+                for ch in range(nc):
+                    out[i, iw, ch] += acc[iw, ch] * b[iw, ch]
     return out
 
 
@@ -181,7 +185,10 @@ def backscatter_rays(  # type: ignore[no-untyped-def]
 def illumination_scatter_points(  # type: ignore[no-untyped-def]
     pts, nrm, b, c, lpos, laxis, lint, lprof, lp0, dl, logp, gx, gw, gamma_edges, n_phi, psi_ratio
 ):
-    """Irradiance E_sc (N, C) [W/m^2] of light scattered once in the water onto surface points.
+    """Irradiance E_sc (N, W, C) [W/m^2] of light scattered once in the water onto surface
+    points, for W waters at once: b, c (W, C), logp (W, n_psi) (the geometry of the
+    quadrature, its nodes and the lamps' profile sums are shared; each water adds its
+    phase and attenuation per node).
 
     E_sc(x) = int_V b p(psi) I(theta) exp(-c s)/s^2 exp(-c q) max(0, n.(y-x)/q)/q^2 dV(y)
     in spherical coordinates around x with the polar axis towards the light: for the polar
@@ -190,16 +197,16 @@ def illumination_scatter_points(  # type: ignore[no-untyped-def]
     dV/(q^2 s^2) -> dpsi dphi dgamma / L, which removes both 1/q^2 and 1/s^2 singularities.
     """
     n = pts.shape[0]
-    nc = b.size
+    nw, nc = b.shape
     nk = lpos.shape[0]
-    out = np.zeros((n, nc))
+    out = np.zeros((n, nw, nc))
     ng = gx.size
     ne = gamma_edges.size
     dphi = 2.0 * math.pi / n_phi
     for i in nb.prange(n):
         x = pts[i]
         nn = nrm[i]
-        acc = np.zeros(nc)
+        acc = np.zeros((nw, nc))
         wdir = np.empty(n_phi)
         o_ax = np.empty(n_phi)
         for k in range(nk):
@@ -227,7 +234,7 @@ def illumination_scatter_points(  # type: ignore[no-untyped-def]
             e2y = wz * e1x - wx * e1z
             e2z = wx * e1y - wy * e1x
             w_ax = wx * ax[0] + wy * ax[1] + wz * ax[2]
-            acc_k = np.zeros(nc)
+            acc_k = np.zeros((nw, nc))
             for ge in range(ne - 1):
                 g0 = gamma_edges[ge]
                 g1 = gamma_edges[ge + 1]
@@ -272,7 +279,6 @@ def illumination_scatter_points(  # type: ignore[no-untyped-def]
                                 continue
                             q = L * math.sin(psi - gam) / spsi
                             s = L * sg / spsi
-                            p = phase_at(psi, lp0, dl, logp)
                             # (x + q o - xi) . ax = q (o . ax) - L (w . ax)
                             rsum = 0.0
                             for jp in range(n_up):
@@ -285,13 +291,16 @@ def illumination_scatter_points(  # type: ignore[no-untyped-def]
                                     rsum += wdir[jp] * rel
                             if rsum <= 0.0:
                                 continue
-                            base = wp * p * rsum
-                            for ch in range(nc):
-                                acc_k[ch] += base * math.exp(-c[ch] * (s + q))
+                            for iw in range(nw):
+                                base = wp * phase_at(psi, lp0, dl, logp[iw]) * rsum
+                                for ch in range(nc):
+                                    acc_k[iw, ch] += base * math.exp(-c[iw, ch] * (s + q))
                         lo = hi
                         step *= psi_ratio
+            for iw in range(nw):
+                for ch in range(nc):
+                    acc[iw, ch] += acc_k[iw, ch] * b[iw, ch] * lint[k, ch] / L
+        for iw in range(nw):
             for ch in range(nc):
-                acc[ch] += acc_k[ch] * b[ch] * lint[k, ch] / L
-        for ch in range(nc):
-            out[i, ch] = acc[ch]
+                out[i, iw, ch] = acc[iw, ch]
     return out

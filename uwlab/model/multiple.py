@@ -278,7 +278,7 @@ class AllOrdersAssembly(ModelAssembly):
         """
         geom, water, quad = self.geom, self.waters.scattered, self.quad
         h, w = geom.shape
-        if quad.isc_points <= 0 or h * w <= 4 * quad.isc_points or has_depth_map(self.scene):
+        if self.scatter_on_single_grid():
             return comp.scatter_irradiance(geom, water, quad=quad)
         pts = geom.points
 
@@ -292,6 +292,14 @@ class AllOrdersAssembly(ModelAssembly):
             geom, step, evaluate, water.n_channels, surface_only=True, range_tol=0.15
         )
 
+    def scatter_on_single_grid(self) -> bool:
+        """:attr:`scatter_irradiance` is on single scattering's grid (depth maps, small
+        images, ``isc_points = 0``): :func:`uwlab.model.render` then evaluates both waters
+        in one pass (:func:`~uwlab.model.components.scatter_irradiance_waters`)."""
+        h, w = self.geom.shape
+        q = self.quad
+        return q.isc_points <= 0 or h * w <= 4 * q.isc_points or has_depth_map(self.scene)
+
     @cached_property
     def scatter_gain(self) -> NDArray[np.float64]:
         geom = self.geom
@@ -299,14 +307,28 @@ class AllOrdersAssembly(ModelAssembly):
         g[~geom.valid] = 0.0
         return g
 
+    def backscatter_water(self) -> Water:
+        """The water of the volume light's first wide-angle scattering: the scattered
+        water, or with :attr:`double_backscatter` the quasi-direct one (c1)
+        (:func:`uwlab.model.render` evaluates it with the true water's in one pass)."""
+        return self.waters.direct if self.double_backscatter else self.waters.scattered
+
+    def with_second_order(self, first: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The volume light from its first wide-angle scattering ``first`` (the
+        backscatter of :meth:`backscatter_water`): plus the second one explicit
+        (:func:`volume_light`) when :attr:`double_backscatter`."""
+        if not self.double_backscatter:
+            return first
+        return first + double_backscatter(self.geom, self.waters.scattered, quad=self.quad)
+
     @cached_property
     def backscatter(self) -> NDArray[np.float64]:
         """The volume light: one wide-angle scattering with quasi-direct legs,
         backscatter(b1 p1, c1), plus the second wide-angle scattering explicit, its
-        once-scattered legs attenuated by c2 (:func:`volume_light`)."""
-        if not self.double_backscatter:
-            return comp.backscatter(self.geom, self.waters.scattered, quad=self.quad)
-        return volume_light(self.geom, self.waters, quad=self.quad)
+        once-scattered legs attenuated by c2 (:func:`volume_light`); without
+        :attr:`double_backscatter`, backscatter(b1 p1, c2)."""
+        first = comp.backscatter(self.geom, self.backscatter_water(), quad=self.quad)
+        return self.with_second_order(first)
 
     @cached_property
     def blur(self) -> BlurOperator:

@@ -89,6 +89,38 @@ def _multiple_term(
     return out
 
 
+def _share_scatter_irradiance(single: ModelAssembly, every: AllOrdersAssembly) -> None:
+    """Where the all-orders E_sc is on single scattering's error-controlled grid (depth
+    maps), evaluate both waters' E_sc in one pass on one grid and keep them in both
+    assemblies (their cached ``scatter_gain`` / ``scatter_irradiance``): the second
+    water costs about a third of the first, not all of it."""
+    if (
+        not every.scatter_on_single_grid()
+        or "scatter_gain" in single.__dict__
+        or "scatter_irradiance" in every.__dict__
+    ):
+        return
+    water = single.scene.water
+    e_single, e_every = comp.scatter_irradiance_waters(
+        single.geom, [water, every.waters.scattered], quad=single.quad
+    )
+    single.__dict__["scatter_gain"] = comp.scatter_gain_of(single.geom, water, e_single)
+    every.__dict__["scatter_irradiance"] = e_every
+
+
+def _share_backscatter(single: ModelAssembly, every: AllOrdersAssembly) -> None:
+    """Evaluate both models' backscatter (the true and the scattered water,
+    :meth:`AllOrdersAssembly.backscatter_water`) in one pass on the same pixels and keep
+    each in its assembly (cached ``backscatter``): each is what it is alone."""
+    if "backscatter" in single.__dict__ or "backscatter" in every.__dict__:
+        return
+    both = comp.backscatter_waters(
+        single.geom, [single.scene.water, every.backscatter_water()], quad=single.quad
+    )
+    single.__dict__["backscatter"] = both[0]
+    every.__dict__["backscatter"] = every.with_second_order(both[1])
+
+
 def render(
     scene: Scene,
     *,
@@ -172,8 +204,11 @@ def render(
             direct[edges] = footprint_direct(scene, edges, ss)
         out["direct"] = direct
         lap("direct")
+    every = AllOrdersAssembly(scene, geom, quad) if "multiple" in wanted else None
     if need_bs:
         say("backscatter")
+        if every is not None:
+            _share_backscatter(parts, every)
         bs = parts.backscatter.copy()
         if edges.size and not has_depth_map(scene):
             bs[edges] = _supersampled_backscatter(scene, edges, ss, quad)
@@ -181,6 +216,8 @@ def render(
         lap("backscatter")
     if "illumination_scatter" in wanted:
         say("illumination_scatter")
+        if every is not None:
+            _share_scatter_irradiance(parts, every)
         out["illumination_scatter"] = albedo * parts.scatter_gain
         lap("illumination_scatter")
     if "blur" in wanted:
@@ -192,7 +229,7 @@ def render(
         lap("blur")
     if "multiple" in wanted:
         say("multiple")
-        every = AllOrdersAssembly(scene, geom, quad)
+        assert every is not None
         fast_blur = out.get("blur") if quality == "fast" else None
         out["multiple"] = _multiple_term(parts, every, fast_blur)
         lap("multiple")
