@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 from pathlib import Path
 
 import numpy as np
@@ -90,6 +91,24 @@ def test_orders_single_is_the_paper_model_and_multiple_adds_light():
         np.testing.assert_array_equal(every[k], single[k])
     np.testing.assert_allclose(every["total"], single["total"] + every["multiple"], rtol=1e-5)
     assert np.all(every["multiple"] > 0)
+
+
+@pytest.mark.parametrize("double", [False, True])
+def test_render_shares_the_backscatter_pass_without_changing_the_volume_light(double, monkeypatch):
+    """render() evaluates both models' backscatter in one pass: the all-orders model's
+    volume light (with or without its explicit second order) is what its assembly
+    computes alone."""
+    render_module = importlib.import_module("uwlab.model.render")  # the function shadows it
+
+    monkeypatch.setattr(mm, "DOUBLE_BACKSCATTER", double)
+    water = Water([0.2, 0.3], [0.5, 0.4], HenyeyGreenstein(0.9), ("G", "B"))
+    scene = _small_scene(water)
+    shared = render(scene)
+    monkeypatch.setattr(render_module, "_share_backscatter", lambda single, every: None)
+    alone = render(scene)
+    np.testing.assert_allclose(shared["multiple"], alone["multiple"], rtol=1e-6, atol=1e-12)
+    parts = mm.AllOrdersAssembly(scene, trace(scene), Quadrature(), double_backscatter=double)
+    assert parts.double_backscatter is double
 
 
 @pytest.mark.parametrize("orders", ["single", "multiple"])

@@ -91,8 +91,8 @@ def _source(
     l1 = kernels.backscatter_rays(
         np.ascontiguousarray(omega),
         np.ascontiguousarray(s_max),
-        np.asarray(water.scattering, dtype=np.float64),
-        np.asarray(water.extinction, dtype=np.float64),
+        np.asarray(water.scattering, dtype=np.float64)[None, :],  # one water (W = 1)
+        np.asarray(water.extinction, dtype=np.float64)[None, :],
         np.ascontiguousarray(lights.position - x[None, :]),
         lights.axis,
         lights.intensity,
@@ -101,11 +101,11 @@ def _source(
         lights.kink,
         pt.log_psi0,
         pt.dlog,
-        pt.log_p,
+        pt.log_p[None, :],
         bx,
         bw,
         quad.bs_max_width,
-    )  # (M, C): light arriving at x from the side of omega, travelling along -omega
+    )[:, 0]  # (M, C): light arriving at x from the side of omega, travelling along -omega
     psi = np.arccos(np.clip(omega @ d_cam, -1.0, 1.0))
     p = np.asarray(water.phase.at_angle(psi), dtype=np.float64)
     return np.asarray((4.0 * np.pi / n_directions) * (p @ l1), dtype=np.float64)
