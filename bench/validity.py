@@ -12,8 +12,8 @@ multiple) and prints, on 8 x 8 block means over all channels:
   median signed), and the multiple term alone against the reference's higher orders;
 * per component, uwlab's single-scattering components against the matching tags;
 * the multiple model with every order of the forward peak's spread
-  (``uwlab.model.multiple.PEAK_ORDERS``, the default since session 5; the "multiple
-  model" columns are the model with one peak scattering) against all orders;
+  (``uwlab.model.multiple.PEAK_ORDERS``, off by default; the "multiple model" columns
+  are the model with one peak scattering) against all orders;
 * the multiple model with the volume light's second wide-angle scattering explicit
   (``uwlab.model.multiple.DOUBLE_BACKSCATTER``, off by default), alone and with every
   peak order, against all orders; where the reference has a black-plane render

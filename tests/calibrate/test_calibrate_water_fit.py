@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import uwlab.model.multiple as mm
 from uwlab.calibrate.fit_frames import FrameInput, bin_camera, build_observations, prepare_frames
 from uwlab.calibrate.fit_parameters import ParameterSpace, parse_fix, phase_to_x
 from uwlab.calibrate.registration import Pose, board_plane
@@ -147,8 +148,8 @@ def test_recovery_several_seeds(session, seed):
     check_recovery(fit, truth_of(session))
 
 
-@pytest.mark.parametrize("orders", ["single", "multiple"])
-def test_surrogate_matches_direct_renders(session, orders):
+@pytest.mark.parametrize("orders", ["single", "multiple", "multiple-every-peak-order"])
+def test_surrogate_matches_direct_renders(session, orders, monkeypatch):
     """Block means of render() at random parameter points vs the surrogate, for both model
     orders (every order: the same similar waters, SimilarWaters.of, as render()).
 
@@ -157,6 +158,10 @@ def test_surrogate_matches_direct_renders(session, orders):
     render() has no term for; both are checked against reftrace in
     test_water_fit_reftrace.py)."""
     rig, _, board, data = session
+    # every order of the peak's spread (off by default): render() and the tables with it
+    peak_orders = orders == "multiple-every-peak-order"
+    orders = "multiple" if peak_orders else orders
+    monkeypatch.setattr(mm, "PEAK_ORDERS", peak_orders)
     rig = dataclasses.replace(rig, orders=orders)
     # every order: two frames tabulated side by side by two worker processes
     # (surrogate_pool), compared on the second

@@ -78,8 +78,10 @@ BIN_MIN_PIXELS = 250_000
 ORDERS = ("single", "multiple")
 
 #: default of :attr:`AllOrdersAssembly.peak_orders` (every order of the peak's spread, ADR
-#: 0006 step 4); the water fit's surrogate tabulates the same terms
-PEAK_ORDERS = True
+#: 0006 step 4); the water fit's surrogate tabulates the same terms. Off: at 1280x800 it
+#: costs about 2.5x single scattering (its n-fold kernels reach the image's size) for a
+#: smaller gain than the volume light's second order (ADR 0006, "Cost, session 5")
+PEAK_ORDERS = False
 
 #: default of :attr:`AllOrdersAssembly.double_backscatter`: the second wide-angle scattering
 #: of the volume light explicit and the closure kappa = KAPPA_TWO_ORDERS (ADR 0006 step 5);
