@@ -106,6 +106,26 @@ def backscatter_rays(
     return backscatter_rays_waters(dirs, tmax, [water], lights, quad=quad)[:, 0]
 
 
+def _scattering_waters(waters: Sequence[Water]) -> tuple[int, list[int]]:
+    """The channel count of ``waters`` (they must agree) and the indices of those that
+    scatter (the others' components are zero)."""
+    nc = waters[0].n_channels
+    if any(w.n_channels != nc for w in waters):
+        raise ValueError("the waters must have the same channels")
+    return nc, [i for i, w in enumerate(waters) if np.any(w.scattering > 0)]
+
+
+def _stacked_waters(
+    waters: Sequence[Water], live: Sequence[int]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], float, float, NDArray[np.float64]]:
+    """The kernels' water inputs of ``waters[live]``: b and c (W, C), the shared log-psi
+    grid of their phase tables (its start and step) and their log p (W, n)."""
+    tables = [PhaseTable.log_uniform(waters[i].phase) for i in live]
+    b = np.stack([np.asarray(waters[i].scattering, dtype=np.float64) for i in live])
+    c = np.stack([np.asarray(waters[i].extinction, dtype=np.float64) for i in live])
+    return b, c, tables[0].log_psi0, tables[0].dlog, np.stack([t.log_p for t in tables])
+
+
 def backscatter_rays_waters(
     dirs: NDArray[np.float64],
     tmax: NDArray[np.float64],
@@ -116,29 +136,26 @@ def backscatter_rays_waters(
 ) -> NDArray[np.float64]:
     """Backscatter (N, W, C) of each of ``waters`` (the same channels) along the same rays,
     in one pass of the quadrature (the second water costs about half the first)."""
-    nc = waters[0].n_channels
-    if any(w.n_channels != nc for w in waters):
-        raise ValueError("the waters must have the same channels")
+    nc, live = _scattering_waters(waters)
     out = np.zeros((dirs.shape[0], len(waters), nc))
-    live = [i for i, w in enumerate(waters) if np.any(w.scattering > 0)]
     if lights.n_lights == 0 or dirs.shape[0] == 0 or not live:
         return out
-    tables = [PhaseTable.log_uniform(waters[i].phase) for i in live]
+    b, c, log_psi0, dlog, log_p = _stacked_waters(waters, live)
     gx, gw = np.polynomial.legendre.leggauss(quad.bs_nodes)
     out[:, live] = kernels.backscatter_rays(
         np.ascontiguousarray(dirs, dtype=np.float64),
         np.ascontiguousarray(tmax, dtype=np.float64),
-        np.stack([np.asarray(waters[i].scattering, dtype=np.float64) for i in live]),
-        np.stack([np.asarray(waters[i].extinction, dtype=np.float64) for i in live]),
+        b,
+        c,
         lights.position,
         lights.axis,
         lights.intensity,
         lights.profile,
         lights.support,
         lights.kink,
-        tables[0].log_psi0,
-        tables[0].dlog,
-        np.stack([t.log_p for t in tables]),
+        log_psi0,
+        dlog,
+        log_p,
         gx,
         gw,
         quad.bs_max_width,
@@ -201,27 +218,24 @@ def scatter_irradiance_points_waters(
     """E_sc (N, W, C) of each of ``waters`` (the same channels) at the same points, in one
     pass of the quadrature (its geometry shared: a second water costs about a third of
     the first)."""
-    nc = waters[0].n_channels
-    if any(w.n_channels != nc for w in waters):
-        raise ValueError("the waters must have the same channels")
+    nc, live = _scattering_waters(waters)
     out = np.zeros((points.shape[0], len(waters), nc))
-    live = [i for i, w in enumerate(waters) if np.any(w.scattering > 0)]
     if lights.n_lights == 0 or points.shape[0] == 0 or not live:
         return out
-    tables = [PhaseTable.log_uniform(waters[i].phase) for i in live]
+    b, c, log_psi0, dlog, log_p = _stacked_waters(waters, live)
     gx, gw = np.polynomial.legendre.leggauss(quad.isc_nodes)
     out[:, live] = kernels.illumination_scatter_points(
         np.ascontiguousarray(points, dtype=np.float64),
         np.ascontiguousarray(normals, dtype=np.float64),
-        np.stack([np.asarray(waters[i].scattering, dtype=np.float64) for i in live]),
-        np.stack([np.asarray(waters[i].extinction, dtype=np.float64) for i in live]),
+        b,
+        c,
         lights.position,
         lights.axis,
         lights.intensity,
         lights.profile,
-        tables[0].log_psi0,
-        tables[0].dlog,
-        np.stack([t.log_p for t in tables]),
+        log_psi0,
+        dlog,
+        log_p,
         gx,
         gw,
         GAMMA_EDGES,
