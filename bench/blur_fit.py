@@ -30,6 +30,7 @@ import calibrate as cb  # noqa: E402
 
 from uwlab.calibrate import fit_model, fit_start  # noqa: E402
 from uwlab.calibrate.fit_frames import prepare_frames  # noqa: E402
+from uwlab.calibrate.fit_sbc import scaled_rig  # noqa: E402
 from uwlab.calibrate.fit_sim import centred_tvec, pose_from_rt, simulate_frames  # noqa: E402
 from uwlab.calibrate.water_fit import FitOptions, fit_water  # noqa: E402
 from uwlab.model import blur_geometry  # noqa: E402
@@ -105,20 +106,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=6)
     ap.add_argument("--size", default="480x360")
     args = ap.parse_args()
-    rig = load_rig(cb.HERE / "rig.toml")
     w_px, h_px = (int(v) for v in args.size.lower().split("x"))
-    f = w_px / rig.camera.width
-    cam = rig.camera
-    cam = dataclasses.replace(
-        cam,
-        width=w_px,
-        height=h_px,
-        fx=cam.fx * f,
-        fy=cam.fy * f,
-        cx=(cam.cx + 0.5) * f - 0.5,
-        cy=(cam.cy + 0.5) * f - 0.5,
-    )
-    rig = dataclasses.replace(rig, camera=cam)
+    rig = scaled_rig(load_rig(cb.HERE / "rig.toml"), w_px, h_px)
     water = load_water(cb.HERE / "water.toml")
     board = load_board(cb.HERE / "board.toml")
     poses = [pose_from_rt(rv, centred_tvec(board, d, rv)) for d, rv in cb.POSES[: args.frames]]

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from uwlab.calibrate.fit_frames import prepare_frames
+from uwlab.calibrate.fit_sbc import scaled_rig
 from uwlab.calibrate.fit_sim import centred_tvec, pose_from_rt, simulate_frames
 from uwlab.calibrate.registration import board_plane
 from uwlab.calibrate.surrogate_pool import close_pool
@@ -59,22 +60,8 @@ def main() -> None:
         "--old", action="store_true", help="also time the fixed 3000-step chain (before)"
     )
     args = ap.parse_args()
-    rig = load_rig(HERE / "rig.toml")
     w_px, h_px = (int(v) for v in args.size.lower().split("x"))
-    f = w_px / rig.camera.width
-    cam = rig.camera
-    rig = dataclasses.replace(
-        rig,
-        camera=dataclasses.replace(
-            cam,
-            width=w_px,
-            height=h_px,
-            fx=cam.fx * f,
-            fy=cam.fy * f,
-            cx=(cam.cx + 0.5) * f - 0.5,
-            cy=(cam.cy + 0.5) * f - 0.5,
-        ),
-    )
+    rig = scaled_rig(load_rig(HERE / "rig.toml"), w_px, h_px)
     water = load_water(HERE / "water.toml")
     board = load_board(HERE / "board.toml")
     poses = [pose_from_rt(rv, centred_tvec(board, d, rv)) for d, rv in POSES[: args.frames]]
