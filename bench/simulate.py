@@ -45,10 +45,16 @@ CLI (issue 12: 1 s through the command line after the first run): per ``--cli-sc
 scene, the scene is written as scene.toml (``dump_scene``) and ``python -m uwlab simulate``
 runs twice as a subprocess with each order; the second run's wall and CPU seconds (user +
 sys of the child) are printed ("CLI second run"), the first only pays numba's cache.
+``--cli-baseline DIR`` (a folder holding a baseline ``uwlab/`` package, e.g. ``git archive
+main uwlab | tar -x -C DIR``) runs the same command with that package first on
+``PYTHONPATH``, after its own first run, and prints both second runs and their CPU ratio
+(best of ``--cli-repeat``); ``--stages`` prints bench/simulate_stages.py's CPU seconds per
+stage of each CLI scene; ``--only-cli`` skips the in-process tables.
 
 Usage: python bench/simulate.py [--size 1280x800] [--scenes fronto-hg,tilted-ff]
        [--repeat 3] [--cli-scenes fronto-hg,tilted-ff,depth-hg] [--no-orders]
        [--peak-orders default|on|off|both]
+       [--only-cli] [--cli-baseline DIR] [--cli-repeat 1] [--stages]
        [--mitsuba] [--mitsuba-size 80x50] [--mitsuba-ref-spp 4096]
 """
 
@@ -286,42 +292,108 @@ def orders_table(
         multiple_module.PEAK_ORDERS = default
 
 
-def cli_runs(scene: Scene, orders: str, workdir: Path) -> list[tuple[float, float]]:
-    """(wall, cpu) seconds of two ``uwlab simulate`` subprocess runs of ``scene``."""
+def _cli_command(path: Path, out: Path, orders: str) -> list[str]:
+    cmd = [sys.executable, "-m", "uwlab", "simulate", str(path), "--out", str(out)]
+    return cmd + ["--overwrite", "--quiet", "--orders", orders]
+
+
+def _child_env(src: Path | None) -> dict[str, str]:
+    """The environment of a CLI run: this checkout's uwlab, or the one at ``src``."""
+    env = os.environ.copy()
+    if src is not None:
+        env["PYTHONPATH"] = os.pathsep.join([str(src), env.get("PYTHONPATH", "")]).rstrip(
+            os.pathsep
+        )
+    return env
+
+
+def _timed_run(cmd: list[str], env: dict[str, str]) -> tuple[float, float]:
+    """(wall, cpu) seconds of one subprocess (cpu: user + sys of the child)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, env=env)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def cli_runs(
+    scene: Scene, orders: str, workdir: Path, src: Path | None = None
+) -> list[tuple[float, float]]:
+    """(wall, cpu) seconds of two ``uwlab simulate`` subprocess runs of ``scene`` (with
+    the uwlab source tree at ``src`` when given, e.g. a checkout of the baseline)."""
     from uwlab.scene.scene_toml import dump_scene
 
     path = dump_scene(scene, workdir / "scene.toml")
-    out = workdir / f"out-{orders}"
-    cmd = [sys.executable, "-m", "uwlab", "simulate", str(path), "--out", str(out)]
-    cmd += ["--overwrite", "--quiet", "--orders", orders]
-    runs = []
-    for _ in range(2):
-        before = resource.getrusage(resource.RUSAGE_CHILDREN)
-        t0 = time.perf_counter()
-        subprocess.run(cmd, check=True, env=os.environ.copy())
-        wall = time.perf_counter() - t0
-        after = resource.getrusage(resource.RUSAGE_CHILDREN)
-        cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-        runs.append((wall, cpu))
-    return runs
+    cmd = _cli_command(path, workdir / f"out-{orders}", orders)
+    env = _child_env(src)
+    return [_timed_run(cmd, env) for _ in range(2)]
 
 
-def cli_table(names: list[str], width: int, height: int) -> None:
-    """The "CLI second run" lines (issue 12: at most 1 s after the first run)."""
+def check_baseline_source(src: Path) -> None:
+    """``--cli-baseline`` must be a uwlab source tree (the folder holding ``uwlab/``)."""
+    if not (src / "uwlab" / "__init__.py").is_file():
+        raise SystemExit(
+            f"--cli-baseline {src}: no uwlab/__init__.py there (give the folder holding the "
+            "package, e.g. from `git archive main uwlab | tar -x -C DIR`)"
+        )
+
+
+def cli_table(
+    names: list[str],
+    width: int,
+    height: int,
+    *,
+    baseline: Path | None = None,
+    repeat: int = 1,
+    stages: bool = False,
+) -> None:
+    """The "CLI second run" lines (issue 12: at most 1 s after the first run); with
+    ``baseline``, the same runs of the uwlab at that source tree, interleaved with this
+    checkout's (best of ``repeat`` second runs each), and their CPU ratio; with
+    ``stages``, bench/simulate_stages.py's CPU table of each scene (multiple orders)."""
     print(
         f"CLI: python -m uwlab simulate at {width}x{height}, all components, run twice "
         f"(target: second run <= {TARGET_S:.0f} s wall)"
     )
+    if baseline is not None:
+        print(f"  baseline: uwlab at {baseline}, run alternately with this checkout")
     for name in names:
         scene = bench_scene(name, width, height)
         for orders in ("single", "multiple"):
             with tempfile.TemporaryDirectory(prefix="uwlab-bench-") as tmp:
-                (w1, c1), (w2, c2) = cli_runs(scene, orders, Path(tmp))
-            print(
-                f"  CLI second run {name:<16} {orders:<8}: {w2:6.2f} s wall, {c2:6.2f} s cpu "
-                f"(first run {w1:.2f} s wall, {c1:.2f} s cpu)",
-                flush=True,
-            )
+                work = Path(tmp)
+                (w1, c1), (w2, c2) = cli_runs(scene, orders, work)
+                if baseline is None:
+                    print(
+                        f"  CLI second run {name:<16} {orders:<8}: {w2:6.2f} s wall, "
+                        f"{c2:6.2f} s cpu (first run {w1:.2f} s wall, {c1:.2f} s cpu)",
+                        flush=True,
+                    )
+                    continue
+                cmd = _cli_command(work / "scene.toml", work / f"out-{orders}", orders)
+                base_env, now_env = _child_env(baseline), _child_env(None)
+                _timed_run(cmd, base_env)  # the baseline's numba cache
+                now, base = [(w2, c2)], []
+                for _ in range(repeat):
+                    base.append(_timed_run(cmd, base_env))
+                    if len(now) < repeat:
+                        now.append(_timed_run(cmd, now_env))
+                wn, cn = min(now, key=lambda r: r[1])
+                wb, cb = min(base, key=lambda r: r[1])
+                print(
+                    f"  CLI second run {name:<16} {orders:<8}: now {wn:6.2f} s wall, "
+                    f"{cn:6.2f} s cpu; baseline {wb:6.2f} s wall, {cb:6.2f} s cpu; "
+                    f"cpu ratio now / baseline {cn / cb:5.2f}",
+                    flush=True,
+                )
+            if stages and orders == "multiple":
+                with tempfile.TemporaryDirectory(prefix="uwlab-bench-") as tmp:
+                    from uwlab.scene.scene_toml import dump_scene
+
+                    path = dump_scene(scene, Path(tmp) / "scene.toml")
+                    script = Path(__file__).with_name("simulate_stages.py")
+                    subprocess.run([sys.executable, str(script), str(path)], check=True)
 
 
 def mitsuba_comparison(
@@ -405,6 +477,18 @@ def main() -> None:
     ap.add_argument("--cli-scenes", default="fronto-hg,tilted-ff,depth-hg")
     ap.add_argument("--no-cli", action="store_true", help="skip the CLI runs")
     ap.add_argument(
+        "--cli-baseline",
+        type=Path,
+        default=None,
+        help="folder holding a baseline uwlab package (git archive main uwlab | tar -x -C DIR): "
+        "its CLI second runs beside this checkout's, and the CPU ratio",
+    )
+    ap.add_argument("--cli-repeat", type=int, default=1, help="second runs of each (best of)")
+    ap.add_argument("--stages", action="store_true", help="CPU seconds per stage of each CLI scene")
+    ap.add_argument(
+        "--only-cli", action="store_true", help="only the CLI table (no in-process renders)"
+    )
+    ap.add_argument(
         "--no-breakdown", action="store_true", help="skip the blur / illumination-scatter parts"
     )
     ap.add_argument("--mitsuba", action="store_true", help="run the Mitsuba comparison")
@@ -416,6 +500,18 @@ def main() -> None:
     )
     args = ap.parse_args()
     w, h = (int(x) for x in args.size.split("x"))
+    if args.cli_baseline is not None:
+        check_baseline_source(args.cli_baseline)
+    if args.only_cli:
+        cli_table(
+            args.cli_scenes.split(","),
+            w,
+            h,
+            baseline=args.cli_baseline,
+            repeat=args.cli_repeat,
+            stages=args.stages,
+        )
+        return
     unit = unit_workload(w, h)
     print(f"{w}x{h} RGB, 2 spot lights, best of {args.repeat}; unit workload {unit:.3f} s")
     print("wall / cpu seconds per step (cpu: all threads of this process)")
@@ -457,7 +553,14 @@ def main() -> None:
         }[args.peak_orders]
         orders_table(args.scenes.split(","), w, h, args.repeat, po)
     if not args.no_cli:
-        cli_table(args.cli_scenes.split(","), w, h)
+        cli_table(
+            args.cli_scenes.split(","),
+            w,
+            h,
+            baseline=args.cli_baseline,
+            repeat=args.cli_repeat,
+            stages=args.stages,
+        )
     if args.mitsuba:
         mw, mh = (int(x) for x in args.mitsuba_size.split("x"))
         res = mitsuba_comparison(

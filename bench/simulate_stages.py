@@ -37,6 +37,25 @@ def _timed(label: str, fn: Any) -> Any:
     return wrapper
 
 
+def _outermost(label: str, fn: Any) -> Any:
+    """Like :func:`_timed`, counting only the outermost of nested calls (a binned or
+    peak blur's forward calls the inner operator's)."""
+    depth = [0]
+
+    @functools.wraps(fn)
+    def wrapper(*a: Any, **k: Any) -> Any:
+        depth[0] += 1
+        t0 = time.process_time()
+        try:
+            return fn(*a, **k)
+        finally:
+            depth[0] -= 1
+            if depth[0] == 0:
+                SPENT[label] += time.process_time() - t0
+
+    return wrapper
+
+
 def _wrap_cached(cls: type, name: str, label: str) -> None:
     prop = cls.__dict__[name]
     prop.func = _timed(label, prop.func)
@@ -59,6 +78,8 @@ def main() -> None:
     multiple = importlib.import_module("uwlab.model.multiple")
     assembly = importlib.import_module("uwlab.model.assembly")
     staged = importlib.import_module("uwlab.io.staged")
+    blur_mod = importlib.import_module("uwlab.model.blur")
+    peak_orders = importlib.import_module("uwlab.model.peak_orders")
 
     def patch(mod: Any, name: str, label: str) -> None:
         setattr(mod, name, _timed(label, getattr(mod, name)))
@@ -68,6 +89,14 @@ def main() -> None:
         for name in ("blur", "outside", "backscatter", "scatter_gain", "direct_gain"):
             if name in cls.__dict__:
                 _wrap_cached(cls, name, f"{tag}.{name}")
+    # the blur's own parts, each call counted once (the all-orders blur nests the
+    # single-scattering operator class): set-up, application, the peak's spread
+    ops = blur_mod.BlurOperator
+    ops.__init__ = _outermost("blur: set-up (BlurOperator)", ops.__init__)  # type: ignore[method-assign]
+    ops.forward = _outermost("blur: apply (BlurOperator.forward)", ops.forward)  # type: ignore[method-assign]
+    ops._near = _outermost("blur: near field", ops._near)  # type: ignore[method-assign]
+    pob = peak_orders.PeakOrdersBlur
+    pob.forward = _outermost("blur: all-orders forward (wide + peak)", pob.forward)  # type: ignore[method-assign]
     patch(sim, "to_image", "write: sensor image")
     patch(staged.StagedOutputs, "save_npy", "write: npy")
     patch(sim, "_write_tif16", "write: tif")
@@ -94,6 +123,8 @@ def main() -> None:
     orig_render(scene_pkg.load_scene(args.scene), timings=again, orders=args.orders)
     setattr(render_mod, "time", saved_clock)  # noqa: B010
     print(f"{args.scene} orders={args.orders}: CPU seconds (parts inclusive, first use)")
+    print("  (blur: apply includes the near field and the binned all-orders operator's inner")
+    print("   forward; the all-orders forward includes its wide blur and the peak's spread)")
     print(f"  {'imports + parser':<36}{imports:>8.3f}")
     print(f"  {'load scene':<36}{parts.get('load scene', 0.0):>8.3f}")
     for name, v in first.items():
@@ -104,6 +135,9 @@ def main() -> None:
             print(f"    {lab:<34}{t:>8.3f}")
     print(f"  {'render total':<36}{first['total']:>8.3f}")
     print(f"  {'numba dispatch (1st - 2nd render)':<36}{first['total'] - again['total']:>8.3f}")
+    for lab, t in parts.items():
+        if lab.startswith("blur: "):
+            print(f"    {lab:<42}{t:>8.3f}")
     for lab in ("write: sensor image", "write: npy", "write: tif", "write: png"):
         print(f"  {lab:<36}{parts.get(lab, 0.0):>8.3f}")
     print(f"  {'CLI run (after imports)':<36}{run_cpu:>8.3f}")
