@@ -70,8 +70,11 @@ class BinnedBlur(BlurOperator):
             self.inv_amp_c = 1.0 / np.maximum(inner.amp, 1e-300)
 
     def _bin(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
-        out = np.zeros((self.n_blocks, x.shape[1]))
-        np.add.at(out, self.block, x)
+        """Block sums (n_blocks, C) of pixel values x (N, C) (bincount sums in pixel
+        order, as np.add.at does, at a sixth of its cost)."""
+        out = np.empty((self.n_blocks, x.shape[1]))
+        for ch in range(x.shape[1]):
+            out[:, ch] = np.bincount(self.block, weights=x[:, ch], minlength=self.n_blocks)
         return out
 
     def forward(

@@ -143,6 +143,7 @@ class BlurOperator:
         self.grid_scale = geo.grid_scale
         self.fine, self.coarse = geo.grids()
         self._outside, self._outside_d = geo.outside, geo.outside_d
+        self._outside_rays = geo.outside_rays
         self.alphas = np.geomspace(ALPHA_MIN, ALPHA_MAX, N_ALPHA)
         self._la = np.log(self.alphas)
         self.la0 = float(np.log(self.alphas[0]))
@@ -243,11 +244,9 @@ class BlurOperator:
         return [v.reshape((nc, nl) + oy.shape) for v in np.split(vals, len(tables))]
 
     def outside_rays(self) -> list[NDArray[np.float64]]:
-        """Rays of the cells beyond the image, per grid (fine, coarse)."""
-        return [
-            equidistant_rays(g.cell_xy(cells))
-            for g, (cells, _, _) in zip((self.fine, self.coarse), self._outside, strict=True)
-        ]
+        """Rays of the cells beyond the image, per grid (fine, coarse) (kept from the
+        set-up; callers must not modify them)."""
+        return list(self._outside_rays)
 
     # -- application -------------------------------------------------------------------
     def forward(

@@ -53,6 +53,7 @@ class BlurGeometry:
     #: per grid: cells beyond the image, their uncovered solid angle, nearest pixel
     outside: list[tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]]]
     outside_d: list[NDArray[np.float64]]  # per grid: range of those cells' surface
+    outside_rays: list[NDArray[np.float64]]  # per grid: unit rays (M, 3) of those cells
 
     def grids(self) -> tuple[GridConvolution, GridConvolution]:
         """Shallow copies of the two grids (each operator sets its own kernels on them)."""
@@ -65,7 +66,9 @@ def _outside_cells(
     shape: tuple[int, int],
     project: Callable[[NDArray[np.float64]], NDArray[np.float64]],
     focal: float,
-) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]]:
+) -> tuple[tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.int64]], NDArray[np.float64]]:
+    """(cells beyond the image, their uncovered solid angle, nearest pixel), and the
+    cells' unit rays (M, 3)."""
     h, w = shape
     cov = np.bincount(grid.cell_flat, weights=omega, minlength=grid.n_cells)
     dom = grid.cell_solid_angle()
@@ -90,7 +93,7 @@ def _outside_cells(
     uv = uv[keep]
     px = np.clip(np.rint(uv), [0, 0], [w - 1, h - 1]).astype(np.int64)
     nearest = px[:, 1] * w + px[:, 0]
-    return cells, unc[cells], nearest
+    return (cells, unc[cells], nearest), rays[keep]
 
 
 def build(
@@ -144,15 +147,16 @@ def build(
     crs = GridConvolution(
         xy, coarse * delta, grid_reference(shape, xy, coarse), margin, support=None, bilinear=True
     )
-    outside = [_outside_cells(g, omega, shape, project, focal) for g in (fine, crs)]
+    found = [_outside_cells(g, omega, shape, project, focal) for g in (fine, crs)]
+    outside = [f[0] for f in found]
+    outside_rays = [f[1] for f in found]
     # range of the surface beyond the image, continued from the nearest pixel's plane
     outside_d = []
-    for g, (cells, _, nearest) in zip((fine, crs), outside, strict=True):
+    for (cells, _, nearest), rays_c in zip(outside, outside_rays, strict=True):
         d_near = d_eff[nearest]
         if normals is None or cells.size == 0:
             outside_d.append(d_near)
             continue
-        rays_c = equidistant_rays(g.cell_xy(cells))
         nrm = normals[nearest]
         num = np.einsum("ij,ij->i", nrm, rays[nearest])
         den = np.einsum("ij,ij->i", nrm, rays_c)
@@ -171,6 +175,7 @@ def build(
         crs,
         outside,
         outside_d,
+        outside_rays,
     )
 
 
