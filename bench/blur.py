@@ -1,7 +1,7 @@
 """Benchmark of the blur operator and of the operator build (issue 12, items 1 and 2).
 
     python bench/blur.py [--size 1280x800] [--scenes restore,fronto-hg] [--repeat 2]
-                         [--fit-size 480x360] [--fit-waters 4]
+                         [--fit-size 480x360] [--fit-waters 4] [--setup-only]
 
 For each scene, one process, CPU seconds (all threads of this process; the machine is
 shared, so compare ratios, not seconds against a target):
@@ -20,6 +20,11 @@ shared, so compare ratios, not seconds against a target):
 * the water fit's pattern: ``--fit-waters`` operators of one frame that differ only in
   water (the surrogate's phase nodes at 5 extinction nodes, the scattered water of every
   order) at ``--fit-size``, built in a row, against main's (which shares nothing);
+* session 6's set-up changes (``--setup-only``: these alone), each against the code it
+  replaced, in this process, on fronto-hg: the grids' bounds (column reductions instead of
+  an axis-0 reduction of an (N, 2) array), the out-of-view cells' rays (kept from the
+  set-up instead of recomputed twice per grid), the binned blur's block sums (bincount
+  instead of np.add.at, checked identical);
 * ``x unit``: the blur's set-up in units of a fixed numpy workload (``bench/simulate.py``'s
   ``unit_workload``, CPU seconds), as there is no baseline of the set-up in this process.
 
@@ -274,6 +279,65 @@ def run_scene(name: str, w: int, h: int, repeat: int, unit: float) -> None:
     print(f"  dot test (forward, adjoint): {abs(dot_l - dot_r) / abs(dot_l):.1e}", flush=True)
 
 
+def setup_parts(w: int, h: int, repeat: int) -> None:
+    """Session 6's set-up changes against the code they replace, in this process, on
+    ``bench/simulate.py``'s fronto-hg scene (the single-scattering operator and the
+    multiple term's binned wide blur): grid bounds, out-of-view rays, block sums."""
+    from uwlab.model import components as comp
+    from uwlab.model.assembly import ModelAssembly
+    from uwlab.model.blur_grid import equidistant_coords, equidistant_rays
+    from uwlab.model.geometry import trace
+    from uwlab.model.multiple import AllOrdersAssembly
+
+    scene = make_scene("fronto-hg", w, h)
+    geom = trace(scene)
+    blur = ModelAssembly(scene, geom, comp.Quadrature()).blur
+    every: Any = AllOrdersAssembly(scene, geom, comp.Quadrature()).blur
+    wide = every.wide
+    inner = getattr(wide, "inner", None)
+    xy = equidistant_coords(blur.rays)
+    flux = np.random.default_rng(0).random((geom.n_pixels, 3))
+
+    def bounds_axis0() -> Any:
+        return [(xy.min(axis=0), xy.max(axis=0)) for _ in range(2)]
+
+    def bounds_columns() -> Any:
+        cols = (xy[:, 0], xy[:, 1])
+        return [
+            (np.array([c.min() for c in cols]), np.array([c.max() for c in cols])) for _ in range(2)
+        ]
+
+    def rays_again() -> None:
+        for op in (blur, inner) if inner is not None else (blur,):
+            for g, (cells, _, _) in zip((op.fine, op.coarse), op._outside, strict=True):
+                for _ in range(2):  # ranges beyond the image, then outside_rays()
+                    equidistant_rays(g.cell_xy(cells))
+
+    print(f"set-up parts, fronto-hg {w}x{h}, CPU s, best of {repeat} (before: main's code)")
+    rows = [
+        ("grid bounds, 2 grids", cpu(bounds_axis0, repeat=repeat)[0]),
+        ("", cpu(bounds_columns, repeat=repeat)[0]),
+        ("out-of-view rays recomputed", cpu(rays_again, repeat=repeat)[0]),
+        ("", 0.0),
+    ]
+    if inner is not None:
+
+        def add_at() -> np.ndarray:
+            out = np.zeros((wide.n_blocks, 3))
+            np.add.at(out, wide.block, flux)
+            return out
+
+        t_old, old = cpu(add_at, repeat=repeat)
+        t_new, new = cpu(wide._bin, flux, repeat=repeat)
+        assert np.array_equal(old, new)
+        rows += [("binned blur block sums (identical)", t_old), ("", t_new)]
+    before = after = 0.0
+    for (name, t_b), (_, t_a) in zip(rows[::2], rows[1::2], strict=True):
+        before, after = before + t_b, after + t_a
+        print(f"  {name:<40}{t_b:>8.3f}{t_a:>8.3f}  x{t_a / max(t_b, 1e-9):.2f}")
+    print(f"  {'sum':<40}{before:>8.3f}{after:>8.3f}", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", default="1280x800")
@@ -281,9 +345,16 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--fit-size", default="480x360")
     ap.add_argument("--fit-waters", type=int, default=4)
+    ap.add_argument(
+        "--setup-only", action="store_true", help="only session 6's set-up parts (fronto-hg)"
+    )
     args = ap.parse_args()
     w, h = (int(v) for v in args.size.split("x"))
     names = args.scenes.split(",")
+    if args.setup_only:
+        setup_parts(48, 32, 1)  # load the kernels
+        setup_parts(w, h, max(args.repeat, 3))
+        return
     # compile or load every kernel first: both the one-thread and the parallel versions
     limits = (bk.SERIAL_PIXELS, bk.SERIAL_BELOW)
     for small in (0, 1):
@@ -297,6 +368,7 @@ def main() -> None:
         run_scene(name, w, h, args.repeat, unit)
     fw, fh = (int(v) for v in args.fit_size.split("x"))
     run_fit(fw, fh, args.fit_waters)
+    setup_parts(w, h, max(args.repeat, 3))
 
 
 if __name__ == "__main__":
