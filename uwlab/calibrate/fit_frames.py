@@ -60,6 +60,9 @@ class FrameData:
     #: no board (and no other surface) in view: every pixel is open water, a
     #: backscatter-only observation (the registration holds no board pixels)
     open_water: bool = False
+    #: how the frame was registered: what gave the pose (corners, markers, the board's
+    #: pattern; :meth:`uwlab.calibrate.pose.Pose.describe`), or "open water"
+    pose_note: str = ""
 
     def pixel_albedo(self, board: Board) -> NDArray[np.float64] | None:
         """(H * W, C) footprint-mean albedo, or None without a footprint pattern."""
@@ -186,7 +189,7 @@ def prepare_frames(
                 raise InputError(f"{fin.name}: an open-water frame has no board pose")
             try:
                 det = detect(img, board, name=fin.name)
-                estimate_pose(det, board, camera)
+                estimate_pose(det, board, camera, image=img)
             except BoardNotFoundError:
                 pass
             else:
@@ -217,6 +220,7 @@ def prepare_frames(
                     npix=s * s,
                     flat=flat,
                     open_water=True,
+                    pose_note="open water (no board in view)",
                 )
             )
             continue
@@ -225,19 +229,13 @@ def prepare_frames(
         if pose is None:
             try:
                 det = detect(img, board, name=fin.name)
-                pose = estimate_pose(det, board, camera)
+                pose = estimate_pose(det, board, camera, image=img)
             except BoardNotFoundError as exc:
                 skipped.append(SkippedFrame(fin.name, str(exc)))
                 if progress is not None:
                     progress(f"{fin.name}: skipped ({exc})")
                 continue
-            how = (
-                f"pose from {det.n_corners} ChArUco corners"
-                if pose.source == "charuco"
-                else f"pose from {det.marker_ids.size} ArUco markers"
-            ) + f" ({det.method} view, rms {pose.rms_px:.2f} px)"
-        if progress is not None:
-            progress(f"{fin.name}: {how}")
+            how = f"{pose.describe()}, {det.method} view"
         sat = np.any(img.astype(np.float64) >= sensor.white_level - 0.5, axis=-1)
         small = bin_image(img, s)
         sat_b = bin_mask_any(sat, s)
@@ -247,6 +245,12 @@ def prepare_frames(
         pattern = cover = None
         if footprint:
             pattern, cover = footprint_pattern(board, cam_fit, pose.R, pose.t)
+        if progress is not None:
+            n_board = int(np.sum(cover >= 1.0)) if cover is not None else reg.n_samples
+            progress(
+                f"{fin.name}: {how}; {n_board} board and {reg.n_water} open-water pixels "
+                f"at the fit resolution"
+            )
         frames.append(
             FrameData(
                 name=fin.name,
@@ -263,6 +267,7 @@ def prepare_frames(
                 flat=flat,
                 pattern=pattern,
                 cover=cover,
+                pose_note=how,
             )
         )
     return frames, skipped, cam_fit

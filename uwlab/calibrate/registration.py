@@ -1,7 +1,8 @@
 """Target registration: map every pixel of a frame to the board (or to open water).
 
-For one frame: detect the ChArUco board, estimate its pose with ``cv2.solvePnP`` on the
-calibrated camera, intersect every pixel's ray with the board plane and record, per
+For one frame: detect the ChArUco board, estimate its pose on the calibrated camera
+(:func:`uwlab.calibrate.pose.estimate_pose`: ChArUco corners, else the board's whole
+pattern fitted to the frame), intersect every pixel's ray with the board plane and record, per
 pixel that sees the board away from albedo edges, its board coordinates, known albedo,
 range, 3-D point, normal and incidence cosines (camera, lights). Pixels that see no board
 are the open-water (backscatter-only) samples. The result is flat arrays over the
@@ -18,11 +19,18 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from uwlab.calibrate.charuco import Detection, detect, match_points
+from uwlab.calibrate.charuco import Detection, detect
+from uwlab.calibrate.pose import (
+    MAX_MARKER_RMS_PX,
+    MIN_CORNERS_POSE,
+    MIN_MARKERS_POSE,
+    BoardNotFoundError,
+    Pose,
+    estimate_pose,
+)
 from uwlab.errors import CalibrationError, InputError
 from uwlab.io.atomic import write_atomic
 from uwlab.scene.board import OUTSIDE, Board
@@ -32,16 +40,21 @@ from uwlab.scene.surfaces import Plane
 
 #: default exclusion margin around albedo edges [px]; see docs/decisions/0040
 MARGIN_PX = 3.0
-#: default fewest ChArUco corners for a pose
-MIN_CORNERS_POSE = 6
-#: fewest ArUco markers for a pose from marker corners (when corners fail)
-MIN_MARKERS_POSE = 3
-#: largest reprojection RMS [px] of a pose from marker corners
-MAX_MARKER_RMS_PX = 1.5
 
-
-class BoardNotFoundError(CalibrationError):
-    """The board was not found (or too few corners) in a frame."""
+__all__ = [
+    "MAX_MARKER_RMS_PX",
+    "MIN_CORNERS_POSE",
+    "MIN_MARKERS_POSE",
+    "BoardNotFoundError",
+    "Pose",
+    "Registration",
+    "SkippedFrame",
+    "board_plane",
+    "estimate_pose",
+    "pixel_rays",
+    "register_frame",
+    "register_frames",
+]
 
 
 def pixel_rays(camera: Camera) -> NDArray[np.float64]:
@@ -51,91 +64,6 @@ def pixel_rays(camera: Camera) -> NDArray[np.float64]:
     1e-12), so registration and the model's renderer use the very same rays.
     """
     return np.asarray(camera.rays(), np.float64)
-
-
-@dataclass
-class Pose:
-    """Board -> camera rigid transform, ``X_cam = R @ X_board + t`` [m]."""
-
-    R: NDArray[np.float64]  # (3, 3)
-    t: NDArray[np.float64]  # (3,)
-    rms_px: float  # reprojection RMS of the corners used
-    n_corners: int
-    #: what gave the pose: "charuco" corners, "markers" (corners of the ArUco markers,
-    #: when too few chessboard corners interpolate), "given"
-    source: str = "charuco"
-
-    @property
-    def rvec(self) -> NDArray[np.float64]:
-        return np.asarray(cv2.Rodrigues(self.R)[0], np.float64).reshape(3)
-
-
-def estimate_pose(
-    det: Detection, board: Board, camera: Camera, *, min_corners: int = MIN_CORNERS_POSE
-) -> Pose:
-    """Board pose from a detection: ``solvePnP`` (IPPE, planar) refined by Levenberg-Marquardt.
-
-    With fewer than ``min_corners`` ChArUco corners the pose comes from the corners of the
-    ArUco markers found (at least :data:`MIN_MARKERS_POSE` markers, reprojection RMS at
-    most :data:`MAX_MARKER_RMS_PX`): far boards whose squares are too small for the
-    corner interpolation still register.
-
-    Raises
-    ------
-    BoardNotFoundError
-        Too few corners and markers, or collinear corners.
-    """
-    if det.n_corners < max(4, min_corners) and det.marker_ids.size >= MIN_MARKERS_POSE:
-        pose = _marker_pose(det, board, camera)
-        if pose is not None:
-            return pose
-    if det.n_corners < max(4, min_corners):
-        raise BoardNotFoundError(
-            f"{det.name or 'frame'}: board not found ({det.n_corners} corners, "
-            f"{det.n_markers} markers; need {max(4, min_corners)} corners)"
-        )
-    if board.cv2_board.checkCharucoCornersCollinear(det.ids.reshape(-1, 1)):
-        raise BoardNotFoundError(f"{det.name or 'frame'}: board corners are collinear, no pose")
-    obj, img = match_points(det, board)
-    K = camera.K
-    dist = np.asarray(camera.dist, np.float64)
-    ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, flags=cv2.SOLVEPNP_IPPE)
-    if not ok:
-        raise BoardNotFoundError(f"{det.name or 'frame'}: solvePnP failed")
-    rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, dist, rvec, tvec)
-    proj, _ = cv2.projectPoints(obj, rvec, tvec, K, dist)
-    rms = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img.reshape(-1, 2)) ** 2, axis=-1))))
-    R = np.asarray(cv2.Rodrigues(rvec)[0], np.float64)
-    return Pose(R, np.asarray(tvec, np.float64).reshape(3), rms, det.n_corners)
-
-
-def _marker_pose(det: Detection, board: Board, camera: Camera) -> Pose | None:
-    """Pose from the four corners of every detected marker; None when it does not fit."""
-    cb = board.cv2_board
-    objs = cb.getObjPoints()
-    ids = np.asarray(cb.getIds()).reshape(-1)
-    obj_l, img_l = [], []
-    for mid, corners in zip(det.marker_ids, det.marker_corners, strict=True):
-        k = np.flatnonzero(ids == mid)
-        if k.size:
-            obj_l.append(np.asarray(objs[int(k[0])], np.float64).reshape(4, 3))
-            img_l.append(np.asarray(corners, np.float64).reshape(4, 2))
-    if len(obj_l) < MIN_MARKERS_POSE:
-        return None
-    obj = np.concatenate(obj_l)
-    img = np.concatenate(img_l)
-    K = camera.K
-    dist = np.asarray(camera.dist, np.float64)
-    ok, rvec, tvec = cv2.solvePnP(obj, img, K, dist, flags=cv2.SOLVEPNP_IPPE)
-    if not ok:
-        return None
-    rvec, tvec = cv2.solvePnPRefineLM(obj, img, K, dist, rvec, tvec)
-    proj, _ = cv2.projectPoints(obj, rvec, tvec, K, dist)
-    rms = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img) ** 2, axis=-1))))
-    if not (np.isfinite(rms) and rms <= MAX_MARKER_RMS_PX) or float(tvec.reshape(3)[2]) <= 0:
-        return None
-    R = np.asarray(cv2.Rodrigues(rvec)[0], np.float64)
-    return Pose(R, np.asarray(tvec, np.float64).reshape(3), rms, 0, "markers")
 
 
 def board_plane(
@@ -349,7 +277,7 @@ def register_frame(
     lights = list(lights or [])
     if pose is None:
         det = detection if detection is not None else detect(img, board, name=name)
-        pose = estimate_pose(det, board, camera, min_corners=min_corners)
+        pose = estimate_pose(det, board, camera, min_corners=min_corners, image=img)
     R, t = pose.R, pose.t
     rays = pixel_rays(camera)  # (H, W, 3)
     nb = R[:, 2]
