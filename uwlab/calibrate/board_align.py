@@ -47,8 +47,10 @@ MIN_BOARD_PIXELS = 150
 #: fewest pixels inside the markers' bit areas for :func:`marker_score`
 MIN_BITS_PIXELS = 40
 #: a blob is a board candidate when its fine structure (pixel-scale high-pass) is at least
-#: this many times that of the rest of the frame (:func:`outline_starts`)
-MIN_BLOB_TEXTURE = 1.5
+#: this many times that of the rest of the frame (:func:`outline_starts`). Measured on the
+#: reftrace sessions with sensor noise: boards 19-185 (ff-7x5 d1.5 with every order the
+#: lowest), lit open water 1.3-1.5 (the shot noise of the brighter beam)
+MIN_BLOB_TEXTURE = 4.0
 
 
 @dataclass
