@@ -235,7 +235,9 @@ def prepare_frames(
                 if progress is not None:
                     progress(f"{fin.name}: skipped ({exc})")
                 continue
-            how = f"{pose.describe()}, {det.method} view"
+            how = pose.describe()
+            if pose.source != "pattern":  # the pattern is fitted to the frame itself
+                how += f", {det.method} view"
         sat = np.any(img.astype(np.float64) >= sensor.white_level - 0.5, axis=-1)
         small = bin_image(img, s)
         sat_b = bin_mask_any(sat, s)
