@@ -66,6 +66,9 @@ def test_cli_fit_writes_water_chain_report(sim_session, capsys):
     assert roles["f00002"]["board_observations"] == 0
     assert roles["f00002"]["water_observations"] > 50
     assert roles["f00000"]["role"] == "board" and roles["f00000"]["board_observations"] > 50
+    # and what gave each frame's pose
+    assert roles["f00000"]["pose"].startswith("pose ")
+    assert roles["f00002"]["pose"].startswith("open water")
     assert "f00002: open water, backscatter only" in captured.err
     # progress off a TTY: a first line before the fit's imports, then one per stage
     assert captured.err.splitlines()[0].startswith("uwlab calibrate water: 1 input(s)")

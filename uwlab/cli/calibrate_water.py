@@ -167,11 +167,13 @@ def _load_inputs(args: argparse.Namespace, rig: Any) -> tuple[list[Any], list[tu
     return frames, skipped
 
 
-def _contributions(fit: Any, names: list[str]) -> list[dict[str, Any]]:
-    """Per frame: observations and fit pixels it gave the likelihood (board, open water)."""
+def _contributions(fit: Any, frames: list[Any]) -> list[dict[str, Any]]:
+    """Per frame: what gave its pose, the observations and fit pixels it gave the
+    likelihood (board, open water)."""
     obs = fit.likelihood.obs
     out = []
-    for i, name in enumerate(names):
+    for i, frame in enumerate(frames):
+        name = frame.name
         sel = obs.frame == i
         board = sel & (obs.kind == 1)
         water = sel & (obs.kind == 0)
@@ -179,6 +181,7 @@ def _contributions(fit: Any, names: list[str]) -> list[dict[str, Any]]:
             {
                 "name": name,
                 "role": "board" if np.any(board) else "open water (backscatter only)",
+                "pose": frame.pose_note,
                 "board_observations": int(board.sum()),
                 "water_observations": int(water.sum()),
                 "board_pixels": int(sum(obs.members[j].size for j in np.flatnonzero(board))),
@@ -317,13 +320,14 @@ def run(args: argparse.Namespace) -> int:
             note=note if progress else None,
         )
         fixed = dict(fit.space.fixed)
-    contributions = _contributions(fit, [f.name for f in frames])
+    contributions = _contributions(fit, frames)
     for row in contributions:
         if row["board_observations"]:
             note(
                 f"{row['name']}: {row['board_observations']} board and "
                 f"{row['water_observations']} open-water observations "
-                f"({row['board_pixels']} + {row['water_pixels']} fit pixels)"
+                f"({row['board_pixels']} + {row['water_pixels']} fit pixels; "
+                f"{row['pose']})"
             )
         else:
             note(
