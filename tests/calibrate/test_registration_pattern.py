@@ -7,6 +7,10 @@ the frame with every scattering order (``all_orders``) no marker decodes either.
 must come from the pattern (:mod:`uwlab.calibrate.board_align`), and agree with the pose
 the scene was rendered at (plan.json, the truth). Sensor noise (model.md's sensor model)
 is drawn here, as in test_water_fit_reftrace.py.
+
+fixtures/reftrace_sessions/hg-9x6/d2.1_all_orders.npz: the 2.1 m frame of hg-9x6 (2.14 m,
+5x5 bits 0.86 px wide), every order, 8 spp (the run in d2.1_all_orders_run.json; not in
+frames.npz, whose frame lists the water fit's tests count).
 """
 
 from __future__ import annotations
@@ -55,6 +59,12 @@ def session_frames(name: str, data: str, seed: int):
         dn = s.black_level + s.gain_e * gen.poisson(lam) + gen.normal(0, s.read_noise_dn, lam.shape)
         out.append((n, np.clip(np.round(dn), 0, s.white_level), plan[n]))
     return rig, board, out
+
+
+#: the 2.14 m hg-9x6 frame (measured 0.67-0.76 deg, 5.5-6.2 mm, 0.15 px over noise seeds
+#: 1-2, single and every order)
+TOL_ROT_DEG_FAR = 1.5
+TOL_T_MM_FAR = 12.0
 
 
 def pose_errors(pose, entry, board, camera) -> tuple[float, float, float]:
@@ -146,3 +156,25 @@ def test_every_frame_of_the_all_orders_session_says_what_it_contributed() -> Non
     rot = np.degrees(np.linalg.norm(cv2.Rodrigues(d15.registration.R @ R_true.T)[0]))
     dt = np.linalg.norm(d15.registration.t - frames[3][2]["tvec"]) * 1e3
     assert rot < TOL_ROT_DEG and dt < TOL_T_MM, (rot, dt)
+
+
+def test_board_beyond_2m_registers_from_its_pattern() -> None:
+    d = ROOT / "hg-9x6"
+    rig = load_rig(d / "rig.toml")
+    board = load_board(d / "board.toml")
+    entry = next(
+        e for e in json.loads((d / "plan.json").read_text())["frames"] if e["name"] == "d2.1"
+    )
+    with np.load(d / "d2.1_all_orders.npz") as z:
+        rad = z["all_orders"][0].astype(np.float64)
+    s = rig.sensor
+    gen = np.random.default_rng(1)
+    lam = np.asarray(s.k)[None, None] * rad * entry["exposure_s"]
+    dn = s.black_level + s.gain_e * gen.poisson(lam) + gen.normal(0, s.read_noise_dn, lam.shape)
+    img = np.clip(np.round(dn), 0, s.white_level)
+    det = detect(img, board, name="d2.1")
+    assert det.n_corners < 6
+    pose = estimate_pose(det, board, rig.camera, image=img)
+    assert pose.source == "pattern"
+    rot, dt, px = pose_errors(pose, entry, board, rig.camera)
+    assert rot < TOL_ROT_DEG_FAR and dt < TOL_T_MM_FAR and px < TOL_REPROJ_PX, (rot, dt, px)
