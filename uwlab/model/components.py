@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 from uwlab.model import kernels
 from uwlab.model.geometry import Geometry, light_geometry
 from uwlab.model.smooth_fields import interpolate_smooth, interpolate_surface_adaptive
-from uwlab.model.tables import LightTable
+from uwlab.model.tables import COS_SWITCH, LightTable
 from uwlab.optics.phase import PhaseTable
 from uwlab.optics.water import Water
 
@@ -224,7 +224,8 @@ def scatter_irradiance_points_waters(
         return out
     b, c, log_psi0, dlog, log_p = _stacked_waters(waters, live)
     gx, gw = np.polynomial.legendre.leggauss(quad.isc_nodes)
-    out[:, live] = kernels.illumination_scatter_points(
+    nodes = kernels.isc_nodes(gx, gw, GAMMA_EDGES, quad.isc_psi_ratio, log_psi0, dlog, log_p)
+    out[:, live] = kernels.illumination_scatter_points_fast(
         np.ascontiguousarray(points, dtype=np.float64),
         np.ascontiguousarray(normals, dtype=np.float64),
         b,
@@ -233,14 +234,10 @@ def scatter_irradiance_points_waters(
         lights.axis,
         lights.intensity,
         lights.profile,
-        log_psi0,
-        dlog,
-        log_p,
-        gx,
-        gw,
-        GAMMA_EDGES,
+        lights.profile_cos,
+        COS_SWITCH,
+        *nodes,
         quad.isc_phi,
-        quad.isc_psi_ratio,
     )
     return out
 

@@ -304,3 +304,201 @@ def illumination_scatter_points(  # type: ignore[no-untyped-def]
             for ch in range(nc):
                 out[i, iw, ch] = acc[iw, ch]
     return out
+
+
+@nb.njit(inline="always", cache=True)
+def profile_cos_at(cos_t, prof, prof_cos, cos_switch):  # type: ignore[no-untyped-def]
+    """I/I0 at cos(theta): from the table uniform in cos (no arccos) where
+    ``|cos_t| <= cos_switch``, else from the table uniform in theta (:func:`profile_at`)."""
+    if cos_t > cos_switch or cos_t < -cos_switch:
+        return profile_at(cos_t, prof)
+    n = prof_cos.size
+    x = (cos_t + 1.0) * (0.5 * (n - 1))
+    i = int(x)
+    if i > n - 2:
+        i = n - 2
+    f = x - i
+    return prof_cos[i] * (1.0 - f) + prof_cos[i + 1] * f
+
+
+@nb.njit(cache=True)
+def _isc_psi_nodes(gx, gw, gamma_edges, psi_ratio, lp0, dl, logp, fill, rq, rs, wph):  # type: ignore[no-untyped-def]
+    """Walk the psi nodes of every polar node gamma (the rule of
+    :func:`illumination_scatter_points`); returns the index of each gamma node's first
+    psi node (n_gamma + 1,) and, when ``fill``, writes q / L, s / L and the weight times
+    each water's phase of every psi node into ``rq``, ``rs``, ``wph``."""
+    ng = gx.size
+    ne = gamma_edges.size
+    nw = logp.shape[0]
+    start = np.zeros((ne - 1) * ng + 1, dtype=np.int64)
+    m = 0
+    for ge in range(ne - 1):
+        g0 = gamma_edges[ge]
+        g1 = gamma_edges[ge + 1]
+        gh = 0.5 * (g1 - g0)
+        gm = g0 + gh
+        for qg in range(ng):
+            gam = gm + gh * gx[qg]
+            sg = math.sin(gam)
+            lo = gam
+            step = max(gam, 1e-4) * 0.5
+            while lo < math.pi - 1e-12:
+                hi = min(lo + step, math.pi)
+                hh = 0.5 * (hi - lo)
+                hm = lo + hh
+                for qp in range(ng):
+                    psi = hm + hh * gx[qp]
+                    spsi = math.sin(psi)
+                    if spsi < 1e-12:
+                        continue
+                    if fill:
+                        wp = hh * gw[qp]
+                        rq[m] = math.sin(psi - gam) / spsi
+                        rs[m] = sg / spsi
+                        for iw in range(nw):
+                            wph[m, iw] = wp * phase_at(psi, lp0, dl, logp[iw])
+                    m += 1
+                lo = hi
+                step *= psi_ratio
+            start[ge * ng + qg + 1] = m
+    return start
+
+
+def isc_nodes(gx, gw, gamma_edges, psi_ratio, lp0, dl, logp):  # type: ignore[no-untyped-def]
+    """The point-independent part of :func:`illumination_scatter_points_fast`'s quadrature:
+    per polar node gamma its weight, sin and cos and the range of its psi nodes; per psi
+    node q / L, s / L and the weight times the phase of each water."""
+    ng = gx.size
+    g0, g1 = gamma_edges[:-1], gamma_edges[1:]
+    gh = 0.5 * (g1 - g0)
+    gam = ((g0 + gh)[:, None] + gh[:, None] * gx[None, :]).reshape(-1)
+    gam_w = (gh[:, None] * gw[None, :]).reshape(-1)
+    empty = np.empty(0)
+    start = _isc_psi_nodes(
+        gx, gw, gamma_edges, psi_ratio, lp0, dl, logp, False, empty, empty, np.empty((0, 0))
+    )
+    m = int(start[-1])
+    rq, rs, wph = np.empty(m), np.empty(m), np.empty((m, logp.shape[0]))
+    _isc_psi_nodes(gx, gw, gamma_edges, psi_ratio, lp0, dl, logp, True, rq, rs, wph)
+    assert gam.size == start.size - 1 == (gamma_edges.size - 1) * ng
+    return gam_w, np.sin(gam), np.cos(gam), start, rq, rs, wph
+
+
+@nb.njit(parallel=True, cache=True)
+def illumination_scatter_points_fast(  # type: ignore[no-untyped-def]
+    pts,
+    nrm,
+    b,
+    c,
+    lpos,
+    laxis,
+    lint,
+    lprof,
+    lprof_cos,
+    cos_switch,
+    gam_w,
+    gam_s,
+    gam_c,
+    start,
+    rq,
+    rs,
+    wph,
+    n_phi,
+):
+    """:func:`illumination_scatter_points` with its point-independent nodes precomputed
+    (:func:`isc_nodes`: the psi nodes of each polar angle gamma, their distance ratios
+    and phase weights) and the lamp profile looked up without an arccos
+    (:func:`profile_cos_at`): the same quadrature, the same nodes in the same order."""
+    n = pts.shape[0]
+    nw, nc = b.shape
+    nk = lpos.shape[0]
+    n_gam = gam_w.size
+    out = np.zeros((n, nw, nc))
+    dphi = 2.0 * math.pi / n_phi
+    cph = np.empty(n_phi)
+    sph = np.empty(n_phi)
+    for jp in range(n_phi):
+        cph[jp] = math.cos((jp + 0.5) * dphi)
+        sph[jp] = math.sin((jp + 0.5) * dphi)
+    for i in nb.prange(n):
+        x = pts[i]
+        nn = nrm[i]
+        acc = np.zeros((nw, nc))
+        wdir = np.empty(n_phi)
+        o_ax = np.empty(n_phi)
+        for k in range(nk):
+            xi = lpos[k]
+            ax = laxis[k]
+            prof = lprof[k]
+            prof_c = lprof_cos[k]
+            wx = xi[0] - x[0]
+            wy = xi[1] - x[1]
+            wz = xi[2] - x[2]
+            L = math.sqrt(wx * wx + wy * wy + wz * wz)
+            if L < 1e-9:
+                continue
+            wx /= L
+            wy /= L
+            wz /= L
+            if abs(wx) < 0.9:
+                e1x, e1y, e1z = 0.0, -wz, wy
+            else:
+                e1x, e1y, e1z = wz, 0.0, -wx
+            nrm1 = math.sqrt(e1x * e1x + e1y * e1y + e1z * e1z)
+            e1x /= nrm1
+            e1y /= nrm1
+            e1z /= nrm1
+            e2x = wy * e1z - wz * e1y
+            e2y = wz * e1x - wx * e1z
+            e2z = wx * e1y - wy * e1x
+            w_ax = wx * ax[0] + wy * ax[1] + wz * ax[2]
+            acc_k = np.zeros((nw, nc))
+            for j in range(n_gam):
+                sg = gam_s[j]
+                cg = gam_c[j]
+                wg = gam_w[j]
+                n_up = 0
+                for jp in range(n_phi):
+                    cp = cph[jp]
+                    sp = sph[jp]
+                    ox = cg * wx + sg * (cp * e1x + sp * e2x)
+                    oy = cg * wy + sg * (cp * e1y + sp * e2y)
+                    oz = cg * wz + sg * (cp * e1z + sp * e2z)
+                    cn = ox * nn[0] + oy * nn[1] + oz * nn[2]
+                    if cn <= 0.0:
+                        continue
+                    wdir[n_up] = wg * dphi * cn
+                    o_ax[n_up] = ox * ax[0] + oy * ax[1] + oz * ax[2]
+                    n_up += 1
+                if n_up == 0:
+                    continue
+                for m in range(start[j], start[j + 1]):
+                    q = L * rq[m]
+                    s = L * rs[m]
+                    rsum = 0.0
+                    if s > 1e-12:
+                        inv_s = 1.0 / s
+                        for jp in range(n_up):
+                            cos_t = (q * o_ax[jp] - L * w_ax) * inv_s
+                            rel = profile_cos_at(cos_t, prof, prof_c, cos_switch)
+                            if rel > 0.0:
+                                rsum += wdir[jp] * rel
+                    else:
+                        rel = profile_cos_at(-w_ax, prof, prof_c, cos_switch)
+                        if rel > 0.0:
+                            for jp in range(n_up):
+                                rsum += wdir[jp] * rel
+                    if rsum <= 0.0:
+                        continue
+                    sq = s + q
+                    for iw in range(nw):
+                        base = wph[m, iw] * rsum
+                        for ch in range(nc):
+                            acc_k[iw, ch] += base * math.exp(-c[iw, ch] * sq)
+            for iw in range(nw):
+                for ch in range(nc):
+                    acc[iw, ch] += acc_k[iw, ch] * b[iw, ch] * lint[k, ch] / L
+        for iw in range(nw):
+            for ch in range(nc):
+                out[i, iw, ch] = acc[iw, ch]
+    return out

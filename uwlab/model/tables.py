@@ -8,6 +8,7 @@ in theta, a phase function log p on a grid uniform in log psi
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -21,6 +22,11 @@ from uwlab.scene.lights import (
 )
 
 N_THETA = 4096
+#: nodes of :attr:`LightTable.profile_cos`, uniform in cos(theta) on [-1, 1]
+N_COS = 16384
+#: beyond this |cos(theta)| the kernels look the profile up in theta (the cos grid is
+#: coarse in theta near the axis)
+COS_SWITCH = 0.98
 
 
 @dataclass(frozen=True)
@@ -68,6 +74,17 @@ class LightTable:
             np.array(support, dtype=np.float64),
             np.array(kink, dtype=np.float64),
         )
+
+    @cached_property
+    def profile_cos(self) -> NDArray[np.float64]:
+        """(K, N_COS) I/I0 on a grid uniform in cos(theta) from -1 to 1, resampled from
+        :attr:`profile` (the kernels look it up without an arccos where
+        ``|cos(theta)| <= COS_SWITCH``; there its cells are finer in theta than those of
+        :attr:`profile`)."""
+        theta = np.linspace(0.0, np.pi, self.profile.shape[1])
+        at = np.arccos(np.linspace(-1.0, 1.0, N_COS))
+        out = np.array([np.interp(at, theta, p) for p in self.profile]).reshape(-1, N_COS)
+        return np.ascontiguousarray(out)
 
     @property
     def n_lights(self) -> int:
