@@ -8,8 +8,11 @@ throughput (images/minute) with 1 and 2 local workers and on a Dask LocalCluster
 workers of one thread, on 127.0.0.1, started here). The operator is the test suite's
 stand-in (tests/restore/_standin.py: diagonal gain + two space-variant Gaussian blurs +
 offset) unless --real is given (``uwlab.model.build_operator``: a fronto-parallel
-seafloor at 2 m seen by the rig below; its build time is printed per stage, and the
-batch then builds it in each worker, once per depth layout).
+seafloor at 2 m seen by the rig below; its build time is printed per stage in CPU
+seconds, after main's build of the same scene in this process (``bench/_build_baseline.py``,
+the non-blur parts as before s6-build) and as a ratio of it; the batch then builds it in
+each worker, once per depth layout). Every model kernel is compiled before the timed build
+(a small build with the blur's one-thread and its parallel kernels each forced).
 
 Baselines run in the same process and the new rows print time and RMSE as ratios
 against them:
@@ -40,6 +43,15 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+
+def _main_build():
+    """main's build of the non-blur parts (bench/_build_baseline.py), imported on use
+    (after uwlab.restore has set OMP_WAIT_POLICY)."""
+    import _build_baseline
+
+    return _build_baseline.main_build()
 
 
 def _standin():
@@ -53,8 +65,7 @@ def _standin():
     return mod
 
 
-def _real_operator(h, w):
-    from uwlab.model import build_operator
+def _real_scene(h, w):
     from uwlab.optics.water import Water
     from uwlab.restore.geometry import depth_surface
     from uwlab.scene.camera import Camera
@@ -74,12 +85,72 @@ def _real_operator(h, w):
     ]
     water = Water(np.array([0.35, 0.08, 0.06]), np.array([0.25, 0.27, 0.30]))
     depth = np.full((h, w), 2.0)
-    scene = Scene(Rig(cam, lights), water, [depth_surface(cam, depth, 3)])
+    return Scene(Rig(cam, lights), water, [depth_surface(cam, depth, 3)])
+
+
+@contextlib.contextmanager
+def _cpu_stage_clock():
+    """build_operator's stage timings in process CPU seconds instead of wall seconds."""
+    import uwlab.model.operator as operator_module
+
+    orig = operator_module.time
+    operator_module.time = type("Clock", (), {"perf_counter": staticmethod(time.process_time)})
+    try:
+        yield
+    finally:
+        operator_module.time = orig
+
+
+def _timed_build(scene, label):
+    """Build the operator (wall and CPU seconds, CPU seconds per stage); returns it and
+    its CPU seconds."""
+    from uwlab.model import build_operator
+
     t, c = time.perf_counter(), time.process_time()
-    op = build_operator(scene)
+    with _cpu_stage_clock():
+        op = build_operator(scene)
     wall, cpu = time.perf_counter() - t, time.process_time() - c
     stages = ", ".join(f"{k} {v:.2f}" for k, v in op.timings.items() if k != "total")
-    print(f"build_operator {w}x{h}: {wall:.2f} s wall, {cpu:.2f} s CPU ({stages} s wall)")
+    print(f"{label}: {wall:.2f} s wall, {cpu:.2f} s CPU ({stages} CPU s)", flush=True)
+    return op, cpu
+
+
+def _warm_up_model():
+    """Compile (or load) every kernel a build and its applications use before anything
+    is timed: the blur's kernels run on one thread below a size and in parallel above
+    it (``uwlab.model.blur_kernels.SERIAL_*``), so a small build is made with each
+    variant forced, and main's baseline kernels are compiled too."""
+    from uwlab.model import blur_kernels, build_operator
+
+    scene = _real_scene(24, 32)
+    names = [n for n in dir(blur_kernels) if n.startswith("SERIAL_")]
+    saved = {n: getattr(blur_kernels, n) for n in names}
+    try:
+        for limit in (0, 2**62):
+            for n in names:
+                setattr(blur_kernels, n, limit)
+            for ctx in (contextlib.nullcontext(), _main_build()):
+                with ctx:
+                    op = build_operator(scene)
+                    x = np.ones(op.shape)
+                    op.forward(x)
+                    op.adjoint(x)
+    finally:
+        for n, v in saved.items():
+            setattr(blur_kernels, n, v)
+
+
+def _real_operator(h, w, baseline=True):
+    """The model's operator at h x w; with ``baseline``, main's build of the same scene
+    first (:mod:`_build_baseline`) and the build time as a ratio of it."""
+    scene = _real_scene(h, w)
+    base = None
+    if baseline:
+        with _main_build():
+            _, base = _timed_build(scene, f"build_operator {w}x{h} (main)")
+    op, cpu = _timed_build(scene, f"build_operator {w}x{h}")
+    if base is not None:
+        print(f"build_operator {w}x{h}: CPU x{cpu / base:.3f} of main", flush=True)
     t, c = time.perf_counter(), time.process_time()
     _ = op.unit_response  # one forward, kept on the operator (direct, TV and Tikhonov use it)
     wall, cpu = time.perf_counter() - t, time.process_time() - c
@@ -110,8 +181,8 @@ def main() -> int:
     methods = args.methods.split(",")
     _warm_up(st, restore, methods)
     if args.real:
-        _real_operator(24, 32)  # compile (or load) the model's kernels before timing
-    op = _real_operator(h, w) if args.real else st.StandInOperator(h, w)
+        _warm_up_model()  # compile (or load) the model's kernels before timing
+    op = _real_operator(h, w, not args.no_baseline) if args.real else st.StandInOperator(h, w)
     truth = st.test_albedo(h, w)
     sensor = dict(st.SENSOR)
     if args.real:  # scale k so that the brightest pixels reach ~12000 DN
@@ -225,7 +296,7 @@ def _batch(st, h, w, n, dask=True, real=False):
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         if real:
-            op = _real_operator(h, w)
+            op = _real_operator(h, w, baseline=False)
             truth = st.test_albedo(h, w)
             k = 12000.0 / (0.5 * 0.01 * float(np.percentile(op.apply(truth), 99.5)))
         else:

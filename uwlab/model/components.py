@@ -26,7 +26,9 @@ class Quadrature:
 
     bs_nodes: int = 5  # Gauss-Legendre nodes per backscatter panel
     bs_max_width: float = 0.7  # widest backscatter panel in phi [rad]
-    bs_step: int = 3  # backscatter evaluated every bs_step pixels, interpolated between
+    bs_step: int = 3  # 1: backscatter evaluated at every pixel (else an adaptive grid)
+    bs_points: int = 4000  # pixels of the backscatter's first grid (then refined)
+    bs_tol: float = 3e-5  # relative interpolation error at which its grid stops refining
     isc_nodes: int = 3  # Gauss-Legendre nodes per illumination-scatter panel
     isc_phi: int = 10  # azimuths of the illumination-scatter directions
     isc_psi_ratio: float = 3.5  # growth of the graded psi panels
@@ -78,18 +80,16 @@ GAMMA_EDGES = np.array(
 def direct_gain(geom: Geometry, water: Water) -> NDArray[np.float64]:
     """Diagonal of Gamma_dir (N, C): E / pi * exp(-c D); 0 where no surface."""
     c = water.extinction
-    e = geom.irradiance(c)
-    d = np.where(geom.valid, geom.range, 0.0)
-    g = e / np.pi * np.exp(-d[:, None] * c[None, :])
+    g = geom.irradiance(c) / np.pi * geom.attenuation(c)
     g[~geom.valid] = 0.0
     return g
 
 
 def emission_direct(geom: Geometry, water: Water) -> NDArray[np.float64]:
     """Attenuated radiance of emissive surfaces, L_e exp(-c D) (N, C)."""
-    c = water.extinction
-    d = np.where(geom.valid, geom.range, 0.0)
-    out = geom.hit.emission * np.exp(-d[:, None] * c[None, :])
+    if not np.any(geom.hit.emission):
+        return np.zeros_like(geom.hit.emission)
+    out = geom.hit.emission * geom.attenuation(water.extinction)
     out[~geom.valid] = 0.0
     return out
 
@@ -168,8 +168,11 @@ def backscatter(
 ) -> NDArray[np.float64]:
     """Backscatter (N, C) of every pixel's centre ray, up to its surface (or to infinity).
 
-    Smooth wherever the range is: evaluated every ``quad.bs_step`` pixels and interpolated
-    (:func:`interpolate_smooth`), directly at range discontinuities.
+    Smooth over each surface and over open water: evaluated on a coarse grid of about
+    ``quad.bs_points`` pixels (cells of at least ``quad.bs_step`` pixels), refined where
+    bilinear interpolation misses it by more than ``quad.bs_tol`` and down to single
+    pixels at silhouettes and depth steps (:func:`interpolate_surface_adaptive` with
+    ``surface_only=False``); ``bs_step = 1`` evaluates every pixel.
     """
     return backscatter_waters(geom, [water], quad=quad)[0]
 
@@ -186,11 +189,13 @@ def backscatter_waters(
         e = backscatter_rays_waters(geom.rays[idx], geom.range[idx], waters, geom.lights, quad=quad)
         return e.reshape(idx.size, nw * nc)
 
+    h, w = geom.shape
     if quad.bs_step <= 1:
         out = evaluate(np.arange(geom.n_pixels))
     else:
-        out = interpolate_smooth(
-            geom, quad.bs_step, evaluate, nw * nc, surface_only=False, range_tol=0.01
+        step = max(quad.bs_step, int(np.ceil(2 * np.sqrt(h * w / max(quad.bs_points, 1)))))
+        out = interpolate_surface_adaptive(
+            geom, step, evaluate, nw * nc, tol=quad.bs_tol, surface_only=False
         )
     return [np.ascontiguousarray(out[:, i * nc : (i + 1) * nc]) for i in range(nw)]
 
@@ -225,7 +230,7 @@ def scatter_irradiance_points_waters(
     b, c, log_psi0, dlog, log_p = _stacked_waters(waters, live)
     gx, gw = np.polynomial.legendre.leggauss(quad.isc_nodes)
     nodes = kernels.isc_nodes(gx, gw, GAMMA_EDGES, quad.isc_psi_ratio, log_psi0, dlog, log_p)
-    out[:, live] = kernels.illumination_scatter_points_fast(
+    out[:, live] = kernels.illumination_scatter_points(
         np.ascontiguousarray(points, dtype=np.float64),
         np.ascontiguousarray(normals, dtype=np.float64),
         b,
@@ -291,9 +296,7 @@ def scatter_gain(
 
 def scatter_gain_of(geom: Geometry, water: Water, e_sc: NDArray[np.float64]) -> NDArray[np.float64]:
     """Gamma_isc (N, C) = E_sc / pi * exp(-c D) of a given E_sc (N, C)."""
-    c = water.extinction
-    d = np.where(geom.valid, geom.range, 0.0)
-    g = e_sc / np.pi * np.exp(-d[:, None] * c[None, :])
+    g = e_sc / np.pi * geom.attenuation(water.extinction)
     g[~geom.valid] = 0.0
     return g
 
@@ -306,6 +309,7 @@ __all__ = [
     "backscatter_waters",
     "direct_gain",
     "emission_direct",
+    "interpolate_smooth",
     "light_geometry",
     "scatter_gain",
     "scatter_irradiance",

@@ -5,9 +5,11 @@ reused (calibration evaluates the model for many waters on one geometry).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
@@ -33,32 +35,71 @@ class LightGeometry:
         self, intensity: NDArray[np.float64], c: NDArray[np.float64]
     ) -> NDArray[np.float64]:
         """E (N, C) = sum_k I_k G_k exp(-c s_k) [W/m^2]."""
-        n = self.s.shape[1]
-        out = np.zeros((n, c.size))
-        for k in range(self.s.shape[0]):
-            out += (self.g[k][:, None] * intensity[k][None, :]) * np.exp(
-                -self.s[k][:, None] * c[None, :]
-            )
-        return out
+        return _irradiance(  # type: ignore[no-any-return]
+            np.ascontiguousarray(self.s, dtype=np.float64),
+            np.ascontiguousarray(self.g, dtype=np.float64),
+            np.ascontiguousarray(np.atleast_2d(intensity), dtype=np.float64),
+            np.ascontiguousarray(c, dtype=np.float64).reshape(-1),
+        )
+
+
+@nb.njit(parallel=True, cache=True)
+def _irradiance(s, g, intensity, c):  # type: ignore[no-untyped-def]
+    """:meth:`LightGeometry.irradiance` in one pass over the points."""
+    nk, n = s.shape
+    nc = c.size
+    out = np.zeros((n, nc))
+    for i in nb.prange(n):
+        for k in range(nk):
+            gk = g[k, i]
+            if gk == 0.0:
+                continue
+            for ch in range(nc):
+                out[i, ch] += (gk * intensity[k, ch]) * math.exp(-s[k, i] * c[ch])
+    return out
+
+
+@nb.njit(parallel=True, cache=True)
+def _light_geometry(points, normals, pos, axis, prof):  # type: ignore[no-untyped-def]
+    """:func:`light_geometry` in one pass over the points (the profile interpolated
+    linearly in theta on its uniform grid, as ``np.interp``)."""
+    n = points.shape[0]
+    nk = pos.shape[0]
+    nt = prof.shape[1]
+    s = np.zeros((nk, n))
+    g = np.zeros((nk, n))
+    for i in nb.prange(n):
+        for k in range(nk):
+            vx = pos[k, 0] - points[i, 0]
+            vy = pos[k, 1] - points[i, 1]
+            vz = pos[k, 2] - points[i, 2]
+            dist = max(math.sqrt(vx * vx + vy * vy + vz * vz), 1e-12)
+            cos_inc = (normals[i, 0] * vx + normals[i, 1] * vy + normals[i, 2] * vz) / dist
+            cos_t = -(vx * axis[k, 0] + vy * axis[k, 1] + vz * axis[k, 2]) / dist
+            cos_t = min(max(cos_t, -1.0), 1.0)
+            x = math.acos(cos_t) / math.pi * (nt - 1)
+            j = int(x)
+            if j >= nt - 1:
+                rel = prof[k, nt - 1]
+            else:
+                f = x - j
+                rel = prof[k, j] * (1.0 - f) + prof[k, j + 1] * f
+            s[k, i] = dist
+            g[k, i] = rel * max(cos_inc, 0.0) / (dist * dist)
+    return s, g
 
 
 def light_geometry(
     points: NDArray[np.float64], normals: NDArray[np.float64], lights: LightTable
 ) -> LightGeometry:
     """Light distances and geometric factors at surface points (N, 3)."""
-    n = points.shape[0]
-    s = np.zeros((lights.n_lights, n))
-    g = np.zeros((lights.n_lights, n))
-    theta = np.linspace(0.0, np.pi, lights.profile.shape[1])
-    for k in range(lights.n_lights):
-        v = lights.position[k] - points  # surface -> light
-        dist = np.linalg.norm(v, axis=1)
-        dist = np.maximum(dist, 1e-12)
-        cos_inc = np.einsum("ij,ij->i", normals, v) / dist
-        cos_t = np.clip(-(v @ lights.axis[k]) / dist, -1.0, 1.0)
-        rel = np.interp(np.arccos(cos_t), theta, lights.profile[k])
-        s[k] = dist
-        g[k] = rel * np.maximum(cos_inc, 0.0) / dist**2
+    s, g = _light_geometry(
+        np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3),
+        np.ascontiguousarray(normals, dtype=np.float64).reshape(-1, 3),
+        np.ascontiguousarray(lights.position, dtype=np.float64).reshape(-1, 3),
+        np.ascontiguousarray(lights.axis, dtype=np.float64).reshape(-1, 3),
+        np.ascontiguousarray(lights.profile, dtype=np.float64),
+    )
     return LightGeometry(s, g)
 
 
@@ -83,6 +124,19 @@ class Geometry:
             self._irradiance_cache.clear()
             self._irradiance_cache[key] = self.light_geom.irradiance(self.lights.intensity, c)
         return self._irradiance_cache[key]
+
+    def attenuation(self, c: NDArray[np.float64]) -> NDArray[np.float64]:
+        """exp(-c D) (N, C) along each pixel's ray to its surface (1 where none; memoised
+        per c, read-only)."""
+        key = tuple(float(x) for x in c)
+        cache = self.__dict__.setdefault("_attenuation_cache", {})
+        if key not in cache:
+            cache.clear()
+            d = np.where(self.valid, self.range, 0.0)
+            att = np.exp(-d[:, None] * np.asarray(c, dtype=np.float64)[None, :])
+            att.setflags(write=False)
+            cache[key] = att
+        return cache[key]  # type: ignore[no-any-return]
 
     @property
     def n_pixels(self) -> int:

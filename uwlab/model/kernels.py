@@ -181,131 +181,6 @@ def backscatter_rays(  # type: ignore[no-untyped-def]
     return out
 
 
-@nb.njit(parallel=True, cache=True)
-def illumination_scatter_points(  # type: ignore[no-untyped-def]
-    pts, nrm, b, c, lpos, laxis, lint, lprof, lp0, dl, logp, gx, gw, gamma_edges, n_phi, psi_ratio
-):
-    """Irradiance E_sc (N, W, C) [W/m^2] of light scattered once in the water onto surface
-    points, for W waters at once: b, c (W, C), logp (W, n_psi) (the geometry of the
-    quadrature, its nodes and the lamps' profile sums are shared; each water adds its
-    phase and attenuation per node).
-
-    E_sc(x) = int_V b p(psi) I(theta) exp(-c s)/s^2 exp(-c q) max(0, n.(y-x)/q)/q^2 dV(y)
-    in spherical coordinates around x with the polar axis towards the light: for the polar
-    angle gamma, the points of a direction parametrised by the scattering angle psi in
-    [gamma, pi] give q = L sin(psi - gamma)/sin(psi), s = L sin(gamma)/sin(psi) and
-    dV/(q^2 s^2) -> dpsi dphi dgamma / L, which removes both 1/q^2 and 1/s^2 singularities.
-    """
-    n = pts.shape[0]
-    nw, nc = b.shape
-    nk = lpos.shape[0]
-    out = np.zeros((n, nw, nc))
-    ng = gx.size
-    ne = gamma_edges.size
-    dphi = 2.0 * math.pi / n_phi
-    for i in nb.prange(n):
-        x = pts[i]
-        nn = nrm[i]
-        acc = np.zeros((nw, nc))
-        wdir = np.empty(n_phi)
-        o_ax = np.empty(n_phi)
-        for k in range(nk):
-            xi = lpos[k]
-            ax = laxis[k]
-            wx = xi[0] - x[0]
-            wy = xi[1] - x[1]
-            wz = xi[2] - x[2]
-            L = math.sqrt(wx * wx + wy * wy + wz * wz)
-            if L < 1e-9:
-                continue
-            wx /= L
-            wy /= L
-            wz /= L
-            # orthonormal basis e1, e2 perpendicular to w
-            if abs(wx) < 0.9:
-                e1x, e1y, e1z = 0.0, -wz, wy
-            else:
-                e1x, e1y, e1z = wz, 0.0, -wx
-            nrm1 = math.sqrt(e1x * e1x + e1y * e1y + e1z * e1z)
-            e1x /= nrm1
-            e1y /= nrm1
-            e1z /= nrm1
-            e2x = wy * e1z - wz * e1y
-            e2y = wz * e1x - wx * e1z
-            e2z = wx * e1y - wy * e1x
-            w_ax = wx * ax[0] + wy * ax[1] + wz * ax[2]
-            acc_k = np.zeros((nw, nc))
-            for ge in range(ne - 1):
-                g0 = gamma_edges[ge]
-                g1 = gamma_edges[ge + 1]
-                gh = 0.5 * (g1 - g0)
-                gm = g0 + gh
-                for qg in range(ng):
-                    gam = gm + gh * gx[qg]
-                    wg = gh * gw[qg]
-                    sg = math.sin(gam)
-                    cg = math.cos(gam)
-                    # the azimuths: direction, weight (0 behind the surface), light-axis term
-                    n_up = 0
-                    for jp in range(n_phi):
-                        ph = (jp + 0.5) * dphi
-                        cp = math.cos(ph)
-                        sp = math.sin(ph)
-                        ox = cg * wx + sg * (cp * e1x + sp * e2x)
-                        oy = cg * wy + sg * (cp * e1y + sp * e2y)
-                        oz = cg * wz + sg * (cp * e1z + sp * e2z)
-                        cn = ox * nn[0] + oy * nn[1] + oz * nn[2]
-                        if cn <= 0.0:
-                            continue
-                        wdir[n_up] = wg * dphi * cn
-                        o_ax[n_up] = ox * ax[0] + oy * ax[1] + oz * ax[2]
-                        n_up += 1
-                    if n_up == 0:
-                        continue
-                    # inner integral over psi in [gam, pi), graded geometrically from gam;
-                    # distances, phase and attenuation do not depend on the azimuth
-                    scale = max(gam, 1e-4) * 0.5
-                    lo = gam
-                    step = scale
-                    while lo < math.pi - 1e-12:
-                        hi = min(lo + step, math.pi)
-                        hh = 0.5 * (hi - lo)
-                        hm = lo + hh
-                        for qp in range(ng):
-                            psi = hm + hh * gx[qp]
-                            wp = hh * gw[qp]
-                            spsi = math.sin(psi)
-                            if spsi < 1e-12:
-                                continue
-                            q = L * math.sin(psi - gam) / spsi
-                            s = L * sg / spsi
-                            # (x + q o - xi) . ax = q (o . ax) - L (w . ax)
-                            rsum = 0.0
-                            for jp in range(n_up):
-                                if s > 1e-12:
-                                    cos_t = (q * o_ax[jp] - L * w_ax) / s
-                                else:
-                                    cos_t = -w_ax
-                                rel = profile_at(cos_t, lprof[k])
-                                if rel > 0.0:
-                                    rsum += wdir[jp] * rel
-                            if rsum <= 0.0:
-                                continue
-                            for iw in range(nw):
-                                base = wp * phase_at(psi, lp0, dl, logp[iw]) * rsum
-                                for ch in range(nc):
-                                    acc_k[iw, ch] += base * math.exp(-c[iw, ch] * (s + q))
-                        lo = hi
-                        step *= psi_ratio
-            for iw in range(nw):
-                for ch in range(nc):
-                    acc[iw, ch] += acc_k[iw, ch] * b[iw, ch] * lint[k, ch] / L
-        for iw in range(nw):
-            for ch in range(nc):
-                out[i, iw, ch] = acc[iw, ch]
-    return out
-
-
 @nb.njit(inline="always", cache=True)
 def profile_cos_at(cos_t, prof, prof_cos, cos_switch):  # type: ignore[no-untyped-def]
     """I/I0 at cos(theta): from the table uniform in cos (no arccos) where
@@ -365,7 +240,7 @@ def _isc_psi_nodes(gx, gw, gamma_edges, psi_ratio, lp0, dl, logp, fill, rq, rs, 
 
 
 def isc_nodes(gx, gw, gamma_edges, psi_ratio, lp0, dl, logp):  # type: ignore[no-untyped-def]
-    """The point-independent part of :func:`illumination_scatter_points_fast`'s quadrature:
+    """The point-independent part of :func:`illumination_scatter_points`'s quadrature:
     per polar node gamma its weight, sin and cos and the range of its psi nodes; per psi
     node q / L, s / L and the weight times the phase of each water."""
     ng = gx.size
@@ -385,7 +260,7 @@ def isc_nodes(gx, gw, gamma_edges, psi_ratio, lp0, dl, logp):  # type: ignore[no
 
 
 @nb.njit(parallel=True, cache=True)
-def illumination_scatter_points_fast(  # type: ignore[no-untyped-def]
+def illumination_scatter_points(  # type: ignore[no-untyped-def]
     pts,
     nrm,
     b,
@@ -405,10 +280,21 @@ def illumination_scatter_points_fast(  # type: ignore[no-untyped-def]
     wph,
     n_phi,
 ):
-    """:func:`illumination_scatter_points` with its point-independent nodes precomputed
-    (:func:`isc_nodes`: the psi nodes of each polar angle gamma, their distance ratios
-    and phase weights) and the lamp profile looked up without an arccos
-    (:func:`profile_cos_at`): the same quadrature, the same nodes in the same order."""
+    """Irradiance E_sc (N, W, C) [W/m^2] of light scattered once in the water onto surface
+    points, for W waters at once: b, c (W, C), logp (W, n_psi) (the geometry of the
+    quadrature, its nodes and the lamps' profile sums are shared; each water adds its
+    phase and attenuation per node).
+
+    E_sc(x) = int_V b p(psi) I(theta) exp(-c s)/s^2 exp(-c q) max(0, n.(y-x)/q)/q^2 dV(y)
+    in spherical coordinates around x with the polar axis towards the light: for the polar
+    angle gamma, the points of a direction parametrised by the scattering angle psi in
+    [gamma, pi] give q = L sin(psi - gamma)/sin(psi), s = L sin(gamma)/sin(psi) and
+    dV/(q^2 s^2) -> dpsi dphi dgamma / L, which removes both 1/q^2 and 1/s^2 singularities.
+
+    The nodes that do not depend on the point (the psi nodes of each polar node gamma,
+    q / L, s / L and the phase weights) come precomputed from :func:`isc_nodes`; the lamp
+    profile is looked up without an arccos (:func:`profile_cos_at`).
+    """
     n = pts.shape[0]
     nw, nc = b.shape
     nk = lpos.shape[0]

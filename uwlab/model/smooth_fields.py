@@ -7,6 +7,7 @@ illumination scatter.
 
 from __future__ import annotations
 
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
@@ -111,8 +112,13 @@ def interpolate_surface_adaptive(
     *,
     tol: float,
     floor: float = 0.05,
+    surface_only: bool = True,
 ) -> NDArray[np.float64]:
     """A field smooth over each surface (0 off surfaces), on an error-controlled grid.
+
+    ``surface_only=False``: a field defined on every pixel (the backscatter), smooth over
+    each surface and over open water; open-water pixels are evaluated and interpolated
+    like the others (a cell holding both kinds is split down to single pixels).
 
     ``evaluate(indices) -> (len(indices), n_out)`` is called on the pixels of a grid of
     ``step`` pixels, then per cell on the midpoints of its edges and its centre; a cell
@@ -127,14 +133,22 @@ def interpolate_surface_adaptive(
     h, w = geom.shape
     valid = geom.valid.reshape(h, w)
     bad = (~valid).astype(np.int64)
-    steps = _range_steps(geom).astype(np.int64)
+    steps = geom.__dict__.get("_range_steps")  # water-independent: kept on the geometry
+    if steps is None:
+        steps = geom.__dict__["_range_steps"] = _range_steps(geom)
+    steps = steps.copy()
+    if not surface_only:  # a silhouette splits open water's side of it too
+        pv = np.pad(valid, 1, mode="edge")
+        for dy, dx in ((0, 1), (1, 0), (0, -1), (-1, 0)):
+            steps |= pv[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w] != valid
+    steps = steps.astype(np.int64)
     sat_bad = np.zeros((h + 1, w + 1), dtype=np.int64)
     sat_bad[1:, 1:] = bad.cumsum(0).cumsum(1)
     sat_step = np.zeros((h + 1, w + 1), dtype=np.int64)
     sat_step[1:, 1:] = steps.cumsum(0).cumsum(1)
     vals = np.zeros((h * w, n_out))
     known = np.zeros(h * w, dtype=bool)
-    vflat = valid.reshape(-1)
+    vflat = valid.reshape(-1) if surface_only else np.ones(h * w, dtype=bool)
 
     def ensure(flat: NDArray[np.int64]) -> None:
         flat = np.unique(flat)
@@ -159,9 +173,12 @@ def interpolate_surface_adaptive(
         area = (y1 - y0 + 1) * (x1 - x0 + 1)
         n_bad = _box_sums(sat_bad, y0, y1, x0, x1)
         n_step = _box_sums(sat_step, y0, y1, x0, x1)
-        keep = n_bad < area  # cells of open water only stay 0
-        y0, y1, x0, x1 = y0[keep], y1[keep], x0[keep], x1[keep]
-        mixed = (n_bad[keep] > 0) | (n_step[keep] > 0)
+        if surface_only:
+            keep = n_bad < area  # cells of open water only stay 0
+            y0, y1, x0, x1 = y0[keep], y1[keep], x0[keep], x1[keep]
+            mixed = (n_bad[keep] > 0) | (n_step[keep] > 0)
+        else:
+            mixed = ((n_bad > 0) & (n_bad < area)) | (n_step > 0)
         ym = (y0 + y1) // 2
         xm = (x0 + x1) // 2
         mids = [ym * w + x0, ym * w + x1, y0 * w + xm, y1 * w + xm, ym * w + xm]
@@ -209,16 +226,27 @@ def interpolate_surface_adaptive(
     out = np.zeros((h, w, n_out))
     grid = vals.reshape(h, w, n_out)
     for a0, a1, b0, b1 in leaves:
-        for k in range(a0.size):
-            ya, yb, xa, xb = int(a0[k]), int(a1[k]), int(b0[k]), int(b1[k])
-            ty = (np.arange(ya, yb + 1) - ya) / max(yb - ya, 1)
-            tx = (np.arange(xa, xb + 1) - xa) / max(xb - xa, 1)
-            top = grid[ya, xa] * (1 - tx[:, None]) + grid[ya, xb] * tx[:, None]
-            bot = grid[yb, xa] * (1 - tx[:, None]) + grid[yb, xb] * tx[:, None]
-            out[ya : yb + 1, xa : xb + 1] = top[None] * (1 - ty[:, None, None]) + (
-                bot[None] * ty[:, None, None]
-            )
+        _fill_cells(grid, a0, a1, b0, b1, out)
     flat = out.reshape(-1, n_out)
     flat[known] = vals[known]
     flat[~vflat] = 0.0
     return flat
+
+
+@nb.njit(cache=True)
+def _fill_cells(grid, y0, y1, x0, x1, out):  # type: ignore[no-untyped-def]
+    """Bilinear interpolation of ``grid`` (H, W, C) over each inclusive cell
+    [y0, y1] x [x0, x1] from its four corners, into ``out``."""
+    nc = grid.shape[2]
+    for k in range(y0.size):
+        ya, yb, xa, xb = y0[k], y1[k], x0[k], x1[k]
+        dy = max(yb - ya, 1)
+        dx = max(xb - xa, 1)
+        for yy in range(ya, yb + 1):
+            ty = (yy - ya) / dy
+            for xx in range(xa, xb + 1):
+                tx = (xx - xa) / dx
+                for ch in range(nc):
+                    top = grid[ya, xa, ch] * (1 - tx) + grid[ya, xb, ch] * tx
+                    bot = grid[yb, xa, ch] * (1 - tx) + grid[yb, xb, ch] * tx
+                    out[yy, xx, ch] = top * (1 - ty) + bot * ty

@@ -7,9 +7,11 @@ radiance (non-zero only for emissive surfaces) per channel.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
@@ -51,18 +53,34 @@ def sample_bilinear(
     Texel (i, j) has its centre at x = i, y = j; coordinates are clamped to the edge.
     Returns (N, C).
     """
-    h, w = image.shape[:2]
-    x = np.clip(x, 0.0, w - 1.0)
-    y = np.clip(y, 0.0, h - 1.0)
-    x0 = np.minimum(np.floor(x).astype(np.intp), max(w - 2, 0))
-    y0 = np.minimum(np.floor(y).astype(np.intp), max(h - 2, 0))
-    x1 = np.minimum(x0 + 1, w - 1)
-    y1 = np.minimum(y0 + 1, h - 1)
-    fx = (x - x0)[:, None]
-    fy = (y - y0)[:, None]
-    top = image[y0, x0] * (1 - fx) + image[y0, x1] * fx
-    bottom = image[y1, x0] * (1 - fx) + image[y1, x1] * fx
-    return top * (1 - fy) + bottom * fy
+    img = np.ascontiguousarray(image, dtype=np.float64)
+    if img.ndim == 2:
+        img = img[:, :, None]
+    xs = np.ascontiguousarray(x, dtype=np.float64).reshape(-1)
+    ys = np.ascontiguousarray(y, dtype=np.float64).reshape(-1)
+    return _sample_bilinear(img, xs, ys)  # type: ignore[no-any-return]
+
+
+@nb.njit(cache=True)
+def _sample_bilinear(image, x, y):  # type: ignore[no-untyped-def]
+    """:func:`sample_bilinear` compiled: one pass over the points, no temporaries."""
+    h, w, nc = image.shape
+    n = x.size
+    out = np.empty((n, nc))
+    for i in range(n):
+        xi = min(max(x[i], 0.0), w - 1.0)
+        yi = min(max(y[i], 0.0), h - 1.0)
+        x0 = min(int(math.floor(xi)), max(w - 2, 0))
+        y0 = min(int(math.floor(yi)), max(h - 2, 0))
+        x1 = min(x0 + 1, w - 1)
+        y1 = min(y0 + 1, h - 1)
+        fx = xi - x0
+        fy = yi - y0
+        for ch in range(nc):
+            top = image[y0, x0, ch] * (1 - fx) + image[y0, x1, ch] * fx
+            bottom = image[y1, x0, ch] * (1 - fx) + image[y1, x1, ch] * fx
+            out[i, ch] = top * (1 - fy) + bottom * fy
+    return out
 
 
 class Surface(ABC):
@@ -236,14 +254,16 @@ class DepthMap(Surface):
         hit = SurfaceHit.empty(h * w, channels)
         z = self.depth.reshape(-1)
         ok = np.isfinite(z)
-        hit.t[ok] = (z / dirs[:, 2])[ok]
-        hit.normal[ok] = self.normals.reshape(-1, 3)[ok]
+        every = bool(ok.all())  # no holes: plain copies, no masked gathers
+        sel = slice(None) if every else ok
+        hit.t[sel] = (z / dirs[:, 2])[sel]
+        hit.normal[sel] = self.normals.reshape(-1, 3)[sel]
         for attr, target in (("albedo", hit.albedo), ("radiance", hit.emission)):
             val = getattr(self, attr)
             if val is None:
                 continue
             full = np.broadcast_to(val, (h, w, channels)).reshape(-1, channels)
-            target[ok] = full[ok]
+            target[sel] = full[sel]
         return hit
 
 
