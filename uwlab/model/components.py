@@ -229,7 +229,9 @@ def scatter_irradiance_points_waters(
         return out
     b, c, log_psi0, dlog, log_p = _stacked_waters(waters, live)
     gx, gw = np.polynomial.legendre.leggauss(quad.isc_nodes)
-    nodes = kernels.isc_nodes(gx, gw, GAMMA_EDGES, quad.isc_psi_ratio, log_psi0, dlog, log_p)
+    gam_w, gam_s, gam_c, start, rq, rs, wph = kernels.isc_nodes(
+        gx, gw, GAMMA_EDGES, quad.isc_psi_ratio, log_psi0, dlog, log_p
+    )
     out[:, live] = kernels.illumination_scatter_points(
         np.ascontiguousarray(points, dtype=np.float64),
         np.ascontiguousarray(normals, dtype=np.float64),
@@ -241,7 +243,13 @@ def scatter_irradiance_points_waters(
         lights.profile,
         lights.profile_cos,
         COS_SWITCH,
-        *nodes,
+        gam_w,
+        gam_s,
+        gam_c,
+        start,
+        rq,
+        rs,
+        wph,
         quad.isc_phi,
     )
     return out

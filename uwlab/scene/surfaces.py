@@ -83,6 +83,34 @@ def _sample_bilinear(image, x, y):  # type: ignore[no-untyped-def]
     return out
 
 
+@nb.njit(cache=True)
+def _plane_hits(dirs, normal, offset, corner, u, v, size_u, size_v):  # type: ignore[no-untyped-def]
+    """Ray parameter t and plane coordinates (s, t) in [0, 1] of rays from the pinhole
+    hitting a plane's front side, and whether they do (:meth:`Plane.intersect`)."""
+    n = dirs.shape[0]
+    t = np.empty(n)
+    s = np.empty(n)
+    tt = np.empty(n)
+    ok = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        d0, d1, d2 = dirs[i, 0], dirs[i, 1], dirs[i, 2]
+        denom = d0 * normal[0] + d1 * normal[1] + d2 * normal[2]
+        if denom < 0.0:
+            ti = offset / denom
+        else:
+            ti = math.inf
+        r0 = d0 * ti - corner[0]
+        r1 = d1 * ti - corner[1]
+        r2 = d2 * ti - corner[2]
+        si = (r0 * u[0] + r1 * u[1] + r2 * u[2]) / size_u
+        ti_v = (r0 * v[0] + r1 * v[1] + r2 * v[2]) / size_v
+        t[i] = ti
+        s[i] = si
+        tt[i] = ti_v
+        ok[i] = denom < 0.0 and ti > 0.0 and 0.0 <= si <= 1.0 and 0.0 <= ti_v <= 1.0
+    return t, s, tt, ok
+
+
 class Surface(ABC):
     """A surface the camera can see."""
 
@@ -176,16 +204,19 @@ class Plane(Surface):
         return sample_bilinear(tex, s * w - 0.5, t * h - 0.5)
 
     def intersect(self, dirs: NDArray[np.float64], channels: int) -> SurfaceHit:
-        dirs = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
+        dirs = np.ascontiguousarray(dirs, dtype=np.float64).reshape(-1, 3)
         hit = SurfaceHit.empty(dirs.shape[0], channels)
-        denom = dirs @ self.normal
         # front side only: rays travel against the front normal
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = (self.center @ self.normal) / denom
-        rel = dirs * t[:, None] - self.corner
-        s = rel @ self.u_axis / self.size[0]
-        tt = rel @ self.v_axis / self.size[1]
-        ok = (denom < 0) & (t > 0) & (s >= 0) & (s <= 1) & (tt >= 0) & (tt <= 1)
+        t, s, tt, ok = _plane_hits(
+            dirs,
+            np.asarray(self.normal, dtype=np.float64),
+            float(np.asarray(self.center, dtype=np.float64) @ self.normal),
+            np.asarray(self.corner, dtype=np.float64),
+            np.asarray(self.u_axis, dtype=np.float64),
+            np.asarray(self.v_axis, dtype=np.float64),
+            float(self.size[0]),
+            float(self.size[1]),
+        )
         idx = np.nonzero(ok)[0]
         hit.t[idx] = t[idx]
         hit.normal[idx] = self.normal
