@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 from uwlab.model import kernels
 from uwlab.model.geometry import Geometry, light_geometry
 from uwlab.model.smooth_fields import interpolate_smooth, interpolate_surface_adaptive
-from uwlab.model.tables import COS_SWITCH, LightTable
+from uwlab.model.tables import LightTable
 from uwlab.optics.phase import PhaseTable
 from uwlab.optics.water import Water
 
@@ -242,7 +242,7 @@ def scatter_irradiance_points_waters(
         lights.intensity,
         lights.profile,
         lights.profile_cos,
-        COS_SWITCH,
+        lights.cos_switch,
         gam_w,
         gam_s,
         gam_c,

@@ -189,6 +189,8 @@ def profile_cos_at(cos_t, prof, prof_cos, cos_switch):  # type: ignore[no-untype
         return profile_at(cos_t, prof)
     n = prof_cos.size
     x = (cos_t + 1.0) * (0.5 * (n - 1))
+    if x < 0.0:
+        x = 0.0
     i = int(x)
     if i > n - 2:
         i = n - 2
@@ -317,6 +319,7 @@ def illumination_scatter_points(  # type: ignore[no-untyped-def]
             ax = laxis[k]
             prof = lprof[k]
             prof_c = lprof_cos[k]
+            switch = cos_switch[k]
             wx = xi[0] - x[0]
             wy = xi[1] - x[1]
             wz = xi[2] - x[2]
@@ -366,11 +369,11 @@ def illumination_scatter_points(  # type: ignore[no-untyped-def]
                         inv_s = 1.0 / s
                         for jp in range(n_up):
                             cos_t = (q * o_ax[jp] - L * w_ax) * inv_s
-                            rel = profile_cos_at(cos_t, prof, prof_c, cos_switch)
+                            rel = profile_cos_at(cos_t, prof, prof_c, switch)
                             if rel > 0.0:
                                 rsum += wdir[jp] * rel
                     else:
-                        rel = profile_cos_at(-w_ax, prof, prof_c, cos_switch)
+                        rel = profile_cos_at(-w_ax, prof, prof_c, switch)
                         if rel > 0.0:
                             for jp in range(n_up):
                                 rsum += wdir[jp] * rel

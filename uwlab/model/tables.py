@@ -86,6 +86,21 @@ class LightTable:
         out = np.array([np.interp(at, theta, p) for p in self.profile]).reshape(-1, N_COS)
         return np.ascontiguousarray(out)
 
+    @cached_property
+    def cos_switch(self) -> NDArray[np.float64]:
+        """(K,) per light, the |cos(theta)| beyond which the kernels read :attr:`profile`
+        (with an arccos) instead of :attr:`profile_cos`: ``COS_SWITCH`` where the profile
+        varies within arccos(COS_SWITCH) of the axis or of its opposite, else 2 (never:
+        a profile flat there, like a spot's beam, is exact on the cos grid)."""
+        theta = np.linspace(0.0, np.pi, self.profile.shape[1])
+        edge = np.arccos(COS_SWITCH)
+        zones = (theta <= edge + theta[1], theta >= np.pi - edge - theta[1])
+        out = np.full(self.n_lights, 2.0)
+        for k, p in enumerate(self.profile):
+            if any(np.ptp(p[z]) > 0 for z in zones):
+                out[k] = COS_SWITCH
+        return out
+
     @property
     def n_lights(self) -> int:
         return int(self.position.shape[0])
