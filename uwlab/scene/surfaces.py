@@ -7,9 +7,11 @@ radiance (non-zero only for emissive surfaces) per channel.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
@@ -51,18 +53,62 @@ def sample_bilinear(
     Texel (i, j) has its centre at x = i, y = j; coordinates are clamped to the edge.
     Returns (N, C).
     """
-    h, w = image.shape[:2]
-    x = np.clip(x, 0.0, w - 1.0)
-    y = np.clip(y, 0.0, h - 1.0)
-    x0 = np.minimum(np.floor(x).astype(np.intp), max(w - 2, 0))
-    y0 = np.minimum(np.floor(y).astype(np.intp), max(h - 2, 0))
-    x1 = np.minimum(x0 + 1, w - 1)
-    y1 = np.minimum(y0 + 1, h - 1)
-    fx = (x - x0)[:, None]
-    fy = (y - y0)[:, None]
-    top = image[y0, x0] * (1 - fx) + image[y0, x1] * fx
-    bottom = image[y1, x0] * (1 - fx) + image[y1, x1] * fx
-    return top * (1 - fy) + bottom * fy
+    img = np.ascontiguousarray(image, dtype=np.float64)
+    if img.ndim == 2:
+        img = img[:, :, None]
+    xs = np.ascontiguousarray(x, dtype=np.float64).reshape(-1)
+    ys = np.ascontiguousarray(y, dtype=np.float64).reshape(-1)
+    return _sample_bilinear(img, xs, ys)  # type: ignore[no-any-return]
+
+
+@nb.njit(cache=True)
+def _sample_bilinear(image, x, y):  # type: ignore[no-untyped-def]
+    """:func:`sample_bilinear` compiled: one pass over the points, no temporaries."""
+    h, w, nc = image.shape
+    n = x.size
+    out = np.empty((n, nc))
+    for i in range(n):
+        xi = min(max(x[i], 0.0), w - 1.0)
+        yi = min(max(y[i], 0.0), h - 1.0)
+        x0 = min(int(math.floor(xi)), max(w - 2, 0))
+        y0 = min(int(math.floor(yi)), max(h - 2, 0))
+        x1 = min(x0 + 1, w - 1)
+        y1 = min(y0 + 1, h - 1)
+        fx = xi - x0
+        fy = yi - y0
+        for ch in range(nc):
+            top = image[y0, x0, ch] * (1 - fx) + image[y0, x1, ch] * fx
+            bottom = image[y1, x0, ch] * (1 - fx) + image[y1, x1, ch] * fx
+            out[i, ch] = top * (1 - fy) + bottom * fy
+    return out
+
+
+@nb.njit(cache=True)
+def _plane_hits(dirs, normal, offset, corner, u, v, size_u, size_v):  # type: ignore[no-untyped-def]
+    """Ray parameter t and plane coordinates (s, t) in [0, 1] of rays from the pinhole
+    hitting a plane's front side, and whether they do (:meth:`Plane.intersect`)."""
+    n = dirs.shape[0]
+    t = np.empty(n)
+    s = np.empty(n)
+    tt = np.empty(n)
+    ok = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        d0, d1, d2 = dirs[i, 0], dirs[i, 1], dirs[i, 2]
+        denom = d0 * normal[0] + d1 * normal[1] + d2 * normal[2]
+        if denom < 0.0:
+            ti = offset / denom
+        else:
+            ti = math.inf
+        r0 = d0 * ti - corner[0]
+        r1 = d1 * ti - corner[1]
+        r2 = d2 * ti - corner[2]
+        si = (r0 * u[0] + r1 * u[1] + r2 * u[2]) / size_u
+        ti_v = (r0 * v[0] + r1 * v[1] + r2 * v[2]) / size_v
+        t[i] = ti
+        s[i] = si
+        tt[i] = ti_v
+        ok[i] = denom < 0.0 and ti > 0.0 and 0.0 <= si <= 1.0 and 0.0 <= ti_v <= 1.0
+    return t, s, tt, ok
 
 
 class Surface(ABC):
@@ -158,16 +204,19 @@ class Plane(Surface):
         return sample_bilinear(tex, s * w - 0.5, t * h - 0.5)
 
     def intersect(self, dirs: NDArray[np.float64], channels: int) -> SurfaceHit:
-        dirs = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
+        dirs = np.ascontiguousarray(dirs, dtype=np.float64).reshape(-1, 3)
         hit = SurfaceHit.empty(dirs.shape[0], channels)
-        denom = dirs @ self.normal
         # front side only: rays travel against the front normal
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = (self.center @ self.normal) / denom
-        rel = dirs * t[:, None] - self.corner
-        s = rel @ self.u_axis / self.size[0]
-        tt = rel @ self.v_axis / self.size[1]
-        ok = (denom < 0) & (t > 0) & (s >= 0) & (s <= 1) & (tt >= 0) & (tt <= 1)
+        t, s, tt, ok = _plane_hits(
+            dirs,
+            np.asarray(self.normal, dtype=np.float64),
+            float(np.asarray(self.center, dtype=np.float64) @ self.normal),
+            np.asarray(self.corner, dtype=np.float64),
+            np.asarray(self.u_axis, dtype=np.float64),
+            np.asarray(self.v_axis, dtype=np.float64),
+            float(self.size[0]),
+            float(self.size[1]),
+        )
         idx = np.nonzero(ok)[0]
         hit.t[idx] = t[idx]
         hit.normal[idx] = self.normal
@@ -236,14 +285,16 @@ class DepthMap(Surface):
         hit = SurfaceHit.empty(h * w, channels)
         z = self.depth.reshape(-1)
         ok = np.isfinite(z)
-        hit.t[ok] = (z / dirs[:, 2])[ok]
-        hit.normal[ok] = self.normals.reshape(-1, 3)[ok]
+        every = bool(ok.all())  # no holes: plain copies, no masked gathers
+        sel = slice(None) if every else ok
+        hit.t[sel] = (z / dirs[:, 2])[sel]
+        hit.normal[sel] = self.normals.reshape(-1, 3)[sel]
         for attr, target in (("albedo", hit.albedo), ("radiance", hit.emission)):
             val = getattr(self, attr)
             if val is None:
                 continue
             full = np.broadcast_to(val, (h, w, channels)).reshape(-1, channels)
-            target[ok] = full[ok]
+            target[sel] = full[sel]
         return hit
 
 
