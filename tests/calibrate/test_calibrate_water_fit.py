@@ -148,10 +148,14 @@ def test_recovery_several_seeds(session, seed):
     check_recovery(fit, truth_of(session))
 
 
-@pytest.mark.parametrize("orders", ["single", "multiple", "multiple-every-peak-order"])
+@pytest.mark.parametrize(
+    "orders", ["single", "multiple", "multiple-one-volume-order", "multiple-every-peak-order"]
+)
 def test_surrogate_matches_direct_renders(session, orders, monkeypatch):
     """Block means of render() at random parameter points vs the surrogate, for both model
-    orders (every order: the same similar waters, SimilarWaters.of, as render()).
+    orders (every order: the same similar waters, SimilarWaters.of, as render()), with
+    the volume light's second order (DOUBLE_BACKSCATTER) on ("multiple", and with every
+    order of the peak) and off ("multiple-one-volume-order").
 
     With the pixel-centre classes (``footprint=False``: render() point-samples the texture
     too) and on the board only (the surrogate's open water sees the board's shadow, which
@@ -160,12 +164,14 @@ def test_surrogate_matches_direct_renders(session, orders, monkeypatch):
     rig, _, board, data = session
     # every order of the peak's spread (off by default): render() and the tables with it
     peak_orders = orders == "multiple-every-peak-order"
-    orders = "multiple" if peak_orders else orders
-    monkeypatch.setattr(mm, "PEAK_ORDERS", peak_orders)
-    rig = dataclasses.replace(rig, orders=orders)
     # every order: two frames tabulated side by side by two worker processes
-    # (surrogate_pool), compared on the second
-    n_frames = 2 if orders == "multiple" else 1
+    # (surrogate_pool; the switches resolved in this process), compared on the second
+    n_frames = 2 if orders in ("multiple", "multiple-one-volume-order") else 1
+    double = orders != "multiple-one-volume-order"
+    orders = "single" if orders == "single" else "multiple"
+    monkeypatch.setattr(mm, "PEAK_ORDERS", peak_orders)
+    monkeypatch.setattr(mm, "DOUBLE_BACKSCATTER", double)
+    rig = dataclasses.replace(rig, orders=orders)
     fi = n_frames - 1
     frames, _, cam = prepare_frames(
         noisy_frames(session, 3, n=n_frames),

@@ -78,6 +78,7 @@ from uwlab.calibrate.surrogate_parts import (
     nodes_for,
 )
 from uwlab.calibrate.surrogate_table import (
+    MS_N,
     MS_SBAR,
     N_DELTA,
     Surrogate,
@@ -87,6 +88,7 @@ from uwlab.calibrate.surrogate_table import (
 from uwlab.errors import CalibrationError
 from uwlab.model import multiple as mm
 from uwlab.model.multiple import ORDERS
+from uwlab.model.similar_waters import KAPPA, KAPPA_TWO_ORDERS
 from uwlab.scene.board import Board
 from uwlab.scene.camera import Camera
 
@@ -108,6 +110,7 @@ def build_surrogate(
     orders: str = "single",
     w_windows: Sequence[tuple[float, float]] | None = None,
     peak_orders: bool | None = None,
+    double_backscatter: bool | None = None,
     progress: Callable[[str], None] | None = None,
     workers: int = 1,
     only_frames: Sequence[int] | None = None,
@@ -144,6 +147,11 @@ def build_surrogate(
         lamp leg and on the return path), as the model's
         :attr:`~uwlab.model.multiple.AllOrdersAssembly.peak_orders`; default the model's
         :data:`~uwlab.model.multiple.PEAK_ORDERS`.
+    double_backscatter : bool, optional
+        Every order: the volume light's second wide-angle scattering explicit (backscatter
+        in c1 plus the second order per unit b1^2 in c2, closure KAPPA_TWO_ORDERS), as the
+        model's :attr:`~uwlab.model.multiple.AllOrdersAssembly.double_backscatter`;
+        default the model's :data:`~uwlab.model.multiple.DOUBLE_BACKSCATTER`.
     progress : callable (message), optional
         Called once per frame.
     workers : int
@@ -171,6 +179,9 @@ def build_surrogate(
             w_windows=w_windows,
             # resolved here: a worker process has the model's default, not this one's
             peak_orders=bool(mm.PEAK_ORDERS if peak_orders is None else peak_orders),
+            double_backscatter=bool(
+                mm.DOUBLE_BACKSCATTER if double_backscatter is None else double_backscatter
+            ),
         )
         sur = build_in_parallel(frames, obs, board, camera, kwargs, workers, progress)
         sur.build_seconds = time.perf_counter() - t0
@@ -179,11 +190,17 @@ def build_surrogate(
         raise CalibrationError(f"`orders` must be one of {', '.join(ORDERS)}, got {orders!r}")
     multiple = orders == "multiple"
     every_peak = multiple and bool(mm.PEAK_ORDERS if peak_orders is None else peak_orders)
+    double = multiple and bool(
+        mm.DOUBLE_BACKSCATTER if double_backscatter is None else double_backscatter
+    )
+    kappa = KAPPA_TWO_ORDERS if double else KAPPA
     nc = len(c_windows)
     wwin = [(0.05, 0.95)] * nc if w_windows is None else list(w_windows)
     wwin = [(float(max(lo, 0.0)), float(min(hi, 0.999))) for lo, hi in wwin]
     if multiple:
-        win1, win2, fine, f_fine, h_fine = effective_windows(phase, c_windows, wwin, x_window)
+        win1, win2, fine, f_fine, h_fine = effective_windows(
+            phase, c_windows, wwin, x_window, kappa=kappa
+        )
         n_cd = max(
             nodes_for(w, r, n_c_direct, 2 * n_c_direct)
             for w, r in zip(win1, c_windows, strict=True)
@@ -248,7 +265,12 @@ def build_surrogate(
     ]
     log_scatter = [[np.full((m, n_cs, n_x), log_tiny) for _ in range(nc)] for _ in group_q]
     log_att = [np.full((m, n_cd, n_dl), log_tiny) for _ in range(nc)]
-    ms_tables = [[np.full((m, n_cs, n_x, 6), log_tiny) for _ in range(nc)] for _ in group_q]
+    ms_tables = [[np.full((m, n_cs, n_x, MS_N), log_tiny) for _ in range(nc)] for _ in group_q]
+    # the volume light's second order explicit: its first scattering in c1 (quasi-direct)
+    ms_back1 = [
+        [np.full((m, n_cd, n_x) if double else (0, 0, 0), log_tiny) for _ in range(nc)]
+        for _ in group_q
+    ]
     if multiple:
         for gi in range(len(group_q)):
             for ch in range(nc):
@@ -265,9 +287,11 @@ def build_surrogate(
             camera=camera,
             cd_all=cd_all,
             cs_all=cs_all,
+            double=double,
             every_peak=every_peak,
             frames=frames,
             gd=gd,
+            gs=gs,
             gdl=gdl,
             group_q=group_q,
             gx=gx,
@@ -275,6 +299,7 @@ def build_surrogate(
             log_att=log_att,
             log_direct=log_direct,
             log_scatter=log_scatter,
+            ms_back1=ms_back1,
             ms_spread=ms_spread,
             ms_tables=ms_tables,
             multiple=multiple,
@@ -314,4 +339,6 @@ def build_surrogate(
         f_of_x=f_fine,
         h_of_x=h_fine,
         peak_orders=every_peak,
+        double_backscatter=double,
+        ms_back1=ms_back1 if double else [],
     )

@@ -28,6 +28,7 @@ from uwlab.calibrate.surrogate_parts import (
     board_grid_points,
     peak_sources,
     scatter_water,
+    second_order_logs,
     sigma_points,
 )
 from uwlab.calibrate.surrogate_peak import (
@@ -41,6 +42,7 @@ from uwlab.calibrate.surrogate_table import (
     MS_BACKSCATTER,
     MS_BLUR,
     MS_BLUR_ESC,
+    MS_DOUBLE,
     MS_ESC,
     MS_ESC_SPREAD,
     MS_SBAR,
@@ -68,8 +70,10 @@ def tabulate_frame(
     cd_all: Any,
     cs_all: Any,
     every_peak: Any,
+    double: Any,
     frames: Any,
     gd: Any,
+    gs: Any,
     gdl: Any,
     group_q: Any,
     gx: Any,
@@ -77,6 +81,7 @@ def tabulate_frame(
     log_att: Any,
     log_direct: Any,
     log_scatter: Any,
+    ms_back1: Any,
     ms_spread: Any,
     ms_tables: Any,
     multiple: Any,
@@ -144,10 +149,34 @@ def tabulate_frame(
             if plane is not None
             else []
         )
+        if double:
+            # the volume light's second order per unit b1^2 at the (c2, x) nodes
+            l2_logs = second_order_logs(camera, plane, members_l, members, flat, gs, gx, phase)
+            for ch in range(nc):
+                ms_tables[gi][ch][sel, :, :, MS_DOUBLE] = l2_logs[ch]
         if plane is None:
             # open-water frame: backscatter only (no surface in view)
             for xi, xv in enumerate(gx.nodes):
                 ph = phase_of(phase, float(x_to_phase(phase, xv)))
+                if double:
+                    _back_in_c1(
+                        ms_back1[gi],
+                        sel,
+                        xi,
+                        ph,
+                        dirs,
+                        tmax,
+                        members_l,
+                        shadows,
+                        cd_all,
+                        n_cd,
+                        nc,
+                        flat,
+                        members,
+                        orders,
+                        tiny,
+                    )
+                    continue
                 water_s = scatter_water(cs_all, ph, orders)
                 bvec = water_s.scattering
                 bs = comp.backscatter_rays(dirs, tmax, water_s, lt_s)
@@ -322,6 +351,24 @@ def tabulate_frame(
                     sm = block_mean(spread[:, ch * per_ch : (ch + 1) * per_ch], members, wgt)
                     lv = np.log(np.maximum(sm, tiny)).reshape(sel.size, n_sp, N_DELTA, 2)
                     ms_spread[gi][ch][sel, :, xi] = np.einsum("mkdt,kn->mndt", lv, sp_w)
+            if double:
+                _back_in_c1(
+                    ms_back1[gi],
+                    sel,
+                    xi,
+                    ph,
+                    dirs,
+                    tmax,
+                    members_l,
+                    shadows,
+                    cd_all,
+                    n_cd,
+                    nc,
+                    flat,
+                    members,
+                    orders,
+                    tiny,
+                )
             water_s = scatter_water(cs_all, ph, orders)
             bvec = water_s.scattering
             bs4 = comp.backscatter_rays(dirs, tmax, water_s, lt_s)  # (Ms * 4, n_all)
@@ -393,3 +440,43 @@ def tabulate_frame(
                     )
                 tot = (bsw + isc + blur) / bv
                 log_scatter[gi][ch][sel, :, xi] = np.log(np.maximum(tot, tiny))
+
+
+def _back_in_c1(
+    back1: list[NDArray[np.float64]],
+    sel: NDArray[np.intp],
+    xi: int,
+    ph: Any,
+    dirs: NDArray[np.float64],
+    tmax: NDArray[np.float64],
+    members_l: Any,
+    shadows: Any,
+    cd_all: NDArray[np.float64],
+    n_cd: int,
+    nc: int,
+    flat: NDArray[np.float64] | None,
+    members: Any,
+    orders: str,
+    tiny: float,
+) -> None:
+    """The volume light's first wide-angle scattering with quasi-direct legs (the model's
+    backscatter(b1 p1, c1) with the second order explicit): its log per unit b1 at the c1
+    nodes ``cd_all`` into ``back1[ch][sel, :, xi]``, with the board's shadow as for c2."""
+    lt1 = unit_lights(members_l, cd_all.size)
+    water = scatter_water(cd_all, ph, orders)
+    bs4 = comp.backscatter_rays(dirs, tmax, water, lt1)
+    for member, (t_in, t_out) in zip(members_l, shadows, strict=True) if shadows else ():
+        sh = np.isfinite(t_in)
+        if np.any(sh):
+            one = unit_lights([member], cd_all.size)
+            bs4[sh] -= comp.backscatter_rays(
+                dirs[sh], t_out[sh], water, one
+            ) - comp.backscatter_rays(dirs[sh], t_in[sh], water, one)
+    bs = bs4.reshape(sel.size, 4, -1).mean(axis=1)
+    bvec = water.scattering
+    for ch in range(nc):
+        cols = slice(ch * n_cd, (ch + 1) * n_cd)
+        bsw = (
+            bs[:, cols] if flat is None else bs[:, cols] * block_mean(flat[:, ch : ch + 1], members)
+        )
+        back1[ch][sel, :, xi] = np.log(np.maximum(bsw / bvec[None, cols], tiny))

@@ -20,6 +20,7 @@ from uwlab.calibrate.fit_model import (
     blur_bases,
     blur_basis,
     grid_water,
+    unit_lights,
 )
 from uwlab.calibrate.fit_parameters import phase_of, x_to_phase
 from uwlab.calibrate.registration import Registration
@@ -29,12 +30,13 @@ from uwlab.calibrate.surrogate_table import (
     similarity_factors,
 )
 from uwlab.model import components as comp
-from uwlab.model.geometry import Geometry, LightGeometry
+from uwlab.model.double_backscatter import double_backscatter
+from uwlab.model.geometry import Geometry, LightGeometry, trace_surfaces
 from uwlab.model.peak_orders import (
     order_weights,
     spread_orders,
 )
-from uwlab.model.similar_waters import PSI_C, EffectiveWater, TruncatedPhase
+from uwlab.model.similar_waters import KAPPA, PSI_C, EffectiveWater, TruncatedPhase
 from uwlab.model.tables import LightTable
 from uwlab.optics.phase import PhaseFunction
 from uwlab.optics.water import Water
@@ -44,6 +46,12 @@ from uwlab.scene.surfaces import Plane
 
 BLUR_NODE_SPAN = 0.3
 MAX_BLUR_NODES = 6
+#: the volume light's second order (smooth in c2 and in the phase): computed on this many
+#: log c2 nodes per channel (over the channel's c2 window) and phase nodes (over the
+#: phase window), expanded to the scatter table's nodes by the polynomial through them in
+#: log; every c2 node of every channel in one evaluation (channels cost little there)
+DB_C_NODES = 4
+DB_X_NODES = 3
 
 
 def expand_blur(values: NDArray[np.float64], weights: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -165,6 +173,8 @@ def effective_windows(
     c_windows: Sequence[tuple[float, float]],
     w_windows: Sequence[tuple[float, float]],
     x_window: tuple[float, float],
+    *,
+    kappa: float = KAPPA,
 ) -> tuple[
     list[tuple[float, float]],
     list[tuple[float, float]],
@@ -172,9 +182,10 @@ def effective_windows(
     NDArray[np.float64],
     NDArray[np.float64],
 ]:
-    """Windows of c1 and c2 that hold every (c, w, x) of the box, and f, h on a fine x grid."""
+    """Windows of c1 and c2 that hold every (c, w, x) of the box, and f, h on a fine x grid
+    (closure ``kappa``)."""
     fine = UniformGrid.spanning(x_window[0], x_window[1], N_FINE_X)
-    f, h = similarity_factors(phase, fine.nodes)
+    f, h = similarity_factors(phase, fine.nodes, kappa=kappa)
     w1, w2 = [], []
     pad = 1.02
     for (lo, hi), (wlo, whi) in zip(c_windows, w_windows, strict=True):
@@ -400,4 +411,68 @@ def blur_logs(
             shared=blay.shared,
         )
         out.append([*logs, np.log(np.maximum(esc_sp, tiny))])
+    return out
+
+
+def second_order_logs(
+    camera: Camera,
+    plane: Plane | None,
+    lights: Sequence[tuple[Any, float]],
+    members: Sequence[NDArray[np.intp]],
+    flat: NDArray[np.float64] | None,
+    gs: Sequence[UniformGrid],
+    gx: UniformGrid,
+    phase: str,
+    *,
+    n_c: int = DB_C_NODES,
+    n_x: int = DB_X_NODES,
+) -> list[NDArray[np.float64]]:
+    """Per channel (Ms, n_cs, n_x): the log block mean of the volume light's second
+    wide-angle scattering per unit b1^2 (the model's own
+    :func:`~uwlab.model.double_backscatter.double_backscatter` of the scattered water, b1
+    p1 and extinction c2) at the scatter table's nodes ``gs[ch]`` (log c2) and ``gx``.
+
+    It is evaluated on ``n_c`` log c2 nodes per channel and ``n_x`` phase nodes (one
+    evaluation per phase node, all channels' c2 nodes as the water's channels) and
+    expanded by the polynomial through them in log (L2 is smooth in both); ``lights``
+    are the light group's (light, relative intensity) and ``plane`` the board (None:
+    open water); ``flat`` (N, C) weights the block means as the direct's."""
+    nc = len(gs)
+    cn = [np.linspace(g.lo, g.hi, n_c) for g in gs]  # log c2 nodes per channel
+    xn = np.linspace(gx.lo, gx.hi, n_x) if gx.hi > gx.lo else np.full(1, gx.lo)
+    c_all = np.exp(np.concatenate(cn))
+    lt = unit_lights(list(lights), c_all.size)
+    geom = trace_surfaces(camera, [] if plane is None else [plane], lt, 2)
+    logs = np.empty((nc, len(members), n_c, xn.size))
+    for xi, xv in enumerate(xn):
+        ph = phase_of(phase, float(x_to_phase(phase, xv)))
+        water = scatter_water(c_all, ph, "multiple")
+        l2 = double_backscatter(geom, water) / water.scattering[None, :] ** 2  # (N, n)
+        for ch in range(nc):
+            cols = slice(ch * n_c, (ch + 1) * n_c)
+            wgt = None if flat is None else flat[:, ch]
+            logs[ch, :, :, xi] = np.log(np.maximum(block_mean(l2[:, cols], members, wgt), 1e-300))
+    # the model's quadrature along the ray is laid out in optical depth of its clearest
+    # channel (double_backscatter's panels): a channel's L2 depends on the others' c2 by
+    # a few %. The water's own three channels, at the windows' centres and the middle
+    # phase node, correct the tables (per channel and observation) to that layout
+    mid = [0.5 * (g.lo + g.hi) for g in gs]
+    xm = 0.5 * (gx.lo + gx.hi)
+    ph = phase_of(phase, float(x_to_phase(phase, xm)))
+    water = scatter_water(np.exp(np.array(mid)), ph, "multiple")
+    geom3 = trace_surfaces(
+        camera, [] if plane is None else [plane], unit_lights(list(lights), nc), 2
+    )
+    l2m = double_backscatter(geom3, water) / water.scattering[None, :] ** 2
+    wxm = lagrange_at(xn, np.array([xm])) if xn.size > 1 else np.ones((1, 1))
+    wx = lagrange_at(xn, gx.nodes) if xn.size > 1 else np.ones((1, gx.n))
+    out = []
+    for ch in range(nc):
+        wgt = None if flat is None else flat[:, ch]
+        want = np.log(np.maximum(block_mean(l2m[:, ch : ch + 1], members, wgt)[:, 0], 1e-300))
+        got = np.einsum(
+            "mab,a,b->m", logs[ch], lagrange_at(cn[ch], np.array([mid[ch]]))[:, 0], wxm[:, 0]
+        )
+        wc = lagrange_at(cn[ch], gs[ch].nodes)  # (n_c, n_cs)
+        out.append(np.einsum("mab,ai,bj->mij", logs[ch], wc, wx) + (want - got)[:, None, None])
     return out

@@ -33,7 +33,7 @@ from uwlab.scene.board import Board
 from uwlab.scene.camera import Camera
 
 #: per-observation table fields of :class:`Surrogate` nested [group][channel]
-_NESTED = ("log_direct", "log_scatter", "ms_tables", "ms_spread")
+_NESTED = ("log_direct", "log_scatter", "ms_tables", "ms_spread", "ms_back1")
 #: per-observation table fields nested [channel]
 _FLAT = ("log_att",)
 

@@ -14,9 +14,7 @@ from numpy.typing import NDArray
 from uwlab.calibrate.fit_kernels import lagrange_c, lagrange_cx
 from uwlab.calibrate.fit_parameters import phase_of, x_to_phase
 from uwlab.errors import CalibrationError
-from uwlab.model.multiple import (
-    SimilarWaters,
-)
+from uwlab.model.similar_waters import KAPPA, SimilarWaters
 from uwlab.optics.water import Water
 
 
@@ -97,7 +95,9 @@ def _interp_cx(
 #: nodes of the fine phase grid of the similarity factors f and h (multiple orders)
 N_FINE_X = 33
 #: tables of the all-orders surrogate, per observation (last axis of ``ms_tables``)
-MS_BACKSCATTER, MS_ESC, MS_BLUR, MS_SBAR, MS_BLUR_ESC, MS_ESC_SPREAD = range(6)
+MS_BACKSCATTER, MS_ESC, MS_BLUR, MS_SBAR, MS_BLUR_ESC, MS_ESC_SPREAD, MS_DOUBLE = range(7)
+#: length of the last axis of ``ms_tables``
+MS_N = 7
 #: nodes in delta = c - c1 = b f (the peak-scattered share of the view leg, every order)
 N_DELTA = 4
 #: tables of the forward peak's spread (last axis of ``ms_spread``): of A E(c1) / pi
@@ -106,17 +106,18 @@ SP_DIRECT, SP_ATT = range(2)
 
 
 def similarity_factors(
-    phase: str, x: NDArray[np.float64]
+    phase: str, x: NDArray[np.float64], *, kappa: float = KAPPA
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """f and h (same shape as x) of :class:`~uwlab.model.multiple.SimilarWaters` at the
     phase coordinates x: b1 = b (1 - f), c1 = c - b f, c2 = c - b h, from the model's own
-    similar waters of a unit water."""
+    similar waters of a unit water (closure ``kappa``: KAPPA_TWO_ORDERS with the volume
+    light's second order)."""
     xs = np.atleast_1d(np.asarray(x, np.float64))
     f = np.empty(xs.shape)
     h = np.empty(xs.shape)
     for i, xv in enumerate(xs.ravel()):
         ph = phase_of(phase, float(x_to_phase(phase, xv)))
-        sw = SimilarWaters.of(Water(np.array([0.5]), np.array([0.5]), ph, ("c",)))
+        sw = SimilarWaters.of(Water(np.array([0.5]), np.array([0.5]), ph, ("c",)), kappa=kappa)
         f.ravel()[i] = 1.0 - float(sw.direct.scattering[0]) / 0.5
         h.ravel()[i] = (1.0 - float(sw.scattered.extinction[0])) / 0.5
     return f, h
@@ -134,7 +135,7 @@ class Surrogate:
     ``has_direct`` (M,) is False for open water.
 
     Every order (``orders == "multiple"``): ``c_scatter`` are log c2 nodes,
-    ``ms_tables[gi][ch]`` (M, n_cs, n_x, 6) the tables :data:`MS_BACKSCATTER` (log, per
+    ``ms_tables[gi][ch]`` (M, n_cs, n_x, MS_N) the tables :data:`MS_BACKSCATTER` (log, per
     unit b1), :data:`MS_ESC` (log E_sc / pi per unit b1), :data:`MS_BLUR` (log blur of
     A E(c2), per unit b1), :data:`MS_SBAR` (its mean light path s_bar [m]),
     :data:`MS_BLUR_ESC` (log blur of A E_sc, per unit b1^2) and :data:`MS_ESC_SPREAD` (log
@@ -150,6 +151,14 @@ class Surrogate:
     N_DELTA), A E_qd / pi exp(-c D) (the lamp leg's spread makes it depend on the phase),
     and ``ms_spread`` holds the log of the spread sum_n K^{*n} * (. Poisson(n; delta D))
     over delta (its limit at delta = 0), the spread being delta times its interpolant.
+
+    With ``double_backscatter`` (the volume light's second wide-angle scattering, the
+    model's :data:`~uwlab.model.multiple.DOUBLE_BACKSCATTER`): ``f_of_x``, ``h_of_x`` are of
+    the closure ``KAPPA_TWO_ORDERS``; the volume light is ``ms_back1[gi][ch]`` (M, n_cd,
+    n_x), the log of the first wide-angle scattering's backscatter per unit b1 at the c1
+    nodes (quasi-direct legs), plus b1^2 times :data:`MS_DOUBLE` of ``ms_tables``, the log
+    of the second order per unit b1^2 at the c2 nodes (exactly quadratic in b1 at fixed
+    c2 and phase); :data:`MS_BACKSCATTER` is unused.
 
     ``c_bounds[ch]`` (log c) and ``w_bounds[ch]`` are the box of c and single-scattering
     albedo the tables were laid out for (every order: c1 and c2 depend on w).
@@ -175,6 +184,8 @@ class Surrogate:
     delta: list[UniformGrid] = field(default_factory=list)
     ms_spread: list[list[NDArray[np.float64]]] = field(default_factory=list)
     peak_orders: bool = False
+    double_backscatter: bool = False
+    ms_back1: list[list[NDArray[np.float64]]] = field(default_factory=list)
 
     @property
     def n_channels(self) -> int:
@@ -293,8 +304,13 @@ class Surrogate:
                 direct = (
                     np.where(self.has_direct[None, :], np.exp(logd), 0.0) + spread[..., SP_DIRECT]
                 )
+                if self.double_backscatter:
+                    back1 = _interp_cx(self.ms_back1[gi][ch], self.c_direct[ch], l1, self.x, ix, wx)
+                    volume = np.exp(back1) + b1c * np.exp(t[..., MS_DOUBLE])
+                else:
+                    volume = np.exp(t[..., MS_BACKSCATTER])
                 scat = (
-                    np.exp(t[..., MS_BACKSCATTER])
+                    volume
                     + np.exp(t[..., MS_ESC]) * att
                     + np.exp(t[..., MS_ESC_SPREAD]) * spread[..., SP_ATT]
                     + np.exp(t[..., MS_BLUR] - delta * t[..., MS_SBAR])
