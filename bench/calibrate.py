@@ -1,6 +1,7 @@
 """Benchmark: a full water fit (6 frames at 480x360, 32 walkers, >= 50 autocorrelation times).
 
     python bench/calibrate.py [--steps N] [--frames 6] [--size 480x360] [--old]
+                              [--one-volume-order]
 
 Simulates 6 board frames at 0.6 .. 1.5 m (fixtures/calib_sessions rig with its camera
 scaled to ``--size``, board and water, rendered by uwlab.model.render through the sensor
@@ -9,7 +10,10 @@ model), then times the fit as ``uwlab calibrate water`` runs it with its default
 MAP, Laplace start, emcee until 50 autocorrelation times). Prints the time of each stage
 and ratios to baselines measured in the same process: one direct render of one frame (the
 model's own cost), one vectorised likelihood call of 32 walkers and, with ``--old``, the
-fit as it ran before (a fixed chain of ``--steps`` from a small ball).
+fit as it ran before (a fixed chain of ``--steps`` from a small ball); with
+``--one-volume-order``, the same fit with the volume light's second order off
+(``uwlab.model.multiple.DOUBLE_BACKSCATTER = False``: the surrogate without its tables)
+first, and the CPU seconds of the default fit against it.
 """
 
 from __future__ import annotations
@@ -59,6 +63,11 @@ def main() -> None:
     ap.add_argument(
         "--old", action="store_true", help="also time the fixed 3000-step chain (before)"
     )
+    ap.add_argument(
+        "--one-volume-order",
+        action="store_true",
+        help="also time the fit with DOUBLE_BACKSCATTER off (baseline, same process)",
+    )
     args = ap.parse_args()
     w_px, h_px = (int(v) for v in args.size.lower().split("x"))
     rig = scaled_rig(load_rig(HERE / "rig.toml"), w_px, h_px)
@@ -95,6 +104,19 @@ def main() -> None:
             )
             fit_old = fit_water(frames, board, cam, old)
             t_old = t_prep + time.perf_counter() - t0
+        cpu_one = None
+        if args.one_volume_order:
+            import uwlab.model.multiple as mm
+
+            default = mm.DOUBLE_BACKSCATTER
+            mm.DOUBLE_BACKSCATTER = False
+            try:
+                c0, ch0 = time.process_time(), _children_cpu()
+                fit_water(frames, board, cam, _options(args, k_rig, rig.orders))
+                close_pool()
+                cpu_one = time.process_time() - c0 + _children_cpu() - ch0
+            finally:
+                mm.DOUBLE_BACKSCATTER = default
         t0, c0 = time.perf_counter(), time.process_time()
         ch0 = _children_cpu()
         # the session is a uwlab render, which has no visibility term: no board shadow
@@ -165,8 +187,26 @@ def main() -> None:
     s = fit.summary()
     for name in ("c_R", "c_G", "c_B", "b_R", "b_G", "b_B", "g"):
         print(f"  {name} = {s[name]['median']:.4f} [{s[name]['p2_5']:.4f}, {s[name]['p97_5']:.4f}]")
+    if cpu_one is not None:
+        print(
+            f"volume light's second order: fit {cpu_total - cpu_prep:.1f} CPU-s with it, "
+            f"{cpu_one:.1f} without (DOUBLE_BACKSCATTER off); with / without = "
+            f"{(cpu_total - cpu_prep) / cpu_one:.2f}"
+        )
     for w in wl:
         print(f"warning: {w.message}")
+
+
+def _options(args: argparse.Namespace, k_rig: np.ndarray, orders: str | None) -> FitOptions:
+    """The fit's options as the timed run has them."""
+    return FitOptions(
+        steps=args.steps,
+        walkers=args.walkers,
+        seed=1,
+        k_ref=k_rig,
+        board_shadow=False,
+        orders=orders or "multiple",
+    )
 
 
 if __name__ == "__main__":
