@@ -126,9 +126,10 @@ REFERENCES = sorted(p.name for p in FIXTURES.iterdir() if (p / "blocks.npy").is_
 #: the single-scattering model's median miss there is at least this (what the term is for)
 SINGLE_MISS = {0.3: 0.04, 1.0: 0.3, 2.0: 0.3, 3.0: 0.3}
 TILTED_HG_TAU3 = (
-    "as shipped p90 13.2 % (target 12 %; median 5.5 %): the far columns of the 35 deg plane, "
-    "camera range c D 4-7, where the volume light of one wide-angle scattering is 14 % low "
-    "(black-plane reference); passes with DOUBLE_BACKSCATTER (docs/explanation/validity.md)"
+    "without DOUBLE_BACKSCATTER (off: the model before session 6) p90 13.2 % (target 12 %; "
+    "median 5.5 %): the far columns of the 35 deg plane, camera range c D 4-7, where the "
+    "volume light of one wide-angle scattering is 14 % low (black-plane reference); passes "
+    "with it, the default (docs/explanation/validity.md)"
 )
 
 
@@ -144,8 +145,10 @@ def _case(name: str, double: bool):  # type: ignore[no-untyped-def]
 @pytest.mark.parametrize("name,double", [_case(n, d) for d in (False, True) for n in REFERENCES])
 def test_total_matches_every_order_of_the_path_tracer(name, double, monkeypatch):
     """uwlab's total against reftrace's all orders (fixtures/multiple, independent code),
-    as shipped (``double`` False) and with the volume light's second wide-angle scattering
-    explicit (``DOUBLE_BACKSCATTER``, ADR 0006 step 5: every reference meets the targets)."""
+    with the volume light's second wide-angle scattering explicit (``double`` True, the
+    default ``DOUBLE_BACKSCATTER``, ADR 0006 step 5: every reference meets the targets)
+    and without it (``double`` False, ``double_backscatter=False``: one wide-angle
+    scattering and the closure kappa 0.9; tilted-hg-tau3 misses its p90 target)."""
     monkeypatch.setattr(mm, "DOUBLE_BACKSCATTER", double)
     scene = load_scene(FIXTURES / name / "scene.toml")
     ref_all, ref_single = _reference(name)

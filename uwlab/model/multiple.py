@@ -18,7 +18,7 @@ still travels as if unscattered. The model splits the phase function at ``psi_c`
    small-angle point spread function (:func:`peak_kernel`, :class:`PeakSpreadBlur`), so
    that every order adds light, at sharp edges too.
 
-4. **The volume light's second wide-angle scattering** (:data:`DOUBLE_BACKSCATTER`, off
+4. **The volume light's second wide-angle scattering** (:data:`DOUBLE_BACKSCATTER`, on
    by default): backscatter(b1 p1, c1) plus the light scattered at a wide angle twice,
    explicit (:mod:`uwlab.model.double_backscatter`), instead of backscatter(b1 p1, c2);
    with it the closure is kappa = ``KAPPA_TWO_ORDERS`` on every leg.
@@ -84,10 +84,10 @@ ORDERS = ("single", "multiple")
 PEAK_ORDERS = False
 
 #: default of :attr:`AllOrdersAssembly.double_backscatter`: the second wide-angle scattering
-#: of the volume light explicit and the closure kappa = KAPPA_TWO_ORDERS (ADR 0006 step 5);
-#: off (default, until the water fit's surrogate tabulates it): one wide-angle scattering
-#: of the volume light with the closure c2 on both legs, kappa = KAPPA
-DOUBLE_BACKSCATTER = False
+#: of the volume light explicit and the closure kappa = KAPPA_TWO_ORDERS (ADR 0006 step 5;
+#: on by default since session 6, the water fit's surrogate tabulates it); off: one
+#: wide-angle scattering of the volume light with the closure c2 on both legs, kappa = KAPPA
+DOUBLE_BACKSCATTER = True
 
 
 def volume_light(
