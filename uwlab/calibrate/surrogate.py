@@ -55,6 +55,16 @@ sum_k I_k exp(-c1 s_k) Q_k(phase, delta) (the peak-scattered light follows the l
 profiles spread n times; Q_k does not depend on c1), so the direct table gains the phase
 axis; on the return path the spread is sum_n K^{*n} * (. Poisson(n; delta D)), tabulated
 over delta (smooth down to delta = 0) and multiplied by delta when evaluated.
+
+The volume light's second wide-angle scattering (the model's default,
+:data:`uwlab.model.multiple.DOUBLE_BACKSCATTER`; ADR 0006 step 5): the closure is
+``KAPPA_TWO_ORDERS`` (h of the similarity factors, so c2, with it), the first wide-angle
+scattering of the volume light is tabulated in c1 per unit b1 (``ms_back1``, its legs
+quasi-direct) and the second, L2 = b1^2 F(c2, phase) exactly, per unit b1^2 in (c2,
+phase) (:data:`~uwlab.calibrate.surrogate_table.MS_DOUBLE`): the model's own
+:func:`~uwlab.model.double_backscatter.double_backscatter` on a coarse grid (3 c2 nodes
+per channel, node k of every channel in one evaluation as the model's water; 2 phase
+nodes), expanded in log (:func:`~uwlab.calibrate.surrogate_parts.second_order_logs`).
 """
 
 from __future__ import annotations

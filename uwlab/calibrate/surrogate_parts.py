@@ -49,9 +49,9 @@ MAX_BLUR_NODES = 6
 #: the volume light's second order (smooth in c2 and in the phase): computed on this many
 #: log c2 nodes per channel (over the channel's c2 window) and phase nodes (over the
 #: phase window), expanded to the scatter table's nodes by the polynomial through them in
-#: log; every c2 node of every channel in one evaluation (channels cost little there)
-DB_C_NODES = 4
-DB_X_NODES = 3
+#: log; one evaluation per node pair (node k of every channel together)
+DB_C_NODES = 3
+DB_X_NODES = 2
 
 
 def expand_blur(values: NDArray[np.float64], weights: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -432,47 +432,31 @@ def second_order_logs(
     :func:`~uwlab.model.double_backscatter.double_backscatter` of the scattered water, b1
     p1 and extinction c2) at the scatter table's nodes ``gs[ch]`` (log c2) and ``gx``.
 
-    It is evaluated on ``n_c`` log c2 nodes per channel and ``n_x`` phase nodes (one
-    evaluation per phase node, all channels' c2 nodes as the water's channels) and
-    expanded by the polynomial through them in log (L2 is smooth in both); ``lights``
-    are the light group's (light, relative intensity) and ``plane`` the board (None:
-    open water); ``flat`` (N, C) weights the block means as the direct's."""
+    It is evaluated on ``n_c`` log c2 nodes per channel (node k of every channel in one
+    evaluation, a water of the frame's channels as the model's: its quadrature along the
+    ray is laid out in optical depth of the clearest channel, so a channel's L2 depends
+    on the others' c2 by a few %) and ``n_x`` phase nodes, and expanded by the polynomial
+    through them in log (L2 is smooth in both); ``lights`` are the light group's (light,
+    relative intensity) and ``plane`` the board (None: open water); ``flat`` (N, C)
+    weights the block means as the direct's."""
     nc = len(gs)
     cn = [np.linspace(g.lo, g.hi, n_c) for g in gs]  # log c2 nodes per channel
     xn = np.linspace(gx.lo, gx.hi, n_x) if gx.hi > gx.lo else np.full(1, gx.lo)
-    c_all = np.exp(np.concatenate(cn))
-    lt = unit_lights(list(lights), c_all.size)
-    geom = trace_surfaces(camera, [] if plane is None else [plane], lt, 2)
+    geom = trace_surfaces(
+        camera, [] if plane is None else [plane], unit_lights(list(lights), nc), 2
+    )
     logs = np.empty((nc, len(members), n_c, xn.size))
     for xi, xv in enumerate(xn):
         ph = phase_of(phase, float(x_to_phase(phase, xv)))
-        water = scatter_water(c_all, ph, "multiple")
-        l2 = double_backscatter(geom, water) / water.scattering[None, :] ** 2  # (N, n)
-        for ch in range(nc):
-            cols = slice(ch * n_c, (ch + 1) * n_c)
-            wgt = None if flat is None else flat[:, ch]
-            logs[ch, :, :, xi] = np.log(np.maximum(block_mean(l2[:, cols], members, wgt), 1e-300))
-    # the model's quadrature along the ray is laid out in optical depth of its clearest
-    # channel (double_backscatter's panels): a channel's L2 depends on the others' c2 by
-    # a few %. The water's own three channels, at the windows' centres and the middle
-    # phase node, correct the tables (per channel and observation) to that layout
-    mid = [0.5 * (g.lo + g.hi) for g in gs]
-    xm = 0.5 * (gx.lo + gx.hi)
-    ph = phase_of(phase, float(x_to_phase(phase, xm)))
-    water = scatter_water(np.exp(np.array(mid)), ph, "multiple")
-    geom3 = trace_surfaces(
-        camera, [] if plane is None else [plane], unit_lights(list(lights), nc), 2
-    )
-    l2m = double_backscatter(geom3, water) / water.scattering[None, :] ** 2
-    wxm = lagrange_at(xn, np.array([xm])) if xn.size > 1 else np.ones((1, 1))
+        for k in range(n_c):
+            water = scatter_water(np.exp([cn[ch][k] for ch in range(nc)]), ph, "multiple")
+            l2 = double_backscatter(geom, water) / water.scattering[None, :] ** 2  # (N, C)
+            for ch in range(nc):
+                wgt = None if flat is None else flat[:, ch]
+                bm = block_mean(l2[:, ch : ch + 1], members, wgt)[:, 0]
+                logs[ch, :, k, xi] = np.log(np.maximum(bm, 1e-300))
     wx = lagrange_at(xn, gx.nodes) if xn.size > 1 else np.ones((1, gx.n))
-    out = []
-    for ch in range(nc):
-        wgt = None if flat is None else flat[:, ch]
-        want = np.log(np.maximum(block_mean(l2m[:, ch : ch + 1], members, wgt)[:, 0], 1e-300))
-        got = np.einsum(
-            "mab,a,b->m", logs[ch], lagrange_at(cn[ch], np.array([mid[ch]]))[:, 0], wxm[:, 0]
-        )
-        wc = lagrange_at(cn[ch], gs[ch].nodes)  # (n_c, n_cs)
-        out.append(np.einsum("mab,ai,bj->mij", logs[ch], wc, wx) + (want - got)[:, None, None])
-    return out
+    return [
+        np.einsum("mab,ai,bj->mij", logs[ch], lagrange_at(cn[ch], gs[ch].nodes), wx)
+        for ch in range(nc)
+    ]
