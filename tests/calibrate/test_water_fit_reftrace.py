@@ -155,10 +155,14 @@ RECOVERY_CASES = [
         id="hg-9x6-all-orders",
         marks=pytest.mark.xfail(
             strict=True,
-            reason="with the surrogate's water-spread fix, measured (one peak scattering, "
-            "session 4): c +0.8 / +2.6 / +3.4 %, b +3.7 / +4.3 / +4.7 %, k -0.4 / -0.1 / "
-            "-0.0 %, g 0.8801: c_B over 3 % (the model's all-orders backscatter is 2-7 % "
-            "short; water-fit.md); not re-run with every order of the peak",
+            reason="last fitted to the end without the volume light's second order "
+            "(session 4): c +0.8 / +2.6 / +3.4 %, b +3.7 / +4.3 / +4.7 %, k -0.4 / -0.1 / "
+            "-0.0 %, g 0.8801: c_B over 3 % (the model's water 2-7 % too dark). With "
+            "DOUBLE_BACKSCATTER (the default since session 6) the stages at the truth are "
+            "open water -0.2 / -0.3 / -0.3 %, water beside the board +1.4 .. +1.7 % at 1.4 m "
+            "and +6.3 .. +6.5 % at 0.6 m, board sums within 0.13 % (water-fit.md); the "
+            "re-fit was started and stopped unfinished (machine load 21-24: one frame of "
+            "the first table took 14 min wall), so this is not yet measured",
         ),
     ),
     pytest.param(
@@ -170,10 +174,12 @@ RECOVERY_CASES = [
         id="ff-7x5-all-orders",
         marks=pytest.mark.xfail(
             strict=True,
-            reason="not fitted to the end (session 5, machine load 15-20); at the truth the "
-            "model's board is 0.7-1.2 % too bright at 0.5-1.1 m and its water beside the "
-            "board 2.2-3.9 % too dark, open water 1.9-2.9 %: the bias that takes c_B over "
-            "3 % on hg-9x6 (water-fit.md); d1.5 is not detected with every order",
+            reason="never fitted to the end (sessions 5 and 6, machine load 15-24; "
+            "session 6 with DOUBLE_BACKSCATTER stopped in its first table); at the truth "
+            "without the second order the model's board is 0.7-1.2 % too bright at "
+            "0.5-1.1 m and its water beside the board 2.2-3.9 % too dark, open water "
+            "1.9-2.9 % (water-fit.md); with it open water -0.9 / -0.9 / -0.9 % (was +1.9 / +2.6 / +2.9 %); d1.5 is not "
+            "detected with every order",
         ),
     ),
 ]
@@ -261,10 +267,12 @@ def truth_stage(session, frames, cam, orders):
 @pytest.mark.slow
 def test_board_frames_all_orders_stage():
     """The all-orders model at the true water against reftrace's every order on the board
-    frames: the board (sums over each frame's board blocks) within 2 % (measured: -0.1 to
-    -0.6 %), the water beside the board (medians of its observations) within 10 % (measured:
-    +6.7 to +7.0 % at 0.6 m, +3.2 to +4.5 % at 1.4 m, the model darker; +64 % at 0.6 m
-    while the surrogate kept the peak's spread off the water; docs/explanation/water-fit.md)."""
+    frames: the board (sums over each frame's board blocks) within 2 % (measured with the
+    volume light's second order, the default: -0.13 to +0.09 %; without it -0.1 to -0.6 %),
+    the water beside the board (medians of its observations) within 10 % (measured: +6.3
+    to +6.5 % at 0.6 m, +1.4 to +1.7 % at 1.4 m, the model darker; without the second
+    order +6.7 to +7.0 % and +3.2 to +4.5 %; +64 % at 0.6 m while the surrogate kept the
+    peak's spread off the water; docs/explanation/water-fit.md)."""
     session = load_session("hg-9x6", "all")
     rig, water, board, plan, rad = session
     sel = [i for i, e in enumerate(plan) if e["name"] in ("d0.6", "d1.4")]
@@ -290,9 +298,11 @@ def test_board_frames_all_orders_stage():
 @pytest.mark.parametrize("name", SESSIONS)
 def test_open_water_all_orders_backscatter_stage(name):
     """Open water seen with every order (no board: backscatter only, the frame the fit
-    used to drop): the all-orders model at the true water is within 5 % of reftrace's sum
-    of all orders (block medians; measured 1.9-3.2 %), single scattering falls short of
-    it by a fifth or more (hg: observed +26 / +39 / +46 %, ff: +57 / +78 / +87 %)."""
+    used to drop): the all-orders model at the true water is within 2 % of reftrace's sum
+    of all orders (block medians; measured with the volume light's second order, the
+    default: hg -0.24 / -0.29 / -0.26 %, ff -0.88 / -0.88 / -0.94 %; without it +1.9 ..
+    +3.2 %), single scattering falls short of it by a fifth or more (hg: observed +26 /
+    +39 / +46 %, ff: +57 / +78 / +87 %)."""
     session = load_session(name, "all")
     rig, _, board, plan, rad = session
     sel = [i for i, e in enumerate(plan) if "rvec" not in e]
@@ -308,5 +318,5 @@ def test_open_water_all_orders_backscatter_stage(name):
         assert np.all(obs.kind == 0) and obs.n_obs >= 100
         meds[orders] = np.median(seen / model, axis=0) - 1
         print(orders, "observed / model - 1 (R, G, B):", np.round(meds[orders], 4))
-    assert np.all(np.abs(meds["multiple"]) < 0.05), meds
+    assert np.all(np.abs(meds["multiple"]) < 0.02), meds
     assert np.all(meds["single"] > 0.20), meds
