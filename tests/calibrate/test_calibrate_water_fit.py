@@ -37,11 +37,6 @@ G_ABS_TOL = 0.05
 #: the surrogate must reproduce direct renders (block means) to this relative error
 SURROGATE_REL_TOL = 2e-3  # well below the likelihood's 1 % model-error term
 SURROGATE_P95_TOL = 1e-3
-#: with the volume light's second order (DOUBLE_BACKSCATTER): the model's L2 is not a smooth
-#: function of each channel's c2 alone (double_backscatter's panels are laid out in optical
-#: depth of the clearest channel; at single blocks it moves by 5-9 % with the other
-#: channels' c2) and L2 is up to 2.6 % of a board block: measured 1.6e-3 .. 2.2e-3 max
-SURROGATE_REL_TOL_SECOND_ORDER = 3e-3
 
 
 @pytest.fixture(scope="module")
@@ -227,7 +222,7 @@ def test_surrogate_matches_direct_renders(session, orders, monkeypatch):
         f"surrogate vs render: max {e.max():.2e}, p95 {np.percentile(e, 95):.2e}, "
         f"median {np.median(e):.2e}"
     )
-    assert e.max() < (SURROGATE_REL_TOL_SECOND_ORDER if double else SURROGATE_REL_TOL), e.max()
+    assert e.max() < SURROGATE_REL_TOL, e.max()
     assert np.percentile(e, 95) < SURROGATE_P95_TOL
 
 
