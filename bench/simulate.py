@@ -35,11 +35,11 @@ subtracted in quadrature). Per pixel, Mitsuba's direct alone needs ~80 000 spp f
 the same metric.
 
 The step table times the paper's single scattering (``orders = "single"``); the orders
-table prints, per scene, the render with ``orders = "single"`` and ``"multiple"`` (wall and
-CPU seconds, best of ``--repeat``), their CPU ratio (issue 10: at most 1.5), and the
-operator build with both orders (wall) and its ratio; the multiple model once per
-``--peak-orders`` setting (default both: every order of the forward peak's spread off and
-on, whatever the library's default).
+table prints, per scene, the render and the operator build with ``orders = "single"`` and
+``"multiple"`` (CPU seconds, wall in brackets, best of ``--repeat``, both in this process
+on the same scene) and their CPU ratios (issue 10: at most 1.5); the multiple model once
+per ``--peak-orders`` and ``--double-backscatter`` setting (default: the library's
+defaults of the day; ``both``: a row with each). ``--orders-only`` prints only that table.
 
 CLI (issue 12: 1 s through the command line after the first run): per ``--cli-scenes``
 scene, the scene is written as scene.toml (``dump_scene``) and ``python -m uwlab simulate``
@@ -48,7 +48,8 @@ sys of the child) are printed ("CLI second run"), the first only pays numba's ca
 
 Usage: python bench/simulate.py [--size 1280x800] [--scenes fronto-hg,tilted-ff]
        [--repeat 3] [--cli-scenes fronto-hg,tilted-ff,depth-hg] [--no-orders]
-       [--peak-orders default|on|off|both]
+       [--peak-orders default|on|off|both] [--double-backscatter default|on|off|both]
+       [--orders-only]
        [--mitsuba] [--mitsuba-size 80x50] [--mitsuba-ref-spp 4096]
 """
 
@@ -190,15 +191,17 @@ def time_render(
     return wall, cpu
 
 
-def time_operator(scene: Scene, repeat: int, orders: str) -> float:
-    """Best-of-``repeat`` wall time of building the affine operator, after a warm-up."""
+def time_operator(scene: Scene, repeat: int, orders: str) -> tuple[float, float]:
+    """Best-of-``repeat`` (wall, cpu) seconds of building the affine operator, after a
+    warm-up (cpu: process time, all threads)."""
     build_operator(scene, orders=orders)
-    best = np.inf
+    wall, cpu = np.inf, np.inf
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         build_operator(scene, orders=orders)
-        best = min(best, time.perf_counter() - t0)
-    return float(best)
+        wall = min(wall, time.perf_counter() - t0)
+        cpu = min(cpu, time.process_time() - c0)
+    return float(wall), float(cpu)
 
 
 def blur_breakdown(scene: Scene) -> dict[str, float]:
@@ -252,38 +255,51 @@ def blur_breakdown(scene: Scene) -> dict[str, float]:
 
 
 def orders_table(
-    names: list[str], width: int, height: int, repeat: int, peak_orders: list[bool]
+    names: list[str],
+    width: int,
+    height: int,
+    repeat: int,
+    peak_orders: list[bool],
+    double_backscatter: list[bool],
 ) -> None:
-    """Per scene: render (wall / cpu) and operator build (wall) with both orders (issue 10),
-    the multiple model with each of ``peak_orders`` (every order of the forward peak's
-    spread, :data:`uwlab.model.multiple.PEAK_ORDERS`)."""
+    """Per scene: render and operator build with both orders (issue 10), CPU seconds
+    (wall in brackets), the multiple model once per setting of ``peak_orders`` (every
+    order of the forward peak's spread, :data:`uwlab.model.multiple.PEAK_ORDERS`) and
+    ``double_backscatter`` (the volume light's second wide-angle scattering,
+    :data:`uwlab.model.multiple.DOUBLE_BACKSCATTER`). Both orders run in this process, one
+    after the other on the same scene (same load)."""
     print(
-        "orders (issue 10): render best-of wall / cpu s, operator build wall s; "
-        "ratio = multiple / single (target <= 1.5); peak = every order of the peak's spread"
+        "orders (issue 10): best-of cpu s [wall s]; ratio = multiple / single cpu "
+        "(target <= 1.5); peak = every order of the peak's spread, dbs = the volume "
+        "light's second wide-angle scattering"
     )
     print(
-        f"  {'scene':<18}{'peak':>5}{'single':>15}{'multiple':>15}{'ratio':>7}"
-        f"{'op single':>11}{'op multiple':>13}{'ratio':>7}"
+        f"  {'scene':<18}{'peak':>5}{'dbs':>5}{'render single':>16}{'multiple':>16}{'ratio':>7}"
+        f"{'op single':>16}{'op multiple':>16}{'ratio':>7}"
     )
-    default = multiple_module.PEAK_ORDERS
+    default = multiple_module.PEAK_ORDERS, multiple_module.DOUBLE_BACKSCATTER
     try:
         for name in names:
             scene = bench_scene(name, width, height)
             ws, cs = time_render(scene, repeat, orders="single")
-            op_s = time_operator(scene, repeat, "single")
+            op_ws, op_cs = time_operator(scene, repeat, "single")
             for po in peak_orders:
-                multiple_module.PEAK_ORDERS = po
-                wm, cm = time_render(scene, repeat, orders="multiple")
-                op_m = time_operator(scene, repeat, "multiple")
-                print(
-                    f"  {name:<18}{'on' if po else 'off':>5}{ws['total']:>7.2f}/"
-                    f"{cs['total']:<7.2f}{wm['total']:>7.2f}/"
-                    f"{cm['total']:<7.2f}{cm['total'] / cs['total']:>7.2f}"
-                    f"{op_s:>11.2f}{op_m:>13.2f}{op_m / op_s:>7.2f}",
-                    flush=True,
-                )
+                for dbs in double_backscatter:
+                    multiple_module.PEAK_ORDERS = po
+                    multiple_module.DOUBLE_BACKSCATTER = dbs
+                    wm, cm = time_render(scene, repeat, orders="multiple")
+                    op_wm, op_cm = time_operator(scene, repeat, "multiple")
+                    print(
+                        f"  {name:<18}{'on' if po else 'off':>5}{'on' if dbs else 'off':>5}"
+                        f"{cs['total']:>8.2f} [{ws['total']:>5.2f}]"
+                        f"{cm['total']:>8.2f} [{wm['total']:>5.2f}]"
+                        f"{cm['total'] / cs['total']:>7.2f}"
+                        f"{op_cs:>8.2f} [{op_ws:>5.2f}]{op_cm:>8.2f} [{op_wm:>5.2f}]"
+                        f"{op_cm / op_cs:>7.2f}",
+                        flush=True,
+                    )
     finally:
-        multiple_module.PEAK_ORDERS = default
+        multiple_module.PEAK_ORDERS, multiple_module.DOUBLE_BACKSCATTER = default
 
 
 def cli_runs(scene: Scene, orders: str, workdir: Path) -> list[tuple[float, float]]:
@@ -390,6 +406,11 @@ def mitsuba_comparison(
     }
 
 
+def _switch(choice: str, default: bool) -> list[bool]:
+    """The settings of a switch of the orders table: ``default`` the library's."""
+    return {"default": [bool(default)], "on": [True], "off": [False], "both": [False, True]}[choice]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", default="1280x800")
@@ -399,8 +420,19 @@ def main() -> None:
     ap.add_argument(
         "--peak-orders",
         choices=("default", "on", "off", "both"),
-        default="both",
-        help="the multiple model's PEAK_ORDERS in the orders table (default: both rows)",
+        default="default",
+        help="the multiple model's PEAK_ORDERS in the orders table (default: the library's)",
+    )
+    ap.add_argument(
+        "--double-backscatter",
+        choices=("default", "on", "off", "both"),
+        default="default",
+        help="the multiple model's DOUBLE_BACKSCATTER in the orders table (default: the library's)",
+    )
+    ap.add_argument(
+        "--orders-only",
+        action="store_true",
+        help="only the orders table (issue 10: multiple / single, render and operator build)",
     )
     ap.add_argument("--cli-scenes", default="fronto-hg,tilted-ff,depth-hg")
     ap.add_argument("--no-cli", action="store_true", help="skip the CLI runs")
@@ -416,6 +448,17 @@ def main() -> None:
     )
     args = ap.parse_args()
     w, h = (int(x) for x in args.size.split("x"))
+    if args.orders_only:
+        print(f"{w}x{h} RGB, 2 spot lights, best of {args.repeat}")
+        orders_table(
+            args.scenes.split(","),
+            w,
+            h,
+            args.repeat,
+            _switch(args.peak_orders, multiple_module.PEAK_ORDERS),
+            _switch(args.double_backscatter, multiple_module.DOUBLE_BACKSCATTER),
+        )
+        return
     unit = unit_workload(w, h)
     print(f"{w}x{h} RGB, 2 spot lights, best of {args.repeat}; unit workload {unit:.3f} s")
     print("wall / cpu seconds per step (cpu: all threads of this process)")
@@ -449,13 +492,9 @@ def main() -> None:
         ratio = totals["fronto-hg"] / TARGET_S
         print(f"fronto-hg cpu total / target ({TARGET_S:.0f} s): {ratio:.2f}")
     if not args.no_orders:
-        po = {
-            "default": [bool(multiple_module.PEAK_ORDERS)],
-            "on": [True],
-            "off": [False],
-            "both": [False, True],
-        }[args.peak_orders]
-        orders_table(args.scenes.split(","), w, h, args.repeat, po)
+        po = _switch(args.peak_orders, multiple_module.PEAK_ORDERS)
+        dbs = _switch(args.double_backscatter, multiple_module.DOUBLE_BACKSCATTER)
+        orders_table(args.scenes.split(","), w, h, args.repeat, po, dbs)
     if not args.no_cli:
         cli_table(args.cli_scenes.split(","), w, h)
     if args.mitsuba:

@@ -23,8 +23,9 @@ Cost: every node of every grid ray and every direction are one compiled, paralle
 (:func:`_second_scattering`). The airlight of each direction needs no panels graded
 towards small scattering angles (the kernels' single scattering grades them for the
 forward peak; p1 is flat below psi_c) and :data:`INNER_NODES` Gauss-Legendre nodes per
-panel. The result is linear in b1 twice (once per wide-angle scattering) at fixed c2 and
-phase: every node, direction and panel depends on c, the geometry and the lamps only.
+panel of at most :data:`INNER_MAX_WIDTH`. The result is linear in b1 twice (once per
+wide-angle scattering) at fixed c2 and phase: every node, direction and panel depends
+on c, the geometry and the lamps only.
 """
 
 from __future__ import annotations
@@ -51,9 +52,12 @@ PANEL_EDGES = (0.0, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 9.0
 PANEL_NODES = 2
 #: coarse grid of the field over the image: about this many grid pixels across
 GRID_ACROSS = 9
-#: Gauss-Legendre nodes per panel of each direction's airlight (panels at most
-#: ``quad.bs_max_width`` wide in the angle phi, split at the lamps' cones)
-INNER_NODES = 3
+#: Gauss-Legendre nodes per panel of each direction's airlight, panels split at the
+#: lamps' cones and at most :data:`INNER_MAX_WIDTH` wide in the angle phi (times
+#: ``quad.bs_max_width`` / 0.7: narrower with ``quality = "exact"``); 2 nodes on 1.2 rad
+#: give the field of 5 on 0.7 to 0.03 % of the image (p90, four scenes)
+INNER_NODES = 2
+INNER_MAX_WIDTH = 1.2
 #: golden angle [rad]: the lattice's turn from one node to the next
 _TURN = 2.399963
 
@@ -280,7 +284,7 @@ def _rays_cumulative(
         pt.log_p,
         gx,
         gw,
-        quad.bs_max_width,
+        INNER_MAX_WIDTH * quad.bs_max_width / 0.7,
     )
     contrib = (wt[:, None] * b[None, :]) * np.exp(-c[None, :] * t[:, None]) * src
     out = []
