@@ -147,21 +147,39 @@ def peak_psf_profile(
     return psi, tail / psi
 
 
+#: cells of :func:`peak_kernel` within this many pixels of the centre (in x and y) take
+#: 4 x 4 sub-samples of K, the others 2 x 2
+PEAK_FINE_PX = 12
+
+
+def _cell_means(
+    theta: NDArray[np.float64], k: NDArray[np.float64], focal: float, r: int, n: int
+) -> NDArray[np.float64]:
+    """Mean of K over the pixel cells of offsets 0..r in x and y ((r + 1, r + 1), n x n
+    sub-samples per cell, in float32: a quarter of the memory traffic), per pixel."""
+    s = (np.arange(n) + 0.5) / n - 0.5
+    ax = (np.arange(0, r + 1)[:, None] + s[None, :]).ravel().astype(np.float32)
+    rr = np.hypot(ax[:, None], ax[None, :]) * np.float32(1.0 / focal)
+    kk = np.interp(rr, theta, k, left=k[0], right=0.0).reshape(r + 1, n, r + 1, n)
+    return np.asarray(kk.mean(axis=(1, 3)) / focal**2, dtype=np.float64)
+
+
 def peak_kernel(
     phase: PhaseFunction, focal: float, limit: int, psi_c: float = PSI_C
 ) -> NDArray[np.float64]:
     """The peak's point spread in pixels (2R+1, 2R+1), sum 1: K over each pixel's cell
-    (4 x 4 sub-samples; the centre pixel from the disc of equal area) for a pinhole of
+    (4 x 4 sub-samples near the centre, 2 x 2 beyond :data:`PEAK_FINE_PX`; the centre
+    pixel from the disc of equal area) for a pinhole of
     ``focal`` [px]; R = psi_c * focal, at most ``limit``."""
     theta, k = peak_psf_profile(phase, psi_c)
     r = int(min(np.ceil(psi_c * focal), limit))
-    s = (np.arange(4) + 0.5) / 4 - 0.5
-    # K is even in both axes: one quadrant (offsets 0..r, in float32: a quarter of the
-    # memory traffic) is computed and mirrored
-    ax = (np.arange(0, r + 1)[:, None] + s[None, :]).ravel().astype(np.float32)
-    rr = np.hypot(ax[:, None], ax[None, :]) * np.float32(1.0 / focal)
-    kk = np.interp(rr, theta, k, left=k[0], right=0.0).reshape(r + 1, 4, r + 1, 4)
-    quad = kk.mean(axis=(1, 3)) / focal**2
+    # K is even in both axes: one quadrant (offsets 0..r) is computed and mirrored; 2 x 2
+    # sub-samples per cell beyond PEAK_FINE_PX pixels from the centre, where K varies
+    # slowly over a pixel (a quarter of the points: at 1280x800 the kernel is 1201 px
+    # across), 4 x 4 within
+    quad = _cell_means(theta, k, focal, r, 2)
+    fine = min(r, PEAK_FINE_PX)
+    quad[: fine + 1, : fine + 1] = _cell_means(theta, k, focal, fine, 4)
     ker = np.empty((2 * r + 1, 2 * r + 1))
     ker[r:, r:] = quad
     ker[r:, :r] = quad[:, :0:-1]
