@@ -325,8 +325,7 @@ def cumulative_double_backscatter(
         int_0^edge of b1 exp(-c2 t) int p1 L1 dOmega dt [W m^-2 sr^-1].
     """
     quad = Quadrature() if quad is None else quad
-    if occluder is None:
-        t_surface = np.inf
+    if occluder is None:  # a zero normal: no plane stops the once-scattered light
         p = n = np.zeros(3)
     else:
         p, n = (np.asarray(v, dtype=np.float64) for v in occluder)
