@@ -232,6 +232,23 @@ def test_numba_kernels_match_numpy():
     y = at.copy()
     K.axpby(y, x, -0.9, 1.7)
     np.testing.assert_allclose(y, -0.9 * at + 1.7 * x, atol=1e-6)
+    # the fused TV dual + data dual pass (branch-free, fast-math loops): each part against
+    # numpy, on a shape whose rows are shorter than the channel count's last column block
+    for shape in ((9, 11, 3), (5, 1, 3), (1, 7, 2)):
+        x = rng.random(shape).astype(np.float32)
+        p = (0.2 * rng.standard_normal((2,) + shape)).astype(np.float32)
+        p1, s, sy = (rng.standard_normal(shape).astype(np.float32) for _ in range(3))
+        ref_p = p + 1.9 * (_proj(p + 0.3 * gradient(x)) - p)
+        ref_q = p1 + 0.7 * (s * x - sy)
+        got_p, got_q = p.copy(), np.empty_like(x)
+        q2 = K.tv_dual_and_data_q(x, got_p, 0.3, 1.9, got_q, p1, s, sy, 0.7)
+        np.testing.assert_allclose(got_p, ref_p, atol=1e-5)
+        np.testing.assert_allclose(got_q, ref_q, atol=1e-5)
+        assert q2 == pytest.approx(float(np.sum(ref_q.astype(np.float64) ** 2)), rel=1e-5)
+
+
+def _proj(p: np.ndarray) -> np.ndarray:
+    return p / np.maximum(1.0, np.sqrt(p[0] ** 2 + p[1] ** 2))
 
 
 def test_tv_stops_when_the_discrepancy_is_unreachable(standin):
