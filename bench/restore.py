@@ -1,6 +1,6 @@
 """Benchmark of the restoration solvers and the batch runner (prints ratios, not a test).
 
-    python bench/restore.py [--size 1280x800] [--real] [--images 4] [--batch-size 640x400]
+    python bench/restore.py [--size 1280x800] [--real] [--images 16] [--batch-size 640x400]
                             [--pre-issue-12] [--no-dask]
 
 Per-method wall and CPU time and RMSE for one RGB image of the given size, and batch
@@ -90,7 +90,13 @@ def _real_operator(h, w):
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", default="1280x800")
-    ap.add_argument("--images", type=int, default=4, help="images per batch row (0: none)")
+    ap.add_argument(
+        "--images",
+        type=int,
+        default=16,
+        help="images per batch row (0: none; 16 or more "
+        "for a steady rate: each worker's first image pays its start and operator build)",
+    )
     ap.add_argument("--batch-size", default=None, help="image size of the batch rows")
     ap.add_argument("--real", action="store_true", help="use uwlab.model.build_operator")
     ap.add_argument("--methods", default="direct,tikhonov,wiener,tv,richardson-lucy")
@@ -263,12 +269,18 @@ def _batch(st, h, w, n, dask=True, real=False):
         factory = None if real else f"{st.__file__}:factory"
         rates: dict[str, float] = {}
         steady: dict[str, float] = {}
+        cpu_steady: dict[str, float] = {}
+        # a worker is one process restoring one image at a time with ONE thread for its
+        # numerical libraries (numba, OpenCV, scipy.fft: BatchConfig.threads = 1), as a Dask
+        # worker started with --nthreads 1; the 1-worker row is such a worker (in this
+        # process), the "all threads" row is what `--workers 1` gives by default
         runs = [
-            ("1 worker", 1, None, "nav.csv"),
-            ("2 workers", 2, None, "nav.csv"),
+            ("1 worker", 1, None, "nav.csv", 1),
+            ("2 workers", 2, None, "nav.csv", 1),
+            ("1 process, all threads", 1, None, "nav.csv", None),
         ]
         if real:
-            runs.append(("1 worker, new depth each", 1, None, "nav_varied.csv"))
+            runs.append(("1 worker, new depth each", 1, None, "nav_varied.csv", 1))
         cluster = None
         if dask:
             from dask.distributed import LocalCluster
@@ -276,9 +288,9 @@ def _batch(st, h, w, n, dask=True, real=False):
             cluster = LocalCluster(
                 n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None
             )
-            runs.append(("dask, 2 workers", 2, cluster.scheduler_address, "nav.csv"))
+            runs.append(("dask, 2 workers", 2, cluster.scheduler_address, "nav.csv", 1))
         try:
-            for label, workers, sched, nav_name in runs:
+            for label, workers, sched, nav_name, threads in runs:
                 cfg = BatchConfig(
                     rig=str(tmp / "rig.toml"),
                     water=str(tmp / "water.toml"),
@@ -286,6 +298,7 @@ def _batch(st, h, w, n, dask=True, real=False):
                     nav=str(tmp / nav_name),
                     method="tv",
                     operator_factory=factory,
+                    threads=threads,
                 )
                 load0 = os.getloadavg()[0]
                 t = time.perf_counter()
@@ -302,22 +315,38 @@ def _batch(st, h, w, n, dask=True, real=False):
                 first, sfirst = rates["1 worker"], steady["1 worker"]
                 task = float(np.mean([r["seconds"] for r in rows]))  # inside the worker
                 cpu = [r.get("cpu_seconds", float("nan")) for r in rows]
+                # CPU s per image after each worker's first (its start, kernels, operator)
+                firsts = _first_of_each_worker(rows, workers)
+                later = [c for i, c in enumerate(cpu) if i not in firsts] or cpu
+                cpu_steady[label] = float(np.median(later))
+                # what the workers reach where each has a core of its own: the 1-worker
+                # rate times workers x (1-worker CPU s per image / this row's); on a shared
+                # machine the wall-clock ratios above depend on the other processes
+                free = workers * cpu_steady["1 worker"] / cpu_steady[label]
                 reused = sum(bool(r.get("reused")) for r in rows)
                 print(
-                    f"batch tv, {label:24s}: {rates[label]:7.2f} images/min "
+                    f"batch tv, {label:24s}: {rates[label]:7.2f} images/min with start-up "
                     f"(x{rates[label] / first:.2f} vs 1 worker, "
                     f"{rates[label] / workers / first:.2f} per worker); steady "
                     f"{steady[label]:7.2f} images/min (x{steady[label] / sfirst:.2f}, "
-                    f"{steady[label] / workers / sfirst:.2f} per worker); "
-                    f"{task:.2f} s wall per image in its worker, {dt:.1f} s in all, "
-                    f"operator reused {reused}/{n}, CPU s per image "
-                    f"{' '.join(f'{c:.2f}' for c in cpu)} (sum {sum(cpu):.1f}), "
+                    f"{steady[label] / workers / sfirst:.2f} per worker); CPU s per image "
+                    f"first {' '.join(f'{cpu[i]:.2f}' for i in sorted(firsts))}, then median "
+                    f"{cpu_steady[label]:.2f} (x{free:.2f} vs 1 worker with a core per "
+                    f"worker); {task:.2f} s wall per image in its worker, {dt:.1f} s in all, "
+                    f"operator reused {reused}/{n}, CPU s in all {sum(cpu):.1f}, "
                     f"load {load0:.1f} -> {os.getloadavg()[0]:.1f}",
                     flush=True,
                 )
         finally:
             if cluster is not None:
                 cluster.close()
+
+
+def _first_of_each_worker(rows, workers):
+    """Indices of the rows that were each worker's first image: the ``workers`` earliest
+    finishers (a worker's first image pays its start, kernel loads and operator build)."""
+    order = sorted(range(len(rows)), key=lambda i: rows[i]["finished_at"])
+    return set(order[: min(workers, len(rows))])
 
 
 if __name__ == "__main__":

@@ -154,6 +154,28 @@ def test_two_local_workers(survey, standin):
     assert [r["status"] for r in rows] == ["ok"] * 3
 
 
+def test_in_process_batch_gives_back_its_threads(survey, standin, monkeypatch):
+    """threads=1 caps the batch's own tasks, not the caller's numba after it."""
+    numba = pytest.importorskip("numba")
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("needs numba with 2 or more threads to tell the counts apart")
+    tmp, names = survey
+    monkeypatch.setattr(batch, "_default_factory", standin.factory)
+    seen = []
+    real = batch.restore
+
+    def spy(*a, **kw):
+        seen.append(numba.get_num_threads())
+        return real(*a, **kw)
+
+    monkeypatch.setattr(batch, "restore", spy)
+    before = numba.get_num_threads()
+    rows = run_batch(names[:1], _cfg(tmp, threads=1), workers=1)
+    assert rows[0]["status"] == "ok"
+    assert seen == [1]
+    assert numba.get_num_threads() == before
+
+
 def test_dask_local_cluster_on_loopback(survey, standin):
     distributed = pytest.importorskip("dask.distributed")
     tmp, names = survey

@@ -46,7 +46,13 @@ from uwlab.restore.operator_cache import OperatorCache, operator_key
 from uwlab.restore.previews import compare_image, png_bytes, srgb_preview, stage_albedo
 from uwlab.restore.solvers import restore
 from uwlab.restore.uncertainty import albedo_std, draw_waters
-from uwlab.restore.workers import THREAD_ENV, die_with_parent, environ_set, limit_threads
+from uwlab.restore.workers import (
+    THREAD_ENV,
+    die_with_parent,
+    environ_set,
+    limit_threads,
+    threads_kept,
+)
 from uwlab.scene import load_rig, load_water_file
 from uwlab.scene.scene import Scene
 from uwlab.sensor import SensorParams, load_radiance
@@ -435,10 +441,11 @@ def _iter_rows(
                 if own:
                     client.close()
         elif workers == 1:
-            for i, im in enumerate(images):
-                row = restore_one(im, cfg)
-                bar.update(1)
-                yield i, row
+            with threads_kept():  # cfg.threads applies to the batch, not to the caller
+                for i, im in enumerate(images):
+                    row = restore_one(im, cfg)
+                    bar.update(1)
+                    yield i, row
         else:
             # "spawn": forking a process whose numba/OpenMP threads already ran is unsafe
             ctx = multiprocessing.get_context("spawn")

@@ -82,6 +82,30 @@ def limit_threads(n: int | None) -> None:
         pass
 
 
+@contextlib.contextmanager
+def threads_kept() -> Iterator[None]:
+    """Restore this process's numba and OpenCV thread counts (and scipy.fft's core count)
+    on exit: an in-process batch with ``threads`` set (:func:`limit_threads`) must not
+    leave its caller with fewer threads."""
+    import cv2
+    import numba
+
+    nb, cv = numba.get_num_threads(), cv2.getNumThreads()
+    try:
+        from scipy.fft._pocketfft import helper
+
+        sp: int | None = helper._cpu_count
+    except (ImportError, AttributeError):  # pragma: no cover - other scipy layouts
+        helper, sp = None, None
+    try:
+        yield
+    finally:
+        numba.set_num_threads(nb)
+        cv2.setNumThreads(cv)
+        if helper is not None and sp is not None:
+            helper._cpu_count = sp
+
+
 #: environment of local worker processes, so that BLAS / OpenMP start with their share
 THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
 
