@@ -150,7 +150,6 @@ def restore_tikhonov(
     outer_tol: float = 2e-3,
     relax: bool = True,
     final_tol: float = 5e-3,
-    tail_tol: float = 0.0,
 ) -> RestoreResult:
     """Gradient-Tikhonov by preconditioned conjugate gradients.
 
@@ -189,11 +188,6 @@ def restore_tikhonov(
         than ``final_tol`` (relative); the reported chi2 is then the surrogate problem's,
         whose defect is that of the previous albedo (info ``chi2`` = "linearised").
         0: always end on a true forward. Default 5e-3.
-    tail_tol : float
-        Also stop without another true forward after an extrapolated outer step whose
-        extrapolation moved the albedo by less than ``tail_tol`` (relative: (omega - 1)
-        times the step); the reported chi2 is that of the model linearised at the last
-        true forward (info ``chi2`` = "linearised"). 0: off.
 
     Notes
     -----
@@ -229,7 +223,6 @@ def restore_tikhonov(
     final = False
     for outer in range(max_outer + 1):
         gx = np.asarray(op.forward(x), dtype=np.float32)
-        x_fwd = x
         applications += 1
         c2 = prob.chi2(x, gx)
         chi2_kind = "true"
@@ -259,13 +252,6 @@ def restore_tikhonov(
             omega = 1.0 / (1.0 - min(ratio, 0.5)) if ratio < 1.0 else 1.0
         step_prev = step
         x = x + np.float32(omega) * step if omega != 1.0 else x_new
-        if omega != 1.0 and (omega - 1.0) * steps[-1] < tail_tol:
-            # the extrapolation's own correction (the geometric tail r / (1 - r) of the
-            # step) is below tail_tol: end on the extrapolated albedo without another true
-            # forward; chi2 of the model linearised at the last forward (ADR 0058)
-            c2 = prob.chi2(x, gx + g1 * (x - x_fwd))
-            chi2_kind, final = "linearised", True
-            break
     info["surrogate"] = True
     info["outer_changes"] = steps
     info["outer_relaxation"] = omega

@@ -65,9 +65,8 @@ def restore_tv(
         0055: about 20 times fewer operator applications); False: the true operator in
         every step (forward and adjoint, the pre-issue-12 algorithm).
     refresh : int
-        Steps from one true forward to the next (a multiple of 10; default 40, ADR
-        0057; counted from the last forward, also a stop's confirming one, ADR 0058).
-        The convergence test in between uses the linearised chi2, and a stop is
+        Steps between the surrogate's true forwards (a multiple of 10; default 40, ADR
+        0057). The convergence test in between uses the linearised chi2, and a stop is
         confirmed by a true forward, so the result meets the discrepancy with the true
         operator, unless ``final_tol`` allows it without.
     start_defect : bool
@@ -127,7 +126,6 @@ def restore_tv(
     q = np.empty_like(x)
     changes: list[float] = []
     applications = 0
-    forwards_at: list[int] = []
     s_g1 = np.ascontiguousarray(s * gamma1, dtype=np.float32)
     x_ref = x
     gx_ref = gamma1 * x  # with start_defect=False: no defect until the first refresh
@@ -140,8 +138,7 @@ def restore_tv(
             # ``refresh`` steps. Between refreshes the convergence test takes chi2 of the
             # linearised model Gamma x_ref + Gamma 1 (x - x_ref); a stop it allows is
             # confirmed by a true forward (which also refreshes the defect)
-            # ``refresh`` steps after the last true forward (also a stop's confirming one)
-            fresh = (k == 1 and start_defect) or (k > 1 and k - max(k_ref, 1) >= refresh)
+            fresh = (k == 1 and start_defect) or (k > 1 and (k - 1) % refresh == 0)
             if not fresh and k > 1:
                 c2 = prob.chi2(x, gx_ref + gamma1 * (x - x_ref))
                 fresh = _stop(changes, tol, stall, c2, prob.target, lam is None)
@@ -160,7 +157,6 @@ def restore_tv(
             if fresh:
                 gx_true = np.asarray(op.forward(x), dtype=np.float32)
                 applications += 1
-                forwards_at.append(k - 1)  # the step after which it was taken
                 if k > 1:
                     c2 = prob.chi2(x, gx_true)
                     met = _met(c2, prob.target, tol, lam is None)
@@ -216,7 +212,6 @@ def restore_tv(
         "form": "constrained" if lam is None else "penalised",
         "surrogate": surrogate,
         "operator_applications": applications,
-        "forwards_at": forwards_at,
         "chi2": chi2_kind,
         "relative_change": changes[-1] if changes else None,
         "target_chi2_per_n": prob.tau,
