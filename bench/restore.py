@@ -14,9 +14,8 @@ batch then builds it in each worker, once per depth layout).
 Baselines run in the same process and the new rows print time and RMSE as ratios
 against them:
 
-- "main" rows: the algorithm before ADR 0057 (TV refreshing the surrogate's defect every
-  30 steps, each stop confirmed by a true forward, two passes for the duals; Tikhonov's
-  outer loop without extrapolation, each step ended by a true forward);
+- "main" rows: TV before ADR 0058 (its dual passes with branches in their inner loops,
+  which do not vectorise);
 - "old" rows (``--pre-issue-12``): before issue 12 (``direct`` with ``gain="diagonal"``,
   TV and Tikhonov with ``surrogate=False``; slow: minutes per method at 1280x800).
 
@@ -164,8 +163,9 @@ OLD = {
 
 @contextlib.contextmanager
 def _tv_main():
-    """TV as on main before ADR 0057: a defect refresh every 30 steps, every stop confirmed
-    by a true forward, the TV dual step and the data dual in two passes."""
+    """TV as on main before ADR 0058: the TV dual step and the data dual in two passes of
+    the branching kernels (measured at the speed of main's fused pass: 17.6-22.6 against
+    17.9-20.1 ms CPU per pass at 1280x800x3, one thread, same process)."""
     from uwlab.restore import tv_kernels
 
     fused = tv_kernels.tv_dual_and_data_q
@@ -177,20 +177,13 @@ def _tv_main():
 
     tv_kernels.tv_dual_and_data_q = two_passes
     try:
-        yield {"refresh": 30, "final_tol": 0.0}
+        yield {}
     finally:
         tv_kernels.tv_dual_and_data_q = fused
 
 
-@contextlib.contextmanager
-def _tikhonov_main():
-    """Tikhonov as on main before ADR 0057: plain outer fixed-point steps, each ended by
-    a true forward."""
-    yield {"relax": False, "final_tol": 0.0}
-
-
 #: the algorithm on main before this change, for the methods this change touches
-MAIN = {"tv": _tv_main, "tikhonov": _tikhonov_main}
+MAIN = {"tv": _tv_main}
 
 
 def _warm_up(st, restore, methods):
