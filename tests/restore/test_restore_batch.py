@@ -216,6 +216,32 @@ def test_cli_rejects_unknown_option_before_writing(survey, capsys):
     )
     assert rc == 2 and "lam" in capsys.readouterr().err
     assert not (tmp / "never").exists()
+    args = ["restore", names[0], "--rig", str(tmp / "rig.toml"), "--water"]
+    args += [str(tmp / "water.toml"), "--nav", str(tmp / "nav.csv"), "--out", str(tmp / "never")]
+    assert main([*args, "--threads", "0"]) == 2
+    assert "--threads must be >= 1" in capsys.readouterr().err
+    assert not (tmp / "never").exists()
+
+
+def test_cli_threads_reach_the_tasks(survey, standin, monkeypatch):
+    """--threads N caps each task's numba threads (here in process: --workers 1)."""
+    numba = pytest.importorskip("numba")
+    tmp, names = survey
+    monkeypatch.setattr(batch, "_default_factory", standin.factory)
+    seen = []
+    real = batch.restore
+
+    def spy(*a, **kw):
+        seen.append(numba.get_num_threads())
+        return real(*a, **kw)
+
+    monkeypatch.setattr(batch, "restore", spy)
+    args = ["restore", names[0], "--rig", str(tmp / "rig.toml"), "--water"]
+    args += [str(tmp / "water.toml"), "--nav", str(tmp / "nav.csv"), "--out", str(tmp / "o")]
+    assert main([*args, "--threads", "1", "--quiet", "--method", "direct"]) == 0
+    assert seen == [1]
+    cfg = json.loads((tmp / "o" / "restore-config.json").read_text())
+    assert cfg["threads"] == 1
 
 
 def test_npy_radiance_input(survey, standin, tmp_path):

@@ -58,6 +58,13 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         help="solver option, e.g. -O lam=0.1 -O max_iter=300 -O tau=1.1",
     )
     p.add_argument("--workers", type=int, default=1, help="local worker processes")
+    p.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="threads of one image's numerical kernels (numba, OpenCV, scipy.fft); default: "
+        "all cores with --workers 1, cores // workers with local workers, 1 per Dask task",
+    )
     p.add_argument("--scheduler", help="Dask scheduler address (tcp://host:8786)")
     p.add_argument("--overwrite", action="store_true", help="redo finished images")
     p.add_argument("--draws", type=int, default=0, help="posterior draws for a std map (>= 2)")
@@ -81,6 +88,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.workers < 1:
         raise InputError(f"--workers must be >= 1, got {args.workers}")
+    if args.threads is not None and args.threads < 1:
+        raise InputError(f"--threads must be >= 1, got {args.threads}")
     if args.draws == 1 or args.draws < 0:
         raise InputError(f"--draws must be 0 or >= 2, got {args.draws}")
     # validate the configuration before any output is written
@@ -110,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
         draws=args.draws,
         seed=args.seed,
         output_format=args.output_format,
+        threads=args.threads,
     )
     # no file of the user's replaced, no two inputs sharing outputs: before anything is written
     check_outputs(args.images, args.out, args.output_format, overwrite=args.overwrite)
