@@ -269,6 +269,7 @@ def _batch(st, h, w, n, dask=True, real=False):
         # process), the "all threads" row is what `--workers 1` gives by default
         runs = [
             ("1 worker", 1, None, "nav.csv", 1),
+            ("1 worker, own process", 1, "spawn", "nav.csv", 1),
             ("2 workers", 2, None, "nav.csv", 1),
             ("1 process, all threads", 1, None, "nav.csv", None),
         ]
@@ -295,7 +296,10 @@ def _batch(st, h, w, n, dask=True, real=False):
                 )
                 load0 = os.getloadavg()[0]
                 t = time.perf_counter()
-                rows = run_batch(names, cfg, workers=workers, scheduler=sched)
+                if sched == "spawn":  # the 1-worker batch in a spawned process of its own
+                    rows = _spawned_batch(names, cfg)
+                else:
+                    rows = run_batch(names, cfg, workers=workers, scheduler=sched)
                 dt = time.perf_counter() - t
                 assert all(r["status"] == "ok" for r in rows), rows
                 rates[label] = 60.0 * n / dt
@@ -333,6 +337,22 @@ def _batch(st, h, w, n, dask=True, real=False):
         finally:
             if cluster is not None:
                 cluster.close()
+
+
+def _spawned_batch(names, cfg):
+    """run_batch(workers=1) in one spawned process started as run_batch starts its local
+    workers (thread variables set): a worker's own cost per image, apart from its start
+    and from a second worker."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from uwlab.restore.batch import run_batch
+    from uwlab.restore.workers import THREAD_ENV, environ_set
+
+    env = {k: str(cfg.threads) for k in THREAD_ENV if cfg.threads is not None}
+    ctx = multiprocessing.get_context("spawn")
+    with environ_set(env), ProcessPoolExecutor(1, mp_context=ctx) as pool:
+        return pool.submit(run_batch, names, cfg, workers=1).result()
 
 
 def _first_of_each_worker(rows, workers):
