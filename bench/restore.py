@@ -14,8 +14,8 @@ batch then builds it in each worker, once per depth layout).
 Baselines run in the same process and the new rows print time and RMSE as ratios
 against them:
 
-- "main" rows: TV before ADR 0058 (its dual passes with branches in their inner loops,
-  which do not vectorise);
+- "main" rows: before ADR 0058 (TV's dual passes with branches in their inner loops,
+  which do not vectorise; Tikhonov's CG to a relative residual of 1e-3, not 3e-4);
 - "old" rows (``--pre-issue-12``): before issue 12 (``direct`` with ``gain="diagonal"``,
   TV and Tikhonov with ``surrogate=False``; slow: minutes per method at 1280x800).
 
@@ -182,8 +182,14 @@ def _tv_main():
         tv_kernels.tv_dual_and_data_q = fused
 
 
+@contextlib.contextmanager
+def _tikhonov_main():
+    """Tikhonov as on main before ADR 0058: CG to a relative residual of 1e-3."""
+    yield {"rtol_cg": 1e-3}
+
+
 #: the algorithm on main before this change, for the methods this change touches
-MAIN = {"tv": _tv_main}
+MAIN = {"tv": _tv_main, "tikhonov": _tikhonov_main}
 
 
 def _warm_up(st, restore, methods):

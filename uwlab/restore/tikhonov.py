@@ -141,7 +141,7 @@ def restore_tikhonov(
     prob: Problem,
     *,
     lam: float | None = None,
-    rtol_cg: float = 1e-3,
+    rtol_cg: float = 3e-4,
     max_iter: int = 400,
     max_evals: int = 7,
     search_rtol: float = 0.1,
@@ -164,7 +164,10 @@ def restore_tikhonov(
         (``chi2 = tau N`` within ``search_rtol``, Illinois iteration on ``log lam``, at
         most ``max_evals`` solves, each warm-started from the previous one).
     rtol_cg : float
-        CG stopping rule: relative residual of the normal equations.
+        CG stopping rule: relative residual of the normal equations. Default 3e-4 (ADR
+        0058): at 1e-3 a solve warm-started from a nearby lam could stop after 0 CG
+        iterations, returning the previous lam's albedo, and the discrepancy search then
+        took 10 solves instead of 5 at 1280x800.
     max_iter : int
         CG iterations per solve.
     surrogate : bool
