@@ -46,13 +46,8 @@ from uwlab.restore.operator_cache import OperatorCache, operator_key
 from uwlab.restore.previews import compare_image, png_bytes, srgb_preview, stage_albedo
 from uwlab.restore.solvers import restore
 from uwlab.restore.uncertainty import albedo_std, draw_waters
-from uwlab.restore.workers import (
-    THREAD_ENV,
-    die_with_parent,
-    environ_set,
-    limit_threads,
-    threads_kept,
-)
+from uwlab.restore.workers import THREAD_ENV, die_with_parent, environ_set, limit_threads
+from uwlab.restore.workers import threads_kept as _threads_kept
 from uwlab.scene import load_rig, load_water_file
 from uwlab.scene.scene import Scene
 from uwlab.sensor import SensorParams, load_radiance
@@ -81,8 +76,7 @@ class BatchConfig:
     out_dir: str
     depth_dir: str | None = None
     nav: str | None = None
-    #: a capture session directory: each frame's depth map from the board pose of its
-    #: sidecar (``target``) and the session's board.toml
+    #: a capture session: each frame's depth from its sidecar's board pose and board.toml
     poses: str | None = None
     method: str = "tv"
     options: dict[str, Any] = field(default_factory=dict)
@@ -191,8 +185,7 @@ def restore_one(image: str, cfg: BatchConfig) -> dict[str, Any]:
         if os.environ.get("UWLAB_DEBUG"):
             row["traceback"] = traceback.format_exc()
     row["seconds"] = round(time.perf_counter() - t0, 3)
-    # CPU s of the worker (all its threads) for this image: steadier than wall when shared
-    row["cpu_seconds"] = round(time.process_time() - c0, 3)
+    row["cpu_seconds"] = round(time.process_time() - c0, 3)  # all the worker's threads
     row["finished_at"] = time.time()  # epoch seconds: the batch's steady rate across workers
     return row
 
@@ -441,7 +434,7 @@ def _iter_rows(
                 if own:
                     client.close()
         elif workers == 1:
-            with threads_kept():  # cfg.threads applies to the batch, not to the caller
+            with _threads_kept():  # cfg.threads applies to the batch, not to the caller
                 for i, im in enumerate(images):
                     row = restore_one(im, cfg)
                     bar.update(1)
