@@ -154,6 +154,28 @@ def test_two_local_workers(survey, standin):
     assert [r["status"] for r in rows] == ["ok"] * 3
 
 
+def test_in_process_batch_gives_back_its_threads(survey, standin, monkeypatch):
+    """threads=1 caps the batch's own tasks, not the caller's numba after it."""
+    numba = pytest.importorskip("numba")
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("needs numba with 2 or more threads to tell the counts apart")
+    tmp, names = survey
+    monkeypatch.setattr(batch, "_default_factory", standin.factory)
+    seen = []
+    real = batch.restore
+
+    def spy(*a, **kw):
+        seen.append(numba.get_num_threads())
+        return real(*a, **kw)
+
+    monkeypatch.setattr(batch, "restore", spy)
+    before = numba.get_num_threads()
+    rows = run_batch(names[:1], _cfg(tmp, threads=1), workers=1)
+    assert rows[0]["status"] == "ok"
+    assert seen == [1]
+    assert numba.get_num_threads() == before
+
+
 def test_dask_local_cluster_on_loopback(survey, standin):
     distributed = pytest.importorskip("dask.distributed")
     tmp, names = survey
@@ -194,6 +216,32 @@ def test_cli_rejects_unknown_option_before_writing(survey, capsys):
     )
     assert rc == 2 and "lam" in capsys.readouterr().err
     assert not (tmp / "never").exists()
+    args = ["restore", names[0], "--rig", str(tmp / "rig.toml"), "--water"]
+    args += [str(tmp / "water.toml"), "--nav", str(tmp / "nav.csv"), "--out", str(tmp / "never")]
+    assert main([*args, "--threads", "0"]) == 2
+    assert "--threads must be >= 1" in capsys.readouterr().err
+    assert not (tmp / "never").exists()
+
+
+def test_cli_threads_reach_the_tasks(survey, standin, monkeypatch):
+    """--threads N caps each task's numba threads (here in process: --workers 1)."""
+    numba = pytest.importorskip("numba")
+    tmp, names = survey
+    monkeypatch.setattr(batch, "_default_factory", standin.factory)
+    seen = []
+    real = batch.restore
+
+    def spy(*a, **kw):
+        seen.append(numba.get_num_threads())
+        return real(*a, **kw)
+
+    monkeypatch.setattr(batch, "restore", spy)
+    args = ["restore", names[0], "--rig", str(tmp / "rig.toml"), "--water"]
+    args += [str(tmp / "water.toml"), "--nav", str(tmp / "nav.csv"), "--out", str(tmp / "o")]
+    assert main([*args, "--threads", "1", "--quiet", "--method", "direct"]) == 0
+    assert seen == [1]
+    cfg = json.loads((tmp / "o" / "restore-config.json").read_text())
+    assert cfg["threads"] == 1
 
 
 def test_npy_radiance_input(survey, standin, tmp_path):

@@ -47,6 +47,7 @@ from uwlab.restore.previews import compare_image, png_bytes, srgb_preview, stage
 from uwlab.restore.solvers import restore
 from uwlab.restore.uncertainty import albedo_std, draw_waters
 from uwlab.restore.workers import THREAD_ENV, die_with_parent, environ_set, limit_threads
+from uwlab.restore.workers import threads_kept as _threads_kept
 from uwlab.scene import load_rig, load_water_file
 from uwlab.scene.scene import Scene
 from uwlab.sensor import SensorParams, load_radiance
@@ -75,8 +76,7 @@ class BatchConfig:
     out_dir: str
     depth_dir: str | None = None
     nav: str | None = None
-    #: a capture session directory: each frame's depth map from the board pose of its
-    #: sidecar (``target``) and the session's board.toml
+    #: a capture session: each frame's depth from its sidecar's board pose and board.toml
     poses: str | None = None
     method: str = "tv"
     options: dict[str, Any] = field(default_factory=dict)
@@ -185,8 +185,7 @@ def restore_one(image: str, cfg: BatchConfig) -> dict[str, Any]:
         if os.environ.get("UWLAB_DEBUG"):
             row["traceback"] = traceback.format_exc()
     row["seconds"] = round(time.perf_counter() - t0, 3)
-    # CPU s of the worker (all its threads) for this image: steadier than wall when shared
-    row["cpu_seconds"] = round(time.process_time() - c0, 3)
+    row["cpu_seconds"] = round(time.process_time() - c0, 3)  # all the worker's threads
     row["finished_at"] = time.time()  # epoch seconds: the batch's steady rate across workers
     return row
 
@@ -435,10 +434,11 @@ def _iter_rows(
                 if own:
                     client.close()
         elif workers == 1:
-            for i, im in enumerate(images):
-                row = restore_one(im, cfg)
-                bar.update(1)
-                yield i, row
+            with _threads_kept():  # cfg.threads applies to the batch, not to the caller
+                for i, im in enumerate(images):
+                    row = restore_one(im, cfg)
+                    bar.update(1)
+                    yield i, row
         else:
             # "spawn": forking a process whose numba/OpenMP threads already ran is unsafe
             ctx = multiprocessing.get_context("spawn")
