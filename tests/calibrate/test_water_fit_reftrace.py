@@ -178,8 +178,8 @@ RECOVERY_CASES = [
             "session 6 with DOUBLE_BACKSCATTER stopped in its first table); at the truth "
             "without the second order the model's board is 0.7-1.2 % too bright at "
             "0.5-1.1 m and its water beside the board 2.2-3.9 % too dark, open water "
-            "1.9-2.9 % (water-fit.md); with it open water -0.9 / -0.9 / -0.9 %; d1.5 is "
-            "not detected with every order",
+            "1.9-2.9 % (water-fit.md); with it open water -0.9 / -0.9 / -0.9 %; d1.5 now "
+            "registers from the board pattern (session 6)",
         ),
     ),
 ]
