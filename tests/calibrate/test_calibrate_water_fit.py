@@ -264,8 +264,8 @@ def test_surrogate_interpolation_is_exact_for_bicubics():
 
 def test_student_t_sum_is_the_t_log_density():
     """The compiled likelihood sum against scipy's Student-t log density with the
-    likelihood's variance (sensor noise + model error, Fisher-matched scale), over the
-    used observations only."""
+    likelihood's variance (sensor noise + coherent model error + per-pixel error over
+    n_eff), over the used observations only."""
     from scipy.stats import t as student_t
 
     from uwlab.calibrate.fit_kernels import student_t_sum
@@ -278,14 +278,14 @@ def test_student_t_sum_is_the_t_log_density():
     n_eff = gen.integers(1, 40, m).astype(np.float64)
     const_var = gen.uniform(1, 10, m)
     use = gen.uniform(size=m) > 0.2
-    nu, eps = 5.0, 0.02
-    scale2 = (nu + 1) / (nu + 3)
+    nu, eps, px = 5.0, 0.02, 0.05
+    scale2 = 0.82
     from scipy.special import gammaln
 
     t_norm = float(gammaln((nu + 1) / 2) - gammaln(nu / 2) - 0.5 * np.log(nu * np.pi))
-    got = student_t_sum(mu, obs, gain, n_eff, const_var, use, eps, scale2, nu, t_norm)
+    got = student_t_sum(mu, obs, gain, n_eff, const_var, use, eps, px, scale2, nu, t_norm)
     var = gain[:, None] * np.maximum(mu, 0) / n_eff[:, None] + const_var[:, None]
-    var = (var + (eps * mu) ** 2) * scale2
+    var = (var + (eps * mu) ** 2 + (px * mu) ** 2 / n_eff[:, None]) * scale2
     want = student_t.logpdf(obs[None], df=nu, loc=mu, scale=np.sqrt(var))[:, use].sum(axis=(1, 2))
     np.testing.assert_allclose(got, want, rtol=1e-12)
 

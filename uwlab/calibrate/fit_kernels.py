@@ -78,16 +78,19 @@ def student_t_sum(
     const_var: NDArray[np.float64],
     use: NDArray[np.bool_],
     model_error: float,
+    pixel_error: float,
     scale2: float,
     nu: float,
     t_norm: float,
 ) -> NDArray[np.float64]:  # pragma: no cover - compiled
     """(W,) sum over the used observations and channels of the Student-t log density of
     ``observed`` (M, C) given the expected DN ``mu`` (W, M, C): variance
-    ``(gain max(mu, 0) / n_eff + const_var + (model_error mu)^2) scale2``."""
+    ``(gain max(mu, 0) / n_eff + const_var + (model_error^2 + pixel_error^2 / n_eff) mu^2)
+    scale2``."""
     nw, m_n, c_n = mu.shape
     out = np.empty(nw)
     eps2 = model_error * model_error
+    px2 = pixel_error * pixel_error
     half_nu1 = 0.5 * (nu + 1.0)
     for w in nb.prange(nw):
         acc = 0.0
@@ -96,9 +99,10 @@ def student_t_sum(
                 continue
             shot = gain[m] / n_eff[m]
             cv = const_var[m]
+            rel2 = eps2 + px2 / n_eff[m]
             for c in range(c_n):
                 u = mu[w, m, c]
-                var = (shot * max(u, 0.0) + cv + eps2 * u * u) * scale2
+                var = (shot * max(u, 0.0) + cv + rel2 * u * u) * scale2
                 r = observed[m, c] - u
                 acc += t_norm - 0.5 * math.log(var) - half_nu1 * math.log1p(r * r / (var * nu))
         out[w] = acc

@@ -83,7 +83,7 @@ class SbcTrial:
     rank: dict[str, float]  # fraction of posterior draws below the truth
     in68: dict[str, bool]
     in95: dict[str, bool]
-    model_error: float  # the fit's estimate
+    model_error: float  # the fit's estimate (coherent over a block)
     n_steps: int
     tau_multiple: float  # chain length after burn-in / max tau
     seconds: float  # wall
@@ -92,6 +92,10 @@ class SbcTrial:
     #: fraction of the held-back observations inside their 95 % posterior-predictive
     #: interval (the report's panel, :func:`uwlab.calibrate.report.posterior_predictive`)
     predictive_inside95: float = float("nan")
+    #: the fit's estimate of the per-pixel relative error (NaN: runs before it existed)
+    pixel_error: float = float("nan")
+    #: per parameter (posterior mean - truth) / posterior sd (sampling coordinates)
+    z: dict[str, float] = field(default_factory=dict)
 
 
 def scaled_rig(rig: Rig, width: int, height: int | None = None) -> Rig:
@@ -179,12 +183,15 @@ def simulate_session(
 
 
 def score(fit: WaterFit, truth: dict[str, float]) -> tuple[dict[str, float], ...]:
-    """Per free parameter: rank (fraction of draws below the truth), in 68 %, in 95 %."""
+    """Per free parameter: rank (fraction of draws below the truth), in 68 %, in 95 %, and
+    the z-score (posterior mean - truth) / posterior sd in the sampling coordinate (its sd
+    over trials is 1 when the intervals are as wide as the errors)."""
     ps = fit.physical_samples()
     tau = float(np.nanmax(fit.tau)) if np.all(np.isfinite(fit.tau)) else 1.0
     thin = max(1, int(round(tau)))
-    rank, i68, i95 = {}, {}, {}
-    for name in fit.space.free:
+    x = fit.samples
+    rank, i68, i95, z = {}, {}, {}, {}
+    for j, name in enumerate(fit.space.free):
         if name not in truth:
             continue
         v = ps[name].reshape(-1, fit.chain.shape[1])[::thin].reshape(-1)
@@ -193,7 +200,9 @@ def score(fit: WaterFit, truth: dict[str, float]) -> tuple[dict[str, float], ...
         q = np.percentile(v, [2.5, 16, 84, 97.5])
         i68[name] = float(q[1] <= t <= q[2])
         i95[name] = float(q[0] <= t <= q[3])
-    return rank, i68, i95
+        xt = fit.space.to_coord(name, t)
+        z[name] = float((x[:, j].mean() - xt) / x[:, j].std())
+    return rank, i68, i95, z
 
 
 def run_trial(
@@ -232,7 +241,7 @@ def run_trial(
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         fit = fit_water(frames, board, cam, opt)
-    rank, i68, i95 = score(fit, truth)
+    rank, i68, i95, z = score(fit, truth)
     pp = posterior_predictive(fit, seed=seed)
     tau = float(np.nanmax(fit.tau))
     return SbcTrial(
@@ -247,6 +256,8 @@ def run_trial(
         warnings=list(fit.warnings),
         cpu_seconds=time.process_time() - c0,
         predictive_inside95=float(pp[-1]) if pp is not None else float("nan"),
+        pixel_error=float(fit.likelihood.pixel_error),
+        z=z,
     )
 
 

@@ -61,6 +61,7 @@ def water_table(fit: WaterFit, *, chain_path: str | None, description: str = "")
         "warnings": list(fit.warnings),
         "observations": int(fit.likelihood.obs.n_obs),
         "model_error": float(fit.likelihood.model_error),
+        "pixel_error": float(fit.likelihood.pixel_error),
         "student_nu": float(fit.likelihood.nu),
     }
     if chain_path is not None:
@@ -178,11 +179,7 @@ def write_report(
     med = np.median(samples, axis=0)
     mu = lik.expected_dn(med[None])[0]  # (M, C)
     obs = lik.obs
-    sd = np.sqrt(
-        lik.gain[:, None] * np.maximum(mu, 0) / obs.n_eff[:, None]
-        + lik.const_var[:, None]
-        + (lik.model_error * mu) ** 2
-    )
+    sd = np.sqrt(lik.noise_var(mu))
     nfr = int(obs.frame.max()) + 1
     names = frame_names or [f"frame {i}" for i in range(nfr)]
     chn = fit.space.channels
@@ -226,11 +223,7 @@ def residual_z(fit: WaterFit) -> NDArray[np.float64]:
     lik = fit.likelihood
     med = np.median(fit.samples, axis=0)
     mu = lik.expected_dn(med[None])[0]
-    sd = np.sqrt(
-        lik.gain[:, None] * np.maximum(mu, 0) / lik.obs.n_eff[:, None]
-        + lik.const_var[:, None]
-        + (lik.model_error * mu) ** 2
-    )
+    sd = np.sqrt(lik.noise_var(mu))
     return np.asarray((lik.obs.observed - mu) / sd, np.float64)
 
 
@@ -252,9 +245,7 @@ def posterior_predictive(
     s = fit.samples
     draws = s[gen.choice(s.shape[0], size=min(n_draws, s.shape[0]), replace=False)]
     mu = lik.expected_dn(draws)[:, held]  # (D, H, C)
-    g = lik.gain[held][None, :, None]
-    var = g * np.maximum(mu, 0.0) / lik.n_eff[held][None, :, None]
-    var = var + lik.const_var[held][None, :, None] + (lik.model_error * mu) ** 2
+    var = lik.noise_var(mu, np.flatnonzero(held))
     pred = mu + np.sqrt(var) * gen.standard_normal(mu.shape)
     lo, med, hi = np.percentile(pred, [2.5, 50, 97.5], axis=0)
     obs_h = lik.obs.observed[held]

@@ -52,7 +52,7 @@ from uwlab.calibrate.fit_likelihood import (
     QUANT_VAR,
     STUDENT_NU,
     Likelihood,
-    estimate_model_error,
+    estimate_noise_terms,
 )
 from uwlab.calibrate.fit_parameters import (
     PHASE_RANGES,
@@ -144,8 +144,9 @@ class FitOptions:
         posteriori point is searched.
     model_error_from_residuals : bool
         Then re-estimate it from the residuals there
-        (:func:`~uwlab.calibrate.fit_likelihood.estimate_model_error`) for the sampling;
-        False keeps ``model_error``. The value used is ``fit.likelihood.model_error``.
+        (:func:`~uwlab.calibrate.fit_likelihood.estimate_noise_terms`, with the per-pixel
+        relative error) for the sampling; False keeps ``model_error`` (and no per-pixel
+        term). The values used are ``fit.likelihood.model_error`` and ``.pixel_error``.
     board_shadow : bool
         Open-water lines of sight lose the stretch the board shades from each light
         (:func:`~uwlab.calibrate.fit_footprint.shadow_interval`); False matches
@@ -408,12 +409,12 @@ def fit_water(
     x_map = found.x
     if opt.model_error_from_residuals:
         lik = found.likelihood
-        lik.model_error = estimate_model_error(lik, x_map)
+        lik.model_error, lik.pixel_error = estimate_noise_terms(lik, x_map)
         # the MAP of the likelihood that is sampled (its model error, without the held-back
         # observations): the centre of the Laplace approximation; then eps once more there
         t1 = time.perf_counter()
         x_map = maximize_posterior(lik, x_map)
-        lik.model_error = estimate_model_error(lik, x_map)
+        lik.model_error, lik.pixel_error = estimate_noise_terms(lik, x_map)
         secs["map_final"] = time.perf_counter() - t1
     t1 = time.perf_counter()
     cov = None
@@ -422,7 +423,8 @@ def fit_water(
         x_map, cov = laplace_mode(found.likelihood.log_prob, x_map)
     secs["laplace"] = time.perf_counter() - t1
     say(
-        f"model error {found.likelihood.model_error:.2%} (from the residuals); sampling "
+        f"model error {found.likelihood.model_error:.2%}, per pixel "
+        f"{found.likelihood.pixel_error:.2%} (from the residuals); sampling "
         f"{opt.walkers} walkers, at most {opt.steps} steps"
         + (", until converged" if opt.stop_when_converged else "")
     )
