@@ -104,7 +104,7 @@ def main() -> int:
             args.json.write_text(json.dumps([t.__dict__ for t in done], indent=1))
         print(
             f"trial {i}/{n}: {tr.seconds:.0f} s, {tr.n_steps} steps ({tr.tau_multiple:.0f} tau), "
-            f"model error {tr.model_error:.2%}, in 95 %: "
+            f"model error {tr.model_error:.2%}, per pixel {tr.pixel_error:.2%}, in 95 %: "
             f"{sum(tr.in95.values())}/{len(tr.in95)}; about {el / i * (n - i):.0f} s left",
             file=sys.stderr,
             flush=True,
@@ -166,8 +166,21 @@ def main() -> int:
             f"held-back observations inside their 95 % posterior-predictive interval: "
             f"median {np.median(pp):.1%}, range {min(pp):.1%} .. {max(pp):.1%}"
         )
+    zs = [t for t in trials if t.z]
+    if zs:
+        print(
+            f"z = (posterior mean - truth) / posterior sd, sd over the {len(zs)} trials "
+            "(1 if the intervals are as wide as the errors): "
+            + ", ".join(f"{k} {np.std([t.z[k] for t in zs], ddof=1):.2f}" for k in cov)
+            + f"; pooled rms {np.sqrt(np.mean([[t.z[k] ** 2 for k in cov] for t in zs])):.2f}"
+        )
     me = [t.model_error for t in trials]
-    print(f"estimated model error: median {np.median(me):.2%} (injected {args.model_error:.2%})")
+    px = [t.pixel_error for t in trials if np.isfinite(t.pixel_error)]
+    print(
+        f"estimated coherent model error: median {np.median(me):.2%}"
+        + (f"; per-pixel error: median {np.median(px):.2%}" if px else "")
+        + f" (injected: {args.model_error:.2%} per pixel, independent between pixels)"
+    )
     print(
         f"chains: median {np.median([t.n_steps for t in trials]):.0f} steps, "
         f"min {min(t.tau_multiple for t in trials):.0f} tau after burn-in"
