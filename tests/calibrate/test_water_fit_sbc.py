@@ -81,3 +81,68 @@ def test_sbc_session_has_white_black_and_open_water():
     assert np.sum(white & (obs.frame == 0)) >= 40 and np.sum(white & (obs.frame == 1)) >= 8
     assert all(np.sum(black & (obs.frame == i)) >= 20 for i in range(3))
     assert np.sum((obs.frame == 3) & (obs.kind == 0)) == np.sum(obs.frame == 3) >= 100
+
+
+def _stub_likelihood(mu, n_eff, observed, gain=0.25, read=2.0):
+    """The attributes of a Likelihood that estimate_noise_terms reads, around fixed mu."""
+    from types import SimpleNamespace
+
+    from uwlab.calibrate.fit_likelihood import STUDENT_NU, t_scales
+
+    return SimpleNamespace(
+        expected_dn=lambda theta: mu[None],
+        gain=np.full(mu.shape[0], gain),
+        n_eff=n_eff,
+        const_var=(read**2 + 1 / 12) / n_eff,
+        obs=SimpleNamespace(observed=observed),
+        use=None,
+        nu=STUDENT_NU,
+        ml_scale2=t_scales(STUDENT_NU)[0],
+    )
+
+
+@pytest.mark.parametrize(("pixel", "coherent"), [(0.01, 0.0005), (0.01, 0.003), (0.0, 0.004)])
+def test_noise_terms_from_residuals(pixel, coherent):
+    """Block means of 2 .. 64 pixels with sensor noise, a per-pixel relative error
+    (independent between pixels: its variance over the block falls as 1/n) and a coherent
+    one (does not fall): the estimate recovers both from the residuals."""
+    from uwlab.calibrate.fit_likelihood import MODEL_ERROR_FLOOR, estimate_noise_terms
+
+    gen = np.random.default_rng(3)
+    m = 4000
+    n_eff = np.where(gen.uniform(size=m) < 0.5, gen.integers(2, 17, m), 64).astype(np.float64)
+    mu = gen.uniform(200.0, 12000.0, (m, 3))
+    var = (0.25 * mu + 2.0**2 + 1 / 12) / n_eff[:, None]
+    var = var + (pixel * mu) ** 2 / n_eff[:, None] + (coherent * mu) ** 2
+    obs = mu + np.sqrt(var) * gen.standard_normal(mu.shape)
+    eb, ep = estimate_noise_terms(_stub_likelihood(mu, n_eff, obs), np.zeros(1))
+    if pixel > 0:
+        assert ep == pytest.approx(pixel, rel=0.1)
+    else:
+        assert ep < 0.002
+    assert eb == pytest.approx(max(coherent, MODEL_ERROR_FLOOR), rel=0.25, abs=0.0006)
+
+
+def test_t_scales_gaussian_residuals():
+    """The Student-t scales against Monte Carlo on Gaussian residuals: the ML scale
+    (scipy's fit of the t's scale) and information equality (mean curvature of the log
+    density equals the mean squared score); the t's own Fisher-matched scale
+    (nu + 1) / (nu + 3) does not satisfy it (its posteriors are too narrow)."""
+    from scipy.stats import t as student_t
+
+    from uwlab.calibrate.fit_likelihood import t_scales
+
+    nu = 5.0
+    ml, info = t_scales(nu)
+    r = np.random.default_rng(0).standard_normal(200_000)
+    _, _, scale = student_t.fit(r, fix_df=nu, floc=0.0)
+    assert scale**2 == pytest.approx(ml, rel=0.01)
+
+    def curvature_over_score2(s2):
+        d = nu * s2 + r * r
+        return np.mean((nu + 1) * (nu * s2 - r * r) / d**2) / np.mean(((nu + 1) * r / d) ** 2)
+
+    assert curvature_over_score2(info) == pytest.approx(1.0, abs=0.01)
+    assert curvature_over_score2((nu + 1) / (nu + 3)) < 0.95
+    # a t of many degrees of freedom is the normal: both scales 1
+    assert t_scales(400.0) == pytest.approx((1.0, 1.0), abs=0.01)
