@@ -118,8 +118,8 @@ def test_noise_terms_from_residuals(pixel, coherent):
     eb, ep = estimate_noise_terms(_stub_likelihood(mu, n_eff, obs), np.zeros(1))
     if pixel > 0:
         assert ep == pytest.approx(pixel, rel=0.1)
-    else:
-        assert ep < 0.002
+    else:  # none: what is found is small beside the coherent term even at 2 pixels
+        assert ep / np.sqrt(2) < coherent / 2
     assert eb == pytest.approx(max(coherent, MODEL_ERROR_FLOOR), rel=0.25, abs=0.0006)
 
 

@@ -218,7 +218,7 @@ def estimate_noise_terms(lik: Likelihood, theta: NDArray[np.float64]) -> tuple[f
     ``(model_error^2 + pixel_error^2 / n_eff) mu^2``, with every other parameter held at
     ``theta``, over the observations in ``lik.use``: a 2-D search
     on a grid in log model_error (:data:`MODEL_ERROR_FLOOR` .. :data:`MODEL_ERROR_CEIL`)
-    and log pixel_error (0, then :data:`PIXEL_ERROR_MIN` ..), 10 % steps, then 1 % steps
+    and log pixel_error (0, then :data:`PIXEL_ERROR_MIN` ..), 25 % steps, then 2.5 % steps
     around the best. The two are told apart by the observations' pixel counts (a board
     block of 2 .. 16 pixels, an open-water block of up to 64): the per-pixel term
     shrinks with the count, the coherent one does not.
@@ -231,8 +231,8 @@ def estimate_noise_terms(lik: Likelihood, theta: NDArray[np.float64]) -> tuple[f
         mu, var0, r2, n = mu[lik.use], var0[lik.use], r2[lik.use], n[lik.use]
     lb, hb = math.log(MODEL_ERROR_FLOOR), math.log(MODEL_ERROR_CEIL)
     lp = math.log(PIXEL_ERROR_MIN)
-    gb = np.exp(np.arange(lb, hb, 0.1))
-    gp = np.r_[0.0, np.exp(np.arange(lp, hb, 0.1))]
+    gb = np.exp(np.arange(lb, hb, 0.25))
+    gp = np.r_[0.0, np.exp(np.arange(lp, hb, 0.25))]
     best = (-np.inf, float(gb[0]), 0.0)
     for ep in gp:  # one row of the grid at a time (memory: G x M x C)
         ll = _t_loglik(lik, mu, var0, r2, gb, np.full(gb.size, ep), n)
@@ -240,10 +240,10 @@ def estimate_noise_terms(lik: Likelihood, theta: NDArray[np.float64]) -> tuple[f
         if ll[i] > best[0]:
             best = (float(ll[i]), float(gb[i]), float(ep))
     _, eb, ep = best
-    fine = np.arange(-0.1, 0.1001, 0.01)
+    fine = np.arange(-0.25, 0.2501, 0.025)
     fb = np.clip(eb * np.exp(fine), MODEL_ERROR_FLOOR, MODEL_ERROR_CEIL)
     fp = [0.0] if ep == 0.0 else [float(v) for v in np.clip(ep * np.exp(fine), 0, MODEL_ERROR_CEIL)]
-    if ep != 0.0 and ep * math.exp(-0.1) <= PIXEL_ERROR_MIN:
+    if ep != 0.0 and ep * math.exp(-0.25) <= PIXEL_ERROR_MIN:
         fp = [0.0, *fp]
     for e in fp:
         ll = _t_loglik(lik, mu, var0, r2, fb, np.full(fb.size, e), n)
