@@ -3,10 +3,10 @@
 Sessions drawn from the prior's box (uwlab.calibrate.fit_sbc), rendered by uwlab's model
 (3 board frames and one open-water frame at 96x72) with a 1 % per-pixel model error and
 sensor noise, fitted with the defaults: the 68 % and 95 % intervals must hold the truth
-about as often as they say. With 8 trials x 10 parameters the pooled coverage has a
-binomial sd of ~5 % (68 %) and ~2.4 % (95 %) if the parameters were independent; the
-bounds are about 3 sd wide (the parameters of one trial are correlated). About 55 CPU-s
-per trial (7.5 min idle). ``UWLAB_SBC_JSON=path`` writes the trials (for
+about as often as they say, and the fit must find the per-pixel error it was given. With
+8 trials x 10 parameters the pooled coverage has a binomial sd of ~5 % (68 %) and ~2.4 %
+(95 %) if the parameters were independent; the bounds are about 3 sd wide (the
+parameters of one trial are correlated). About 20 CPU-s per trial (session 6). ``UWLAB_SBC_JSON=path`` writes the trials (for
 ``bench/water_fit_sbc.py --from-json``).
 """
 
@@ -40,11 +40,20 @@ def test_sbc_intervals_cover_the_truth():
     # no parameter is off in most trials (a systematic miss: a calibrated parameter
     # leaves its 95 % interval in 3 or more of 8 trials with probability 0.6 %)
     assert min(v[1] for v in cov.values()) >= 0.75, cov
-    # the model error is estimated from the residuals, not assumed: the injected 1 % per
-    # pixel is about 0.25-0.35 % on the fit's 4x4-pixel blocks (partial blocks at edges),
-    # not the 1 % default
+    # the noise terms are estimated from the residuals, not assumed: the injected error is
+    # 1 % per pixel, independent between pixels (it averages over a block like the sensor
+    # noise), and the session is rendered by the fit's own model (no coherent error); the
+    # per-pixel estimate is within 10 % of the truth on synthetic block means of this
+    # size (test_noise_terms_from_residuals), the coherent one at its 0.05 % floor there
+    px = np.median([t.pixel_error for t in trials])
+    assert 0.008 <= px <= 0.012, px
     me = np.median([t.model_error for t in trials])
-    assert me <= 0.005, me
+    assert me <= 0.002, me
+    # z = (posterior mean - truth) / posterior sd: rms 1 if the intervals are as wide as
+    # the errors (1.13 over session 5's 50 trials with one coherent error term; 80
+    # correlated values give an rms within about +-0.15 of 1)
+    z = np.array([[t.z[k] for k in t.z] for t in trials])
+    assert 0.8 <= float(np.sqrt(np.mean(z**2))) <= 1.2, z
     # the report's posterior-predictive check: held-back observations (10 %, not in the
     # sampled likelihood) fall inside their 95 % predictive interval about 95 % of the time
     pp = np.median([t.predictive_inside95 for t in trials])
