@@ -6,8 +6,8 @@ sensor noise, fitted with the defaults: the 68 % and 95 % intervals must hold th
 about as often as they say, and the fit must find the per-pixel error it was given. With
 8 trials x 10 parameters the pooled coverage has a binomial sd of ~5 % (68 %) and ~2.4 %
 (95 %) if the parameters were independent; the bounds are about 3 sd wide (the
-parameters of one trial are correlated). About 20 CPU-s per trial (session 6). ``UWLAB_SBC_JSON=path`` writes the trials (for
-``bench/water_fit_sbc.py --from-json``).
+parameters of one trial are correlated). About 20 CPU-s per trial (session 6).
+``UWLAB_SBC_JSON=path`` writes the trials (for ``bench/water_fit_sbc.py --from-json``).
 """
 
 from __future__ import annotations
