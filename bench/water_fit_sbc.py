@@ -56,7 +56,7 @@ def plot(trials: list[SbcTrial], path: Path, width: int, model_error: float) -> 
     ax.set_ylabel("trials per rank decile")
     ax.set_title(
         f"SBC of the water fit: {n} sessions (3 board + 1 open-water frame, {width} px, "
-        f"model error {model_error:.0%}); ranks of the truth (uniform if calibrated, "
+        f"model error {model_error:.0%} per pixel); ranks of the truth (uniform if calibrated, "
         "grey: +-2 sd)",
         fontsize=9,
     )

@@ -5,7 +5,9 @@ prior (uniform in the fit's sampling coordinates: log c, w, atanh g, log k, as t
 itself), renders a small session with :func:`uwlab.model.render` -- three board frames
 (:data:`SBC_POSES`) and one open-water frame, as a real session has: white and black
 board observations and backscatter-only open water --, multiplies every pixel by
-``1 + model_error * N(0, 1)`` (a stated model error the fit does not know), adds the
+``1 + model_error * N(0, 1)`` (a stated model error the fit does not know; independent
+between pixels, so the fit's per-pixel term should find it, and its coherent term
+nothing), adds the
 sensor's noise (:func:`uwlab.sensor.model.radiance_to_dn`) and runs
 :func:`~uwlab.calibrate.water_fit.fit_water` with its defaults (except the settings that
 match a uwlab render: pixel-centre albedo classes, ``footprint=False``, with a
