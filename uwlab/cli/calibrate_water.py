@@ -91,7 +91,7 @@ def add_parser(sub: Any) -> None:
         type=float,
         default=None,
         help="relative model error while the MAP is searched (default 0.01); the sampling "
-        "uses the one estimated from the residuals there",
+        "uses the coherent and the per-pixel error estimated from the residuals there",
     )
     p.add_argument(
         "--orders",
