@@ -50,10 +50,11 @@ def test_sbc_intervals_cover_the_truth():
     me = np.median([t.model_error for t in trials])
     assert me <= 0.002, me
     # z = (posterior mean - truth) / posterior sd: rms 1 if the intervals are as wide as
-    # the errors (1.13 over session 5's 50 trials with one coherent error term; 80
-    # correlated values give an rms within about +-0.15 of 1)
+    # the errors (1.13 over session 5's 50 trials with one coherent error term); 80
+    # correlated values (about 40 independent) give an rms within +-0.11 (1 sd) of 1, so
+    # this is a gross check: the 50-trial run in docs/explanation/water-fit.md is the test
     z = np.array([[t.z[k] for k in t.z] for t in trials])
-    assert 0.8 <= float(np.sqrt(np.mean(z**2))) <= 1.2, z
+    assert 0.7 <= float(np.sqrt(np.mean(z**2))) <= 1.3, z
     # the report's posterior-predictive check: held-back observations (10 %, not in the
     # sampled likelihood) fall inside their 95 % predictive interval about 95 % of the time
     pp = np.median([t.predictive_inside95 for t in trials])
