@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 
 from uwlab.model.components import Quadrature
 from uwlab.model.geometry import Geometry
-from uwlab.model.kernels import HALF_PI, _cone_crossings, phase_at, profile_at
+from uwlab.model.kernels import HALF_PI, cone_crossings, phase_at, profile_at
 from uwlab.model.tables import LightTable
 from uwlab.optics.phase import PhaseTable
 from uwlab.optics.water import Water
@@ -162,9 +162,9 @@ def _second_scattering(  # type: ignore[no-untyped-def]
                     h = 1e-9
                 nb_ = 0
                 if lsupport[k] < math.pi - 1e-9:
-                    nb_ = _cone_crossings(d, xi, ax, math.cos(lsupport[k]), T, brk, nb_)
+                    nb_ = cone_crossings(d, xi, ax, math.cos(lsupport[k]), T, brk, nb_)
                 if lkink[k] > 0.0:
-                    nb_ = _cone_crossings(d, xi, ax, math.cos(lkink[k]), T, brk, nb_)
+                    nb_ = cone_crossings(d, xi, ax, math.cos(lkink[k]), T, brk, nb_)
                 phi0 = math.atan2(-ts, h)
                 phi1 = HALF_PI if not math.isfinite(T) else math.atan2(T - ts, h)
                 m = 0

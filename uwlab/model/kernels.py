@@ -48,7 +48,7 @@ def profile_at(cos_t, prof):  # type: ignore[no-untyped-def]
 
 
 @nb.njit(cache=True)
-def _cone_crossings(d, xi, a, cos_c, tmax, out, n_out):  # type: ignore[no-untyped-def]
+def cone_crossings(d, xi, a, cos_c, tmax, out, n_out):  # type: ignore[no-untyped-def]
     """Append to ``out`` the t in (0, tmax) where the ray t*d crosses the cone (xi, a, cos_c)."""
     da = d[0] * a[0] + d[1] * a[1] + d[2] * a[2]
     xa = xi[0] * a[0] + xi[1] * a[1] + xi[2] * a[2]
@@ -114,9 +114,9 @@ def backscatter_rays(  # type: ignore[no-untyped-def]
                 h = 1e-9
             nb_ = 0
             if lsupport[k] < math.pi - 1e-9:
-                nb_ = _cone_crossings(d, xi, ax, math.cos(lsupport[k]), T, brk, nb_)
+                nb_ = cone_crossings(d, xi, ax, math.cos(lsupport[k]), T, brk, nb_)
             if lkink[k] > 0.0:
-                nb_ = _cone_crossings(d, xi, ax, math.cos(lkink[k]), T, brk, nb_)
+                nb_ = cone_crossings(d, xi, ax, math.cos(lkink[k]), T, brk, nb_)
             # panel edges in phi
             phi0 = math.atan2(-ts, h)
             phi1 = HALF_PI if not math.isfinite(T) else math.atan2(T - ts, h)
