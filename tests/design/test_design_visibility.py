@@ -32,6 +32,12 @@ CLOSED_REL = 2e-5
 RANGE_REL = 5e-3
 #: the 9x9 probe window against the full render of the same target
 SIMULATE_REL = 5e-3
+#: the same with the volume light's second order (the model's default): its inner sphere
+#: quadrature (384 directions per grid ray, the lattice turned from ray to ray) is within
+#: about 5 % of L2 per pixel (tests/model/test_double_backscatter.py), and the window's
+#: grid rays are not the full frame's, so the two differ by that much of L2 (measured
+#: 0.62 % of the signal at 1.5 m, G)
+SIMULATE_REL_SECOND_ORDER = 1e-2
 #: independent quadrature of the blur MTF integral
 MTF_ABS = 2e-3
 
@@ -202,9 +208,15 @@ albedo = [{a}, {a}, {a}]
 """
 
 
-def test_against_uwlab_simulate_at_three_ranges(tmp_path: Path):
+@pytest.mark.parametrize("second_order", [False, True], ids=["one-volume-order", "default"])
+def test_against_uwlab_simulate_at_three_ranges(tmp_path: Path, monkeypatch, second_order):
     """The curve's contrast and SNR at 0.8, 1.5 and 3 m equal those of `uwlab simulate`
-    renders of the target and of its background (pixel (20, 15), noise-free image.tif: raw DN)."""
+    renders of the target and of its background (pixel (20, 15), noise-free image.tif: raw DN),
+    with and without the volume light's second order."""
+    import uwlab.model.multiple as mm
+
+    monkeypatch.setattr(mm, "DOUBLE_BACKSCATTER", second_order)
+    rel = SIMULATE_REL_SECOND_ORDER if second_order else SIMULATE_REL
     (tmp_path / "rig.toml").write_text(RIG_TOML)
     (tmp_path / "water.toml").write_text(WATER_TOML)
     ranges = [0.8, 1.5, 3.0]
@@ -238,11 +250,11 @@ def test_against_uwlab_simulate_at_three_ranges(tmp_path: Path):
     k = np.array([1.2e6, 1.5e6, 1.0e6]) * 0.01
     for i, vals in enumerate(rows):
         (lt, dn_t), (lb, dn_b) = vals["t"], vals["b"]
-        np.testing.assert_allclose(vis.contrast[i], (lt - lb) / lb, rtol=SIMULATE_REL)
+        np.testing.assert_allclose(vis.contrast[i], (lt - lb) / lb, rtol=rel)
         sigma = np.sqrt(0.25**2 * k * lb + 4.0 + 1 / 12)
         # image.tif is rounded to whole DN: allow 1 DN in the difference
         np.testing.assert_allclose(
-            vis.snr[i], (dn_t - dn_b) / sigma, rtol=SIMULATE_REL, atol=1.0 / sigma.min()
+            vis.snr[i], (dn_t - dn_b) / sigma, rtol=rel, atol=1.0 / sigma.min()
         )
 
 
