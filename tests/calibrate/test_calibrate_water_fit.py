@@ -116,13 +116,24 @@ def run_fit(session, seed, steps):
         return fit_water(frames, board, cam, opts)
 
 
+#: a single seed's miss, in posterior sd (from the 95 % interval's width): with 13
+#: calibrated intervals one of them misses its 95 % bound about half the time, so one seed
+#: checks only gross over-confidence (a 3.5 sd miss: 0.6 % over 13); the 68 % and 95 %
+#: coverage is the SBC's (tests/calibrate/test_water_fit_sbc.py, slow)
+MAX_Z = 3.5
+
+
 def check_recovery(fit, truth):
     s = fit.summary()
     failures = []
     for name in [*fit.space.free, "b_R", "b_G", "b_B"]:
-        lo, hi = s[name]["p2_5"], s[name]["p97_5"]
-        if not lo <= truth[name] <= hi:
-            failures.append(f"{name}: truth {truth[name]:.5g} outside 95 % [{lo:.5g}, {hi:.5g}]")
+        lo, hi, med = s[name]["p2_5"], s[name]["p97_5"], s[name]["median"]
+        z = abs(med - truth[name]) / max((hi - lo) / 3.92, 1e-300)
+        if z > MAX_Z:
+            failures.append(
+                f"{name}: truth {truth[name]:.5g}, median {med:.5g}, 95 % [{lo:.5g}, {hi:.5g}]"
+                f" ({z:.1f} sd)"
+            )
     for ch in "RGB":
         c = s[f"c_{ch}"]["median"]
         assert abs(c / truth[f"c_{ch}"] - 1) < C_REL_TOL, (ch, c)
