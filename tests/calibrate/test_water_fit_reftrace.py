@@ -146,25 +146,9 @@ def test_forward_model_at_truth_matches_reference(name):
 RECOVERY_CASES = [
     pytest.param("hg-9x6", "single", "single", 5, False, id="hg-9x6-single"),
     pytest.param("ff-7x5", "single", "single", 5, False, id="ff-7x5-single"),
-    pytest.param(
-        "hg-9x6",
-        "all",
-        "multiple",
-        7,
-        True,
-        id="hg-9x6-all-orders",
-        marks=pytest.mark.xfail(
-            strict=True,
-            reason="last fitted to the end without the volume light's second order "
-            "(session 4): c +0.8 / +2.6 / +3.4 %, b +3.7 / +4.3 / +4.7 %, k -0.4 / -0.1 / "
-            "-0.0 %, g 0.8801: c_B over 3 % (the model's water 2-7 % too dark). With "
-            "DOUBLE_BACKSCATTER (the default since session 6) the stages at the truth are "
-            "open water -0.2 / -0.3 / -0.3 %, water beside the board +1.4 .. +1.7 % at 1.4 m "
-            "and +6.3 .. +6.5 % at 0.6 m, board sums within 0.13 % (water-fit.md); the "
-            "re-fit was started and stopped unfinished (machine load 21-24: one frame of "
-            "the first table took 14 min wall), so this is not yet measured",
-        ),
-    ),
+    # session 6, with the volume light's second order: c -0.1 / +0.8 / +1.3 %, b +1.0 / +1.6
+    # / +2.0 %, k -0.4 / -0.2 / -0.1 %, g 0.8771 (was c_B +3.4 % without it, session 4)
+    pytest.param("hg-9x6", "all", "multiple", 7, True, id="hg-9x6-all-orders"),
     pytest.param(
         "ff-7x5",
         "all",
@@ -174,12 +158,10 @@ RECOVERY_CASES = [
         id="ff-7x5-all-orders",
         marks=pytest.mark.xfail(
             strict=True,
-            reason="never fitted to the end (sessions 5 and 6, machine load 15-24; "
-            "session 6 with DOUBLE_BACKSCATTER stopped in its first table); at the truth "
-            "without the second order the model's board is 0.7-1.2 % too bright at "
-            "0.5-1.1 m and its water beside the board 2.2-3.9 % too dark, open water "
-            "1.9-2.9 % (water-fit.md); with it open water -0.9 / -0.9 / -0.9 %; d1.5 now "
-            "registers from the board pattern (session 6)",
+            reason="session 6 (second order on, d1.5 registered, 4 board frames and the open "
+            "water): the sampler stopped after 390 s on 'Probability function returned NaN' "
+            "(emcee), walkers near log B -4.57; not a measured miss. At the truth the open "
+            "water is -0.9 / -0.9 / -0.9 % (water-fit.md)",
         ),
     ),
 ]
