@@ -26,6 +26,7 @@ from uwlab.calibrate.fit_parameters import phase_of, x_to_phase
 from uwlab.calibrate.surrogate_parts import (
     blur_logs,
     board_grid_points,
+    expand_log,
     peak_sources,
     scatter_water,
     second_order_logs,
@@ -316,7 +317,7 @@ def tabulate_frame(
                         sp_x = spread_orders(srcs, [kernels[xi]], geom_s.shape)[0]
                     sm = block_mean(sp_x, members, wgt)
                     lv = np.log(np.maximum(sm, tiny)).reshape(sel.size, n_sp, N_DELTA, 2)
-                    ms_spread[gi][ch][sel, :, xi] = np.einsum("mkdt,kn->mndt", lv, sp_w)
+                    ms_spread[gi][ch][sel, :, xi] = expand_log(lv, sp_w, 1)
         elif multiple:
             # sources of the peak's spread (the blur's albedo): A E(c1) / pi exp(-c1 D)
             # exp(-delta D) and A exp(-c1 D) exp(-delta D) on the c1 spread nodes; the
@@ -350,7 +351,7 @@ def tabulate_frame(
                     wgt = None if flat is None else flat[:, ch]
                     sm = block_mean(spread[:, ch * per_ch : (ch + 1) * per_ch], members, wgt)
                     lv = np.log(np.maximum(sm, tiny)).reshape(sel.size, n_sp, N_DELTA, 2)
-                    ms_spread[gi][ch][sel, :, xi] = np.einsum("mkdt,kn->mndt", lv, sp_w)
+                    ms_spread[gi][ch][sel, :, xi] = expand_log(lv, sp_w, 1)
             if double:
                 _back_in_c1(
                     ms_back1[gi],
@@ -388,13 +389,13 @@ def tabulate_frame(
             esc_c[~board4] = 0.0
             esc_c = esc_c.reshape(sel.size, 4, -1).mean(axis=1)
             blur_x = [
-                np.exp(blay.at_x([lg[j] for lg in blur_lg], xi) @ blay.w_arr)
+                blay.values_at([lg[j] for lg in blur_lg], xi, blay.w_arr)
                 for j in range(len(blur_lg[0]) - (1 if multiple else 0))
             ]
             b1, bt = blur_x[0], blur_x[1]
             if multiple:
                 p1, pt_, e1, et = blur_x[2:6]
-                esc_sp = np.exp(blay.at_x([lg[6] for lg in blur_lg], xi) @ blay.w_ch)
+                esc_sp = blay.values_at([lg[6] for lg in blur_lg], xi, blay.w_ch)
             for ch in range(nc):
                 cols = slice(ch * n_cs, (ch + 1) * n_cs)
                 wgt = None if flat is None else flat[:, ch]

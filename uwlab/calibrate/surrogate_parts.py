@@ -60,6 +60,30 @@ def expand_blur(values: NDArray[np.float64], weights: NDArray[np.float64]) -> ND
     return np.exp(lv @ weights)
 
 
+#: largest span (in log) of a line's node values that is expanded by the polynomial in
+#: log; a wider line (a quantity that vanishes at some nodes: the log floor -690.8 next to
+#: ordinary values) is expanded by the polynomial in value: the polynomial through -690.8
+#: and -5 overshoots to +500 and beyond, and exp() of it is inf (the NaN log-probability of
+#: the ff-7x5 all-orders fit, session 6)
+LOG_EXPAND_SPAN = 10.0
+#: the log floor of the tables (log 1e-300)
+LOG_TINY = float(np.log(1e-300))
+
+
+def expand_log(logs: NDArray[np.float64], w: NDArray[np.float64], axis: int) -> NDArray[np.float64]:
+    """The polynomial expansion of ``logs`` (log values on k nodes along ``axis``) to n
+    targets with the (k, n) weights ``w``, in log: by the polynomial in log where a line's
+    k values span at most :data:`LOG_EXPAND_SPAN`, else by the polynomial in value
+    (clipped at the floor, 1e-300), so a quantity that vanishes at some nodes stays bounded
+    by its node values' scale instead of overflowing."""
+    lg = np.moveaxis(np.asarray(logs, np.float64), axis, -1)
+    out = lg @ w
+    wild = (lg.max(axis=-1) - lg.min(axis=-1)) > LOG_EXPAND_SPAN
+    if np.any(wild):
+        out[wild] = np.log(np.maximum(np.exp(lg[wild]) @ w, 1e-300))
+    return np.moveaxis(out, -1, axis)
+
+
 def lagrange_at(nodes: NDArray[np.float64], targets: NDArray[np.float64]) -> NDArray[np.float64]:
     """(k, n) weights of the polynomial through the k ``nodes`` at the n ``targets``."""
     xs = np.asarray(nodes, np.float64)
@@ -128,12 +152,14 @@ class BlurLayout:
         w_x = lagrange_at(gx.nodes[x_sel], gx.nodes)
         return cls(c_nodes, shared, w_arr, w_ch, x_sel, w_x)
 
-    def at_x(self, logs: Sequence[NDArray[np.float64]], xi: int) -> NDArray[np.float64]:
-        """The array at phase node ``xi`` from its logs at :attr:`x_sel`, in log."""
-        out = self.w_x[0, xi] * logs[0]
-        for j in range(1, len(logs)):
-            out = out + self.w_x[j, xi] * logs[j]
-        return out
+    def values_at(
+        self, logs: Sequence[NDArray[np.float64]], xi: int, w: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """The values (not logs) at phase node ``xi`` and the scatter nodes of ``w``
+        (:attr:`w_arr` or :attr:`w_ch`) from the logs (rows, k) at :attr:`x_sel` and the
+        layout's c nodes, by :func:`expand_log` (phase, then c)."""
+        at_x = expand_log(np.stack(list(logs), axis=-1), self.w_x[:, xi : xi + 1], -1)[..., 0]
+        return np.asarray(np.exp(expand_log(at_x, w, -1)), np.float64)
 
 
 def sigma_points(members: Sequence[NDArray[np.intp]], width: int) -> NDArray[np.float64]:
@@ -457,6 +483,6 @@ def second_order_logs(
                 logs[ch, :, k, xi] = np.log(np.maximum(bm, 1e-300))
     wx = lagrange_at(xn, gx.nodes) if xn.size > 1 else np.ones((1, gx.n))
     return [
-        np.einsum("mab,ai,bj->mij", logs[ch], lagrange_at(cn[ch], gs[ch].nodes), wx)
+        expand_log(expand_log(logs[ch], lagrange_at(cn[ch], gs[ch].nodes), 1), wx, 2)
         for ch in range(nc)
     ]
