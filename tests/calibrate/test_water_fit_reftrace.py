@@ -159,9 +159,12 @@ RECOVERY_CASES = [
         marks=pytest.mark.xfail(
             strict=True,
             reason="session 6 (second order on, d1.5 registered, 4 board frames and the open "
-            "water): the sampler stopped after 390 s on 'Probability function returned NaN' "
-            "(emcee), walkers near log B -4.57; not a measured miss. At the truth the open "
-            "water is -0.9 / -0.9 / -0.9 % (water-fit.md)",
+            "water): the first NaN log-probability (the E_sc spread table of a d1.5 water "
+            "observation +inf from a log expansion through the -690.8 floor) is fixed "
+            "(expand_log); the sampler still stops on a NaN, now at c 0.64 / 0.28 / 0.41 "
+            "(truth 0.75 / 0.59 / 0.63), w 0.26 (truth 0.6 / 0.85 / 0.87), log B -4.79: the "
+            "MAP is far off the truth before any NaN; not a completed recovery. At the truth "
+            "the open water is -0.9 / -0.9 / -0.9 % (water-fit.md)",
         ),
     ),
 ]
