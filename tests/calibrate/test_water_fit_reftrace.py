@@ -163,10 +163,10 @@ RECOVERY_CASES = [
             "observation +inf from a log expansion through the -690.8 floor) is fixed "
             "(expand_log); the sampler still stops on a NaN, now at c 0.64 / 0.28 / 0.41 "
             "(truth 0.75 / 0.59 / 0.63), w 0.26 (truth 0.6 / 0.85 / 0.87), log B -4.79: the "
-            "MAP is far off. Cause: the same d1.5 water observation (1526), its tables in log "
-            "still floor next to ordinary values and the runtime cubic overshoots: mu 5e165 "
-            "DN (mu^2 overflows: NaN), 8e97 beside it; model error estimated at its 0.5 "
-            "ceiling. Not a completed recovery. At the truth "
+            "MAP is far off. Cause: the same d1.5 water observation (1526): its MS_ESC_SPREAD "
+            "slot still reaches +650 in log (other slots -6 .. 1.5), so spread_mean_esc "
+            "itself gives ~e^650 there; mu 5e165 DN (mu^2 overflows: NaN); model error "
+            "estimated at its 0.5 ceiling. Not a completed recovery. At the truth "
             "the open water is -0.9 / -0.9 / -0.9 % (water-fit.md)",
         ),
     ),
