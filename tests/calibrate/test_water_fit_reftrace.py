@@ -146,8 +146,8 @@ def test_forward_model_at_truth_matches_reference(name):
 RECOVERY_CASES = [
     pytest.param("hg-9x6", "single", "single", 5, False, id="hg-9x6-single"),
     pytest.param("ff-7x5", "single", "single", 5, False, id="ff-7x5-single"),
-    # session 6, with the volume light's second order: c -0.1 / +0.8 / +1.3 %, b +1.0 / +1.6
-    # / +2.0 %, k -0.4 / -0.2 / -0.1 %, g 0.8771 (was c_B +3.4 % without it, session 4)
+    # session 6, with the volume light's second order: c +0.1 / +0.8 / +1.1 %, b +1.6 / +1.6
+    # / +1.7 %, k -0.4 / -0.2 / -0.1 %, g 0.8804 (was c_B +3.4 % without it, session 4)
     pytest.param("hg-9x6", "all", "multiple", 7, True, id="hg-9x6-all-orders"),
     pytest.param(
         "ff-7x5",
