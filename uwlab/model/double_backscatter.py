@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 
 from uwlab.model.components import Quadrature
 from uwlab.model.geometry import Geometry
-from uwlab.model.kernels import HALF_PI, cone_crossings, phase_at, profile_at
+from uwlab.model.kernels import HALF_PI, airlight_edges, phase_at, profile_at
 from uwlab.model.tables import LightTable
 from uwlab.optics.phase import PhaseTable
 from uwlab.optics.water import Water
@@ -153,31 +153,7 @@ def _second_scattering(  # type: ignore[no-untyped-def]
                 xi[1] = lpos[k, 1] - x[i, 1]
                 xi[2] = lpos[k, 2] - x[i, 2]
                 ax = laxis[k]
-                ts = d[0] * xi[0] + d[1] * xi[1] + d[2] * xi[2]
-                px = xi[0] - ts * d[0]
-                py = xi[1] - ts * d[1]
-                pz = xi[2] - ts * d[2]
-                h = math.sqrt(px * px + py * py + pz * pz)
-                if h < 1e-9:
-                    h = 1e-9
-                nb_ = 0
-                if lsupport[k] < math.pi - 1e-9:
-                    nb_ = cone_crossings(d, xi, ax, math.cos(lsupport[k]), T, brk, nb_)
-                if lkink[k] > 0.0:
-                    nb_ = cone_crossings(d, xi, ax, math.cos(lkink[k]), T, brk, nb_)
-                phi0 = math.atan2(-ts, h)
-                phi1 = HALF_PI if not math.isfinite(T) else math.atan2(T - ts, h)
-                m = 0
-                phis[m] = phi0
-                m += 1
-                phis[m] = phi1
-                m += 1
-                for q in range(nb_):
-                    phis[m] = math.atan2(brk[q] - ts, h)
-                    m += 1
-                if phi0 < 0.0 < phi1:
-                    phis[m] = 0.0
-                    m += 1
+                m, ts, h, _ = airlight_edges(d, xi, ax, T, lsupport[k], lkink[k], brk, phis)
                 edges = np.sort(phis[:m])
                 for e in range(m - 1):
                     a0 = edges[e]

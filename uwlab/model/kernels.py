@@ -77,6 +77,40 @@ def cone_crossings(d, xi, a, cos_c, tmax, out, n_out):  # type: ignore[no-untype
     return n_out
 
 
+@nb.njit(cache=True)
+def airlight_edges(d, xi, ax, T, support, kink, brk, phis):  # type: ignore[no-untyped-def]
+    """Panel edges in phi of the airlight integral along ``d`` (0..T) for a lamp at ``xi``
+    (relative to the ray's origin, axis ``ax``, cone ``support`` / ``kink`` [rad]): writes
+    them, unsorted, to ``phis[:m]``; returns (m, t* (closest approach), h (its distance),
+    phi0 (the ray's start))."""
+    ts = d[0] * xi[0] + d[1] * xi[1] + d[2] * xi[2]
+    px = xi[0] - ts * d[0]
+    py = xi[1] - ts * d[1]
+    pz = xi[2] - ts * d[2]
+    h = math.sqrt(px * px + py * py + pz * pz)
+    if h < 1e-9:
+        h = 1e-9
+    nb_ = 0
+    if support < math.pi - 1e-9:
+        nb_ = cone_crossings(d, xi, ax, math.cos(support), T, brk, nb_)
+    if kink > 0.0:
+        nb_ = cone_crossings(d, xi, ax, math.cos(kink), T, brk, nb_)
+    phi0 = math.atan2(-ts, h)
+    phi1 = HALF_PI if not math.isfinite(T) else math.atan2(T - ts, h)
+    m = 0
+    phis[m] = phi0
+    m += 1
+    phis[m] = phi1
+    m += 1
+    for j in range(nb_):
+        phis[m] = math.atan2(brk[j] - ts, h)
+        m += 1
+    if phi0 < 0.0 < phi1:
+        phis[m] = 0.0
+        m += 1
+    return m, ts, h, phi0
+
+
 @nb.njit(parallel=True, cache=True)
 def backscatter_rays(  # type: ignore[no-untyped-def]
     dirs, tmax, b, c, lpos, laxis, lint, lprof, lsupport, lkink, lp0, dl, logp, gx, gw, max_width
@@ -105,32 +139,7 @@ def backscatter_rays(  # type: ignore[no-untyped-def]
         for k in range(nk):
             xi = lpos[k]
             ax = laxis[k]
-            ts = d[0] * xi[0] + d[1] * xi[1] + d[2] * xi[2]
-            px = xi[0] - ts * d[0]
-            py = xi[1] - ts * d[1]
-            pz = xi[2] - ts * d[2]
-            h = math.sqrt(px * px + py * py + pz * pz)
-            if h < 1e-9:
-                h = 1e-9
-            nb_ = 0
-            if lsupport[k] < math.pi - 1e-9:
-                nb_ = cone_crossings(d, xi, ax, math.cos(lsupport[k]), T, brk, nb_)
-            if lkink[k] > 0.0:
-                nb_ = cone_crossings(d, xi, ax, math.cos(lkink[k]), T, brk, nb_)
-            # panel edges in phi
-            phi0 = math.atan2(-ts, h)
-            phi1 = HALF_PI if not math.isfinite(T) else math.atan2(T - ts, h)
-            m = 0
-            phis[m] = phi0
-            m += 1
-            phis[m] = phi1
-            m += 1
-            for j in range(nb_):
-                phis[m] = math.atan2(brk[j] - ts, h)
-                m += 1
-            if phi0 < 0.0 < phi1:
-                phis[m] = 0.0
-                m += 1
+            m, ts, h, phi0 = airlight_edges(d, xi, ax, T, lsupport[k], lkink[k], brk, phis)
             # grade towards small scattering angles psi = phi + pi/2
             psi0 = phi0 + HALF_PI
             if psi0 < 0.5:
