@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 
 from uwlab.model.components import Quadrature
 from uwlab.model.geometry import Geometry
-from uwlab.model.kernels import HALF_PI, airlight_edges, phase_at, profile_at
+from uwlab.model.kernels import HALF_PI, airlight_edges, airlight_node, phase_at
 from uwlab.model.tables import LightTable
 from uwlab.optics.phase import PhaseTable
 from uwlab.optics.water import Water
@@ -167,18 +167,7 @@ def _second_scattering(  # type: ignore[no-untyped-def]
                         mid = a0 + sidx * wsub + half
                         for q in range(ng):
                             phi = mid + half * gx[q]
-                            cphi = math.cos(phi)
-                            if cphi < 1e-12:
-                                continue
-                            t = ts + h * math.tan(phi)
-                            if t < 0.0:
-                                t = 0.0
-                            s = h / cphi
-                            vx = t * d[0] - xi[0]
-                            vy = t * d[1] - xi[1]
-                            vz = t * d[2] - xi[2]
-                            cos_t = (vx * ax[0] + vy * ax[1] + vz * ax[2]) / s
-                            rel = profile_at(cos_t, lprof[k])
+                            t, s, rel = airlight_node(phi, ts, h, d, xi, ax, lprof[k])
                             if rel <= 0.0:
                                 continue
                             base = half * gw[q] * rel / h * phase_at(phi + HALF_PI, lp0, dl, logp)

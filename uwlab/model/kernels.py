@@ -111,6 +111,26 @@ def airlight_edges(d, xi, ax, T, support, kink, brk, phis):  # type: ignore[no-u
     return m, ts, h, phi0
 
 
+@nb.njit(inline="always", cache=True)
+def airlight_node(phi, ts, h, d, xi, ax, prof):  # type: ignore[no-untyped-def]
+    """The airlight's node ``phi`` of the substitution t = t* + h tan(phi): (t, s (its
+    distance to the lamp at ``xi``), I/I0 (the lamp's profile towards it)); I/I0 is 0
+    where the node is unusable (cos phi ~ 0)."""
+    cphi = math.cos(phi)
+    if cphi < 1e-12:
+        return 0.0, 0.0, 0.0
+    t = ts + h * math.tan(phi)
+    if t < 0.0:
+        t = 0.0
+    s = h / cphi
+    # direction light -> eta
+    vx = t * d[0] - xi[0]
+    vy = t * d[1] - xi[1]
+    vz = t * d[2] - xi[2]
+    cos_t = (vx * ax[0] + vy * ax[1] + vz * ax[2]) / s
+    return t, s, profile_at(cos_t, prof)
+
+
 @nb.njit(parallel=True, cache=True)
 def backscatter_rays(  # type: ignore[no-untyped-def]
     dirs, tmax, b, c, lpos, laxis, lint, lprof, lsupport, lkink, lp0, dl, logp, gx, gw, max_width
@@ -164,19 +184,7 @@ def backscatter_rays(  # type: ignore[no-untyped-def]
                     for q in range(ng):
                         phi = mid + half * gx[q]
                         w = half * gw[q]
-                        cphi = math.cos(phi)
-                        if cphi < 1e-12:
-                            continue
-                        t = ts + h * math.tan(phi)
-                        if t < 0.0:
-                            t = 0.0
-                        s = h / cphi
-                        # direction light -> eta
-                        vx = t * d[0] - xi[0]
-                        vy = t * d[1] - xi[1]
-                        vz = t * d[2] - xi[2]
-                        cos_t = (vx * ax[0] + vy * ax[1] + vz * ax[2]) / s
-                        rel = profile_at(cos_t, lprof[k])
+                        t, s, rel = airlight_node(phi, ts, h, d, xi, ax, lprof[k])
                         if rel <= 0.0:
                             continue
                         wrh = w * rel / h
